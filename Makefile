@@ -1,0 +1,30 @@
+# fpm_guard: `make demo` runs the guard on the bundled demo hexapod, `make test`
+# runs the test suite.  Both build .venv themselves (pinned requirements.txt).
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: demo test bench lint clean venv
+
+venv: $(STAMP)
+
+$(STAMP): requirements.txt setup.py package.xml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet -r requirements.txt > $(VENV)/pip.log 2>&1 \
+	  || (tail -n 40 $(VENV)/pip.log; exit 1)
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e . \
+	  >> $(VENV)/pip.log 2>&1 || (tail -n 40 $(VENV)/pip.log; exit 1)
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(PY) -m fpm_guard.demo
+
+test: $(STAMP)
+	$(PY) -m pytest
+
+bench: $(STAMP)
+	$(PY) bench/core.py
+
+clean:
+	rm -rf $(VENV) build install log .pytest_cache

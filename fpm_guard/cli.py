@@ -1,0 +1,268 @@
+"""``fpm-guard``: check poses and segments, export the polynomial.
+
+Every command takes ``--geometry FILE`` (default: the bundled demo hexapod)
+and ``--json``.  Errors print one line ``fpm-guard: error: ...`` on stderr
+and exit with status 2; there is never a traceback for bad input.
+"""
+
+import argparse
+import csv
+import io
+import json
+import math
+import sys
+
+import numpy as np
+
+POSE_HELP = 'x y z qx qy qz qw (metres; quaternion in geometry_msgs order)'
+
+
+class InputError(Exception):
+    """Bad user input: printed as one line, exit status 2."""
+
+
+def _float(text):
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected a number, got {text!r}')
+
+
+def _protect_negative_numbers(argv):
+    """Let values such as ``-1.2e-05`` through argparse as numbers."""
+    out = []
+    for token in argv:
+        if token.startswith('-') and len(token) > 1:
+            try:
+                float(token)
+            except ValueError:
+                pass
+            else:
+                token = ' ' + token
+        out.append(token)
+    return out
+
+
+def _json(obj):
+    """One line of strict JSON; non-finite numbers become null."""
+    def clean(v):
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [clean(x) for x in v]
+        return v
+    return json.dumps(clean(obj), allow_nan=False) + '\n'
+
+
+def _pose(values):
+    return np.array(values[:3]), np.array(values[3:])
+
+
+def _read_poses(path):
+    """Yield ``(line number, position, orientation)`` from JSON lines or CSV."""
+    try:
+        text = open(path, encoding='utf-8').read()
+    except OSError as e:
+        raise InputError(f'{path}: cannot read: {e.strerror or e}') from None
+    lines = text.splitlines()
+    first = next((ln.strip() for ln in lines if ln.strip()), '')
+    if first.startswith('{'):
+        for number, line in enumerate(lines, 1):
+            if not line.strip() or line.lstrip().startswith('#'):
+                continue
+            try:
+                obj = json.loads(line)
+                pos = [float(v) for v in obj['position']]
+                ori = [float(v) for v in obj['orientation']]
+            except json.JSONDecodeError as e:
+                raise InputError(f'{path}:{number}: invalid JSON: '
+                                 f'{e.msg}') from None
+            except (KeyError, TypeError, ValueError) as e:
+                raise InputError(
+                    f'{path}:{number}: expected {{"position": [x, y, z], '
+                    f'"orientation": [qx, qy, qz, qw]}} ({e!r})') from None
+            if len(pos) != 3 or len(ori) != 4:
+                raise InputError(f'{path}:{number}: expected 3 position and '
+                                 f'4 orientation values, got {len(pos)} and '
+                                 f'{len(ori)}')
+            yield number, np.array(pos), np.array(ori)
+        return
+    reader = csv.reader(io.StringIO(text))
+    for number, row in enumerate(reader, 1):
+        cells = [c.strip() for c in row]
+        if not cells or not any(cells) or cells[0].startswith('#'):
+            continue
+        try:
+            values = [float(c) for c in cells]
+        except ValueError:
+            if number == 1:          # a header line
+                continue
+            raise InputError(f'{path}:{number}: expected 7 numbers '
+                             f'(x,y,z,qx,qy,qz,qw), got {row!r}') from None
+        if len(values) != 7:
+            raise InputError(f'{path}:{number}: expected 7 numbers '
+                             f'(x,y,z,qx,qy,qz,qw), got {len(values)}')
+        yield number, np.array(values[:3]), np.array(values[3:])
+
+
+def _load(args):
+    from fpm_guard.core import GeometryError, Mechanism
+    try:
+        return Mechanism.from_file(args.geometry)
+    except GeometryError as e:
+        raise InputError(str(e)) from None
+
+
+def _fmt(v):
+    return f'{v: .6g}'
+
+
+def _evaluate(mech, position, orientation, where):
+    try:
+        return mech.evaluate(position, orientation)
+    except ValueError as e:
+        raise InputError(f'{where}: {e}') from None
+
+
+def cmd_check(args, out):
+    """Evaluate one pose or a file of poses."""
+    mech = _load(args)
+    if args.pose is not None:
+        items = [('--pose', *_pose(args.pose))]
+    else:
+        items = ((f'{args.poses}:{n}', p, q) for n, p, q in
+                 _read_poses(args.poses))
+    for where, position, orientation in items:
+        result = _evaluate(mech, position, orientation, where).as_dict()
+        if args.json:
+            out.write(_json(result))
+            continue
+        out.write(f'pose {where}: position {result["position"]}, '
+                  f'orientation {result["orientation"]}\n')
+        for key in ('det_j', 'det_normalized', 'distance', 'polynomial'):
+            out.write(f'  {key:<16}{_fmt(result[key])}\n')
+        for key in ('gradient', 'rodrigues', 'leg_lengths'):
+            out.write(f'  {key:<16}' + ' '.join(_fmt(v) for v in result[key])
+                      + '\n')
+        out.write(f'  {"type":<16}{result["mechanism_type"]}\n'
+                  f'  {"rank":<16}{result["rank"]}\n'
+                  f'  {"conditions":<16}'
+                  f'{", ".join(result["conditions"]) or "none"}\n')
+        if result['twist'] is not None:
+            out.write(f'  {"twist":<16}'
+                      + ' '.join(_fmt(v) for v in result['twist']) + '\n')
+    return 0
+
+
+def cmd_segment(args, out):
+    """Exact check of the straight segment between two poses."""
+    mech = _load(args)
+    try:
+        check = mech.segment(_pose(args.start), _pose(args.end))
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    result = check.as_dict()
+    if args.json:
+        out.write(_json(result))
+        return 0
+    out.write('crosses det J = 0: '
+              + ('yes' if check.crosses else 'no') + '\n')
+    if check.on_locus:
+        out.write('  the whole segment lies on the locus\n')
+    out.write('  crossings (s)   '
+              + (' '.join(f'{s:.9f}' for s in check.crossings) or 'none')
+              + '\n  min |det J_n|   ' + _fmt(check.min_abs_det_normalized)
+              + '\n  N(s) coefficients (low to high):\n    '
+              + ' '.join(_fmt(c) for c in check.coefficients) + '\n')
+    return 0
+
+
+def cmd_polynomial(args, out):
+    """Export the singularity polynomial's terms."""
+    mech = _load(args)
+    terms = mech.polynomial.terms(args.tolerance)
+    result = {'variables': ['t1', 't2', 't3', 'x1', 'x2', 'x3'],
+              'terms': [{'exponents': [int(e) for e in exps],
+                         'coefficient': float(c)} for exps, c in terms],
+              'degrees': {'position': 3, 'rodrigues': 6, 'total': 9},
+              'count': len(terms)}
+    if args.json:
+        out.write(_json(result))
+        return 0
+    out.write(f'# N(t, x) = (1 + x.x)^3 det J for {mech.name}: '
+              f'{len(terms)} terms\n# t1 t2 t3 x1 x2 x3  coefficient\n')
+    for exps, c in terms:
+        out.write(' '.join(f'{int(e):2d}' for e in exps) + f'  {c:.17g}\n')
+    return 0
+
+
+def cmd_info(args, out):
+    """Summary of the geometry."""
+    mech = _load(args)
+    info = mech.info()
+    if args.json:
+        out.write(_json(info))
+        return 0
+    out.write(f'name                   {info["name"]}\n'
+              f'mechanism type         {info["mechanism_type"]}\n'
+              f'characteristic length  {info["characteristic_length"]:g} m\n'
+              f'home position          {info["home"]["position"]}\n'
+              f'home orientation       {info["home"]["orientation"]}\n'
+              f'polynomial terms       {info["polynomial_terms"]}\n')
+    return 0
+
+
+def build_parser():
+    """The argument parser (exposed for documentation and tests)."""
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument('--geometry', metavar='FILE', default=None,
+                        help='geometry YAML (default: bundled demo hexapod)')
+    common.add_argument('--json', action='store_true',
+                        help='print JSON only on stdout')
+    parser = argparse.ArgumentParser(
+        prog='fpm-guard', description='Singularity checks for Gough-Stewart '
+        'platforms and their m-n variants.')
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND')
+    sub.required = True
+    p = sub.add_parser('check', parents=[common], help='evaluate poses')
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument('--pose', nargs=7, type=_float, metavar='V', help=POSE_HELP)
+    g.add_argument('--poses', metavar='FILE', help='JSON lines or CSV of '
+                   'poses')
+    p.set_defaults(func=cmd_check)
+    p = sub.add_parser('segment', parents=[common],
+                       help='exact check of a straight segment')
+    p.add_argument('--from', dest='start', nargs=7, type=_float, required=True,
+                   metavar='V', help=POSE_HELP)
+    p.add_argument('--to', dest='end', nargs=7, type=_float, required=True,
+                   metavar='V', help=POSE_HELP)
+    p.set_defaults(func=cmd_segment)
+    p = sub.add_parser('polynomial', parents=[common],
+                       help='export the singularity polynomial')
+    p.add_argument('--tolerance', type=_float, default=1e-12,
+                   help='drop terms below this fraction of the largest '
+                   'coefficient (default 1e-12: round-off)')
+    p.set_defaults(func=cmd_polynomial)
+    p = sub.add_parser('info', parents=[common], help='geometry summary')
+    p.set_defaults(func=cmd_info)
+    return parser
+
+
+def main(argv=None, out=None):
+    """Entry point; returns the exit status."""
+    out = sys.stdout if out is None else out
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser().parse_args(_protect_negative_numbers(argv))
+    try:
+        return args.func(args, out)
+    except InputError as e:
+        sys.stderr.write(f'fpm-guard: error: {e}\n')
+        return 2
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,138 @@
+"""The Jacobian of a fully-parallel mechanism and its determinant three ways.
+
+Conventions (Di Gregorio, Eqs. 5-10): ``u_i = P_i - B_i``,
+``v_i = (P_i - P) x u_i`` and ``J = [U; V]`` with column ``i`` equal to
+``(u_i; v_i)``.  All functions broadcast over leading axes.
+"""
+
+from itertools import combinations
+
+import numpy as np
+
+#: The 20 splits of the legs {0..5} into {i, j, k} and {l, m, n} with the
+#: sign of the Laplace expansion on the three U rows, (-1)^(6 + i + j + k)
+#: with one-based indices (= the sign of the
+#: permutation (i j k l m n)).
+SPLITS = tuple(
+    (s, tuple(c for c in range(6) if c not in s),
+     1.0 if sum(s) % 2 == 1 else -1.0)
+    for s in combinations(range(6), 3))
+
+
+def platform_points_in_base(position, rotation, platform_points):
+    """``P_i = t + R a_i``.
+
+    Parameters
+    ----------
+    position : array-like, shape (..., 3)
+    rotation : array-like, shape (..., 3, 3)
+    platform_points : array-like, shape (6, 3)
+
+    Returns
+    -------
+    ndarray, shape (..., 6, 3)
+    """
+    t = np.asarray(position, dtype=float)
+    r = np.asarray(rotation, dtype=float)
+    return t[..., None, :] + np.einsum('...pq,iq->...ip', r, platform_points)
+
+
+def jacobian(points, base_points, reference):
+    """The 6x6 matrix ``J = [U; V]`` of Eq. (6.4).
+
+    Parameters
+    ----------
+    points : array-like, shape (..., 6, 3)
+        Platform joint centres ``P_i`` in the base frame.
+    base_points : array-like, shape (6, 3)
+        ``B_i``.
+    reference : array-like, shape (..., 3)
+        The platform point ``P`` about which the moments ``v_i`` are taken.
+
+    Returns
+    -------
+    ndarray, shape (..., 6, 6)
+        Column ``i`` is ``(u_i; v_i)``.
+
+    References
+    ----------
+    Di Gregorio, Eqs. (6.4)-(6.8).
+    """
+    p = np.asarray(points, dtype=float)
+    u = p - base_points
+    v = np.cross(p - np.asarray(reference, dtype=float)[..., None, :], u)
+    return np.concatenate([u, v], axis=-1).swapaxes(-1, -2)
+
+
+def triple_minors(vectors):
+    """All third-order minors ``w_ijk = w_i . (w_j x w_k)``, i < j < k.
+
+    Parameters
+    ----------
+    vectors : array-like, shape (..., 6, 3)
+
+    Returns
+    -------
+    dict
+        ``{(i, j, k): ndarray of shape (...)}`` for the 20 triples
+        (zero-based leg indices).
+    """
+    w = np.asarray(vectors, dtype=float)
+    return {s: np.linalg.det(w[..., list(s), :]) for s, _, _ in SPLITS}
+
+
+def minors(j):
+    """Third-order minors ``u_ijk`` and ``v_lmn`` of a Jacobian (Eq. 9).
+
+    Parameters
+    ----------
+    j : array-like, shape (..., 6, 6)
+
+    Returns
+    -------
+    (dict, dict)
+        ``u`` and ``v`` minors keyed by zero-based triples ``(i, j, k)``.
+    """
+    j = np.asarray(j, dtype=float)
+    cols = j.swapaxes(-1, -2)
+    return triple_minors(cols[..., :3]), triple_minors(cols[..., 3:])
+
+
+def det_laplace(j):
+    """``det J`` by Eq. (8): the 20-term Laplace expansion on the U rows.
+
+    Parameters
+    ----------
+    j : array-like, shape (..., 6, 6)
+
+    Returns
+    -------
+    ndarray, shape (...)
+
+    References
+    ----------
+    Di Gregorio, Eq. (8).
+    """
+    u, v = minors(j)
+    return sum(sign * u[s] * v[c] for s, c, sign in SPLITS)
+
+
+def det_laplace_first_leg(j):
+    """``det J`` by Eq. (10): the 10 terms with leg 1 among the U minors.
+
+    Valid when the moments are taken about ``P = P_1`` (then ``v_1 = 0``).
+
+    Parameters
+    ----------
+    j : array-like, shape (..., 6, 6)
+
+    Returns
+    -------
+    ndarray, shape (...)
+
+    References
+    ----------
+    Di Gregorio, Eq. (10).
+    """
+    u, v = minors(j)
+    return sum(sign * u[s] * v[c] for s, c, sign in SPLITS if s[0] == 0)

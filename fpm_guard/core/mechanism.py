@@ -1,0 +1,592 @@
+"""The mechanism: geometry, validation, evaluation of one pose or many."""
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+import sys
+
+import numpy as np
+
+from fpm_guard.core.classify import DEFAULT_TOLERANCE
+from fpm_guard.core.classify import classify as _classify_pose
+from fpm_guard.core.jacobian import det_laplace, det_laplace_first_leg
+from fpm_guard.core.jacobian import jacobian as _jacobian
+from fpm_guard.core.jacobian import minors as _minors
+from fpm_guard.core.jacobian import platform_points_in_base
+from fpm_guard.core import rotations as _rot
+from fpm_guard.core import segment as _seg
+from fpm_guard.core.polynomial import SingularityPolynomial, build_coefficients
+
+#: Joint centres closer than this fraction of the mechanism's size coincide.
+COINCIDENCE_TOLERANCE = 1e-6
+
+#: A geometry whose ``|det J_n|`` stays below this at every one of the
+#: seeded probe poses is refused as architecture-singular.
+ARCHITECTURE_TOLERANCE = 1e-10
+
+_UNITS = {'m': 1.0, 'cm': 0.01, 'mm': 0.001}
+
+DEMO_GEOMETRY = 'demo_hexapod.yaml'
+
+
+class GeometryError(ValueError):
+    """An invalid mechanism geometry; the message names the field."""
+
+
+def geometry_dir():
+    """The folder holding the bundled geometry files."""
+    here = Path(__file__).resolve().parents[2] / 'config' / 'geometry'
+    candidates = [here,
+                  Path(sys.prefix) / 'share' / 'fpm_guard' / 'config'
+                  / 'geometry']
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        candidates.append(Path(get_package_share_directory('fpm_guard'))
+                          / 'config' / 'geometry')
+    except Exception:  # noqa: BLE001 - ament index absent or no package
+        pass
+    for c in candidates:
+        if (c / DEMO_GEOMETRY).is_file():
+            return c
+    raise GeometryError('cannot find the bundled geometry files (looked in '
+                        + ', '.join(str(c) for c in candidates) + ')')
+
+
+def default_geometry_path():
+    """Path of the bundled demo hexapod."""
+    return geometry_dir() / DEMO_GEOMETRY
+
+
+def _points(value, name):
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise GeometryError(f'{name}: expected 6 rows of 3 numbers') from None
+    if arr.shape == (18,):
+        arr = arr.reshape(6, 3)
+    if arr.shape != (6, 3):
+        raise GeometryError(f'{name}: expected shape (6, 3) (six rows of '
+                            f'[x, y, z]), got {arr.shape}')
+    if not np.all(np.isfinite(arr)):
+        raise GeometryError(f'{name}: expected finite numbers, got NaN or '
+                            'infinity')
+    return arr
+
+
+def _vector(value, size, name):
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f'{name}: expected {size} numbers') from None
+    if arr.shape != (size,):
+        raise ValueError(f'Expected `{name}` to have shape ({size},), got '
+                         f'{arr.shape}.')
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f'{name}: expected finite numbers, got NaN or '
+                         'infinity')
+    return arr
+
+
+def _clusters(points, tol):
+    labels = []
+    for i, p in enumerate(points):
+        for j in range(i):
+            if np.linalg.norm(p - points[j]) <= tol:
+                labels.append(labels[j])
+                break
+        else:
+            labels.append(i)
+    return labels
+
+
+@dataclass
+class PoseEvaluation:
+    """Everything known about one pose (see :meth:`Mechanism.evaluate`).
+
+    ``rank``, ``conditions``, ``condition_details``, ``twist`` and
+    ``min_singular_value`` are computed on first access.
+    """
+
+    mechanism: 'Mechanism' = field(repr=False)
+    position: np.ndarray
+    orientation: np.ndarray
+    rodrigues: np.ndarray
+    points: np.ndarray = field(repr=False)
+    leg_lengths: np.ndarray
+    polynomial: float
+    gradient: np.ndarray
+    det_j: float
+    det_normalized: float
+    distance: float
+
+    @property
+    def mechanism_type(self):
+        """The m-n type, e.g. ``'6-6'``."""
+        return self.mechanism.mechanism_type
+
+    @cached_property
+    def jacobian(self):
+        """``J`` with moments about the platform-frame origin, (6, 6)."""
+        return _jacobian(self.points, self.mechanism.base_points,
+                             self.position)
+
+    @cached_property
+    def _classification(self):
+        return _classify_pose(self.points, self.mechanism.base_points,
+                                  self.position,
+                                  self.mechanism.characteristic_length)
+
+    @property
+    def rank(self):
+        """Numerical rank of the normalized Jacobian."""
+        return self._classification['rank']
+
+    @property
+    def conditions(self):
+        """Names of the paper's geometric conditions that hold."""
+        return self._classification['conditions']
+
+    @property
+    def condition_details(self):
+        """Legs (zero-based) or points involved in each condition."""
+        return self._classification['details']
+
+    @property
+    def twist(self):
+        """Uncontrolled twist ``(v, w)`` when singular, else None."""
+        return self._classification['twist']
+
+    @property
+    def min_singular_value(self):
+        """Smallest singular value of the normalized Jacobian."""
+        sv = self._classification['singular_values']
+        return 0.0 if sv is None else float(sv[-1])
+
+    def as_dict(self):
+        """Plain JSON-ready dict of the ``check`` fields."""
+        twist = self.twist
+        return {
+            'position': self.position.tolist(),
+            'orientation': self.orientation.tolist(),
+            'det_j': float(self.det_j),
+            'det_normalized': float(self.det_normalized),
+            'distance': float(self.distance),
+            'polynomial': float(self.polynomial),
+            'gradient': self.gradient.tolist(),
+            'rodrigues': self.rodrigues.tolist(),
+            'leg_lengths': self.leg_lengths.tolist(),
+            'mechanism_type': self.mechanism_type,
+            'rank': self.rank,
+            'min_singular_value': self.min_singular_value,
+            'conditions': list(self.conditions),
+            'twist': None if twist is None else twist.tolist(),
+        }
+
+
+@dataclass
+class SegmentCheck:
+    """The exact check of a straight segment between two poses."""
+
+    coefficients: np.ndarray
+    crossings: np.ndarray
+    on_locus: bool
+    min_abs_det_normalized: float
+
+    @property
+    def crosses(self):
+        """True when the segment crosses or touches ``det J = 0``."""
+        return bool(self.on_locus or self.crossings.size)
+
+    def as_dict(self):
+        """Plain JSON-ready dict."""
+        return {'crossings': self.crossings.tolist(),
+                'coefficients': self.coefficients.tolist(),
+                'on_locus': self.on_locus,
+                'min_abs_det_normalized': float(self.min_abs_det_normalized)}
+
+
+class Mechanism:
+    """A 6-6 fully-parallel mechanism or one of its m-n variants.
+
+    Parameters
+    ----------
+    base_points : array-like, shape (6, 3)
+        Base joint centres ``B_i`` in the base frame, metres.
+    platform_points : array-like, shape (6, 3)
+        Platform joint centres ``a_i`` in the platform frame, metres.
+    home_position : array-like, shape (3,), optional
+        A typical working pose, default ``(0, 0, 0)``: legs must not vanish
+        there, and the architecture-singularity probe poses lie around it.
+    home_orientation : array-like, shape (4,), optional
+        ``(qx, qy, qz, qw)``; Rodrigues parameters are measured from it.
+    characteristic_length : float, optional
+        ``L`` of the normalized margins; default: the platform radius (the
+        largest distance of a platform joint centre from their centroid),
+        or the base radius for a platform of one point.
+    name : str, optional
+
+    Raises
+    ------
+    GeometryError
+        Bad shapes or values, two legs joining the same pair of points, a
+        leg of zero length at home, or an architecture singularity.
+
+    >>> m = Mechanism.from_file(default_geometry_path())
+    >>> m.mechanism_type
+    '6-6'
+    """
+
+    def __init__(self, base_points, platform_points, home_position=None,
+                 home_orientation=None, characteristic_length=None,
+                 name='mechanism'):
+        self.name = str(name)
+        self.base_points = _points(base_points, 'base_points')
+        self.platform_points = _points(platform_points, 'platform_points')
+        size = max(np.max(np.linalg.norm(
+            self.base_points - self.base_points.mean(0), axis=1)),
+            np.max(np.linalg.norm(
+                self.platform_points - self.platform_points.mean(0), axis=1)))
+        if size <= 0.0:
+            raise GeometryError('base_points, platform_points: all joint '
+                                'centres coincide')
+        tol = COINCIDENCE_TOLERANCE * size
+        self.coincidence_tolerance = tol
+        base_labels = _clusters(self.base_points, tol)
+        plat_labels = _clusters(self.platform_points, tol)
+        for i in range(6):
+            for j in range(i):
+                if base_labels[i] == base_labels[j] and \
+                        plat_labels[i] == plat_labels[j]:
+                    raise GeometryError(
+                        f'legs {j + 1} and {i + 1} join the same pair of '
+                        'points (base_points and platform_points rows '
+                        'coincide)')
+        self.mechanism_type = f'{len(set(base_labels))}-{len(set(plat_labels))}'
+        try:
+            self.home_position = (np.zeros(3) if home_position is None else
+                                  _vector(home_position, 3, 'home.position'))
+            self.home_orientation = _rot.normalize_quaternions(
+                [0.0, 0.0, 0.0, 1.0] if home_orientation is None
+                else _vector(home_orientation, 4, 'home.orientation'))
+        except ValueError as e:
+            raise GeometryError(str(e)) from None
+        self.home_rotation = _rot.matrix_from_quaternion(self.home_orientation)
+        if characteristic_length is None:
+            radius = np.max(np.linalg.norm(
+                self.platform_points - self.platform_points.mean(0), axis=1))
+            characteristic_length = radius if radius > tol else size
+        try:
+            length = float(characteristic_length)
+        except (TypeError, ValueError):
+            raise GeometryError('characteristic_length: expected a positive '
+                                'number') from None
+        if not np.isfinite(length) or length <= 0.0:
+            raise GeometryError('characteristic_length: expected a positive '
+                                f'number, got {characteristic_length}')
+        self.characteristic_length = length
+        home_legs = np.linalg.norm(
+            platform_points_in_base(self.home_position,
+                                         self.home_rotation,
+                                         self.platform_points)
+            - self.base_points, axis=1)
+        short = np.flatnonzero(home_legs <= tol)
+        if short.size:
+            raise GeometryError(f'leg {short[0] + 1} has zero length at the '
+                                'home pose')
+        #: ``|N|`` of a pose with ``|det J_n| = 1`` and home leg lengths.
+        self.polynomial_scale = float(np.prod(home_legs) * length ** 3)
+        self.polynomial = SingularityPolynomial(build_coefficients(
+            self.base_points, self.platform_points, self.home_rotation))
+        self._check_architecture()
+
+    # -- construction -----------------------------------------------------
+    @classmethod
+    def from_dict(cls, data, source='geometry'):
+        """Build from a parsed geometry mapping (see :meth:`from_file`)."""
+        if not isinstance(data, dict):
+            raise GeometryError(f'{source}: expected a mapping with '
+                                'base_points and platform_points')
+        known = {'name', 'base_points', 'platform_points', 'home',
+                 'characteristic_length', 'units'}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise GeometryError(f'{source}: unknown key {unknown[0]!r} '
+                                f'(expected {", ".join(sorted(known))})')
+        for key in ('base_points', 'platform_points'):
+            if key not in data:
+                raise GeometryError(f'{source}: missing {key}')
+        units = data.get('units', 'm')
+        if units not in _UNITS:
+            raise GeometryError(f'{source}: units: expected one of '
+                                f'{", ".join(_UNITS)}, got {units!r}')
+        scale = _UNITS[units]
+        home = data.get('home') or {}
+        if not isinstance(home, dict):
+            raise GeometryError(f'{source}: home: expected a mapping with '
+                                'position and orientation')
+        position = home.get('position')
+        length = data.get('characteristic_length')
+        try:
+            return cls(
+                _points(data['base_points'], 'base_points') * scale,
+                _points(data['platform_points'], 'platform_points') * scale,
+                None if position is None
+                else _vector(position, 3, 'home.position') * scale,
+                home.get('orientation'),
+                None if length is None else _scaled(length, scale),
+                data.get('name', 'mechanism'))
+        except GeometryError as e:
+            raise GeometryError(f'{source}: {e}') from None
+        except ValueError as e:
+            raise GeometryError(f'{source}: {e}') from None
+
+    @classmethod
+    def from_file(cls, path=None):
+        """Load a YAML geometry file; None loads the bundled demo hexapod.
+
+        Keys: ``name``, ``base_points`` (6 rows), ``platform_points`` (6
+        rows), optional ``home`` (``position``, ``orientation``),
+        ``characteristic_length`` and ``units`` (``m``, ``cm`` or ``mm``;
+        converted to metres).
+        """
+        import yaml
+        path = Path(default_geometry_path() if path is None else path)
+        try:
+            text = path.read_text()
+        except OSError as e:
+            raise GeometryError(f'{path}: cannot read: '
+                                f'{e.strerror or e}') from None
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as e:
+            mark = getattr(e, 'problem_mark', None)
+            where = f':{mark.line + 1}' if mark is not None else ''
+            problem = getattr(e, 'problem', None) or str(e).splitlines()[0]
+            raise GeometryError(f'{path}{where}: invalid YAML: '
+                                f'{problem}') from None
+        return cls.from_dict(data, str(path))
+
+    def _check_architecture(self):
+        rng = np.random.default_rng(12345)
+        n = 32
+        length = self.characteristic_length
+        pos = self.home_position + rng.uniform(-0.3, 0.3, (n, 3)) * length
+        axis = rng.normal(size=(n, 3))
+        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+        half = rng.uniform(0.0, 0.25, (n, 1))
+        rel = np.concatenate([axis * np.sin(half), np.cos(half)], axis=1)
+        quat = _rot.quaternion_multiply(self.home_orientation, rel)
+        batch = self.evaluate_batch(pos, quat)
+        if np.all(~(np.abs(batch['det_normalized'])
+                    > ARCHITECTURE_TOLERANCE)):
+            raise GeometryError(
+                'architecture singularity: det J vanishes at every pose of '
+                f'this {self.mechanism_type} geometry (|det J_n| < '
+                f'{ARCHITECTURE_TOLERANCE:g} at {n} probe poses)')
+
+    # -- evaluation -------------------------------------------------------
+    def rodrigues(self, orientation):
+        """Rodrigues parameters of a quaternion, measured from home."""
+        q = _rot.normalize_quaternions(orientation)
+        return _rot.rodrigues_from_quaternion(q, self.home_orientation)
+
+    def rotation(self, rodrigues):
+        """``R = R_home R(x)`` for Rodrigues parameters, (..., 3, 3)."""
+        return self.home_rotation @ _rot.matrix_from_rodrigues(rodrigues)
+
+    def points(self, position, orientation):
+        """Platform joint centres in the base frame, (..., 6, 3)."""
+        q = _rot.normalize_quaternions(orientation)
+        return platform_points_in_base(
+            position, _rot.matrix_from_quaternion(q), self.platform_points)
+
+    def jacobian(self, position, orientation, reference=None):
+        """``J`` (6x6) with moments about ``reference`` (default: ``t``)."""
+        t = _vector(position, 3, 'position')
+        p = self.points(t, orientation)
+        return _jacobian(p, self.base_points,
+                             t if reference is None else reference)
+
+    def det(self, position, orientation, method='lu'):
+        """``det J`` by ``'lu'``, ``'eq8'`` or ``'eq10'`` (moments about P_1).
+        """
+        t = _vector(position, 3, 'position')
+        p = self.points(t, orientation)
+        if method == 'lu':
+            return float(np.linalg.det(_jacobian(p, self.base_points, t)))
+        if method == 'eq8':
+            return float(det_laplace(_jacobian(p, self.base_points,
+                                                        t)))
+        if method == 'eq10':
+            return float(det_laplace_first_leg(
+                _jacobian(p, self.base_points, p[0])))
+        raise ValueError(f"Expected method 'lu', 'eq8' or 'eq10', got "
+                         f'{method!r}.')
+
+    def minors(self, position, orientation, reference=None):
+        """Third-order minors ``(u_ijk, v_lmn)`` (Eq. 9); see :meth:`det`."""
+        return _minors(self.jacobian(position, orientation, reference))
+
+    def evaluate(self, position, orientation):
+        """Evaluate one pose.
+
+        Parameters
+        ----------
+        position : array-like, shape (3,)
+            Platform-frame origin in the base frame, metres.
+        orientation : array-like, shape (4,)
+            ``(qx, qy, qz, qw)``; normalized here.
+
+        Returns
+        -------
+        PoseEvaluation
+
+        Raises
+        ------
+        ValueError
+            Bad shape, non-finite values, a zero quaternion.
+        RepresentationSingularityError
+            The orientation is a half turn from home.
+        """
+        t = _vector(position, 3, 'position')
+        q = _rot.normalize_quaternions(orientation)
+        if q.shape != (4,):
+            raise ValueError('Expected `orientation` to have shape (4,), got '
+                             f'{q.shape}.')
+        x = _rot.rodrigues_from_quaternion(q, self.home_orientation)
+        r = _rot.matrix_from_quaternion(q)
+        p = t + self.platform_points @ r.T
+        d = np.sqrt(np.sum((p - self.base_points) ** 2, axis=1))
+        value, grad = self.polynomial.value_and_gradient(t, x)
+        s = 1.0 + x @ x
+        det = value / (s * s * s)
+        length = self.characteristic_length
+        det_n = det / (np.prod(d) * length ** 3)
+        norm = np.sqrt(grad[:3] @ grad[:3] + (grad[3:] @ grad[3:])
+                       / (length * length))
+        distance = abs(value) / norm if norm > 0.0 else (
+            0.0 if value == 0.0 else np.inf)
+        return PoseEvaluation(self, t, q, x, p, d, float(value), grad,
+                              float(det), float(det_n), float(distance))
+
+    def evaluate_batch(self, positions, orientations):
+        """Evaluate many poses.
+
+        Parameters
+        ----------
+        positions : array-like, shape (n, 3)
+        orientations : array-like, shape (n, 4)
+
+        Returns
+        -------
+        dict of ndarray
+            ``det_j``, ``det_normalized``, ``distance``, ``polynomial`` (n,),
+            ``gradient`` (n, 6), ``rodrigues`` (n, 3), ``leg_lengths``
+            (n, 6) and ``valid`` (n,): False at the representation
+            singularity, where the other fields are NaN.
+        """
+        t = np.asarray(positions, dtype=float)
+        if t.ndim != 2 or t.shape[1] != 3:
+            raise ValueError('Expected `positions` to have shape (n, 3), got '
+                             f'{t.shape}.')
+        if not np.all(np.isfinite(t)):
+            raise ValueError('positions: expected finite numbers, got NaN '
+                             'or infinity')
+        q = _rot.normalize_quaternions(orientations)
+        if q.shape != (t.shape[0], 4):
+            raise ValueError('Expected `orientations` to have shape '
+                             f'({t.shape[0]}, 4), got {q.shape}.')
+        rel = _rot.quaternion_multiply(
+            _rot.quaternion_conjugate(self.home_orientation), q)
+        w = rel[:, 3]
+        sign = np.where(w < 0.0, -1.0, 1.0)
+        w = w * sign
+        valid = w >= _rot.REPRESENTATION_TOLERANCE
+        x = rel[:, :3] * (sign / np.where(valid, w, 1.0))[:, None]
+        x[~valid] = np.nan
+        r = _rot.matrix_from_quaternion(q)
+        p = t[:, None, :] + np.einsum('npq,iq->nip', r, self.platform_points)
+        d = np.sqrt(np.sum((p - self.base_points) ** 2, axis=2))
+        value, grad = self.polynomial.value_and_gradient(t, x)
+        s = 1.0 + np.sum(x * x, axis=1)
+        det = value / s ** 3
+        length = self.characteristic_length
+        det_n = det / (np.prod(d, axis=1) * length ** 3)
+        norm = np.sqrt(np.sum(grad[:, :3] ** 2, axis=1)
+                       + np.sum(grad[:, 3:] ** 2, axis=1) / length ** 2)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            distance = np.abs(value) / norm
+        return {'det_j': det, 'det_normalized': det_n, 'distance': distance,
+                'polynomial': value, 'gradient': grad, 'rodrigues': x,
+                'leg_lengths': d, 'valid': valid}
+
+    def classify(self, position, orientation,
+                 tolerance=DEFAULT_TOLERANCE):
+        """Geometric conditions, rank and twist at a pose.
+
+        See :mod:`fpm_guard.core.classify` for what ``tolerance`` bounds.
+        """
+        t = _vector(position, 3, 'position')
+        return _classify_pose(self.points(t, orientation),
+                                  self.base_points, t,
+                                  self.characteristic_length, tolerance)
+
+    def segment(self, start, end, samples=65):
+        """Exact check of the straight segment between two poses.
+
+        The segment is linear in the position and in the Rodrigues
+        parameters (measured from home).
+
+        Parameters
+        ----------
+        start, end : tuple of (array-like (3,), array-like (4,))
+            ``(position, orientation)`` of each end.
+        samples : int
+            Points at which ``|det J_n|`` is sampled for
+            ``min_abs_det_normalized`` (the crossings are exact).
+
+        Returns
+        -------
+        SegmentCheck
+        """
+        ta = _vector(start[0], 3, 'start position')
+        tb = _vector(end[0], 3, 'end position')
+        xa = self.rodrigues(start[1])
+        xb = self.rodrigues(end[1])
+        nodes = _seg.segment_nodes()
+        values = self.polynomial(ta + nodes[:, None] * (tb - ta),
+                                 xa + nodes[:, None] * (xb - xa))
+        coeffs = _seg.coefficients_from_samples(values)
+        roots, on_locus = _seg.roots_in_unit_interval(
+            coeffs, reference=self.polynomial_scale)
+        s = np.unique(np.concatenate([np.linspace(0.0, 1.0, samples),
+                                      roots]))
+        det_n = self._det_normalized_line(ta, tb, xa, xb, s)
+        return SegmentCheck(coeffs, roots, on_locus,
+                            float(np.min(np.abs(det_n))))
+
+    def _det_normalized_line(self, ta, tb, xa, xb, s):
+        t = ta + s[:, None] * (tb - ta)
+        x = xa + s[:, None] * (xb - xa)
+        r = self.rotation(x)
+        p = t[:, None, :] + np.einsum('npq,iq->nip', r, self.platform_points)
+        j = _jacobian(p, self.base_points, t)
+        d = np.prod(np.linalg.norm(p - self.base_points, axis=2), axis=1)
+        return np.linalg.det(j) / (d * self.characteristic_length ** 3)
+
+    def info(self):
+        """A summary dict: name, type, L, home pose, polynomial terms."""
+        return {'name': self.name, 'mechanism_type': self.mechanism_type,
+                'characteristic_length': self.characteristic_length,
+                'home': {'position': self.home_position.tolist(),
+                         'orientation': self.home_orientation.tolist()},
+                'polynomial_terms': len(self.polynomial.terms(1e-12)),
+                'degrees': {'position': 3, 'rodrigues': 6, 'total': 9}}
+
+
+def _scaled(value, scale):
+    try:
+        return float(value) * scale
+    except (TypeError, ValueError):
+        raise GeometryError('characteristic_length: expected a positive '
+                            f'number, got {value!r}') from None

@@ -1,0 +1,275 @@
+r"""The explicit singularity polynomial ``N(t, x) = (1 + x.x)^3 det J``.
+
+Construction (exact polynomial arithmetic, no fit, no computer algebra at
+run time).  Take the moments about the platform-frame origin ``P = t`` and
+write ``w_i = t - B_i`` and ``r_i = R a_i``, so that ``u_i = w_i + r_i`` and
+``v_i = r_i x w_i``.  Using only ``R a . R b = a . b`` and
+``R a x R b = R (a x b)`` (Section 3 of the paper), every minor reduces to
+
+* ``u_ijk``: a scalar that is affine in ``t`` and affine in the entries of
+  ``R`` (eight terms; Eq. 14 with a general origin), and
+* ``v_kmn = (v_m . w_n)(v_k . r_n) - (v_m . r_n)(v_k . w_n)`` (Eqs. 16-17),
+  a difference of two products of such scalars.
+
+Each such scalar is ``tau^T K rho`` with ``tau = (1, t1, t2, t3)`` and
+``rho = (1, R_11, R_12, ..., R_33)``, a 4x10 matrix ``K``.  Then ``det J``
+(Eq. 8) is a signed sum of 40 triple products ``K1 (x) K2 (x) K3``.  With the
+Rodrigues form ``R = Rn(x) / s(x)``, ``s = 1 + x.x`` (Eq. 20), a scalar is
+``tau^T K rho~ / s`` with ``rho~ = (s, Rn_11, ..., Rn_33)``, all quadratic in
+``x``, so ``N = s^3 det J`` is the same signed sum of triple products of
+``tau^T K rho~``: cubic in ``t``, of degree six in ``x``, exactly.
+
+References
+----------
+R. Di Gregorio, Singularity-locus expression of a class of parallel
+mechanisms, Eqs. (8), (14), (16)-(20).
+"""
+
+from functools import lru_cache
+from itertools import product
+
+import numpy as np
+
+from fpm_guard.core.jacobian import SPLITS
+
+
+def _exponents(degree):
+    """Exponent triples of total degree <= ``degree``, graded order."""
+    return np.array([e for d in range(degree + 1)
+                     for e in product(range(d + 1), repeat=3) if sum(e) == d],
+                    dtype=np.int64)
+
+
+@lru_cache(maxsize=None)
+def _tables():
+    """Geometry-independent tables: monomials and the ``rho~`` products."""
+    t_exp = _exponents(3)                                  # (20, 3)
+    x_exp = _exponents(6)                                  # (84, 3)
+    t_index = {tuple(e): i for i, e in enumerate(t_exp)}
+    x_index = {tuple(e): i for i, e in enumerate(x_exp)}
+    # tau_a tau_b tau_c -> t monomial (tau = 1, t1, t2, t3).
+    mt = np.zeros((64, len(t_exp)))
+    for n, (a, b, c) in enumerate(product(range(4), repeat=3)):
+        e = [0, 0, 0]
+        for k in (a, b, c):
+            if k:
+                e[k - 1] += 1
+        mt[n, t_index[tuple(e)]] = 1.0
+    # rho~ as polynomials in x: {exponent: coefficient}.
+    unit = [(1, 0, 0), (0, 1, 0), (0, 0, 1)]
+
+    def mono(*idx):
+        e = [0, 0, 0]
+        for k in idx:
+            e[k] += 1
+        return tuple(e)
+
+    rho = [{(0, 0, 0): 1.0, (2, 0, 0): 1.0, (0, 2, 0): 1.0, (0, 0, 2): 1.0}]
+    skew = {(0, 1): (2, -1.0), (0, 2): (1, 1.0), (1, 0): (2, 1.0),
+            (1, 2): (0, -1.0), (2, 0): (1, -1.0), (2, 1): (0, 1.0)}
+    for p in range(3):
+        for q in range(3):
+            poly = {}
+
+            def add(e, c, poly=poly):
+                poly[e] = poly.get(e, 0.0) + c
+            add(mono(p, q), 2.0)
+            if (p, q) in skew:
+                k, c = skew[(p, q)]
+                add(unit[k], 2.0 * c)
+            if p == q:
+                add((0, 0, 0), 1.0)
+                for k in range(3):
+                    add(mono(k, k), -1.0)
+            rho.append({e: c for e, c in poly.items() if c != 0.0})
+    pair = {}
+    for p in range(10):
+        for q in range(10):
+            acc = {}
+            for e1, c1 in rho[p].items():
+                for e2, c2 in rho[q].items():
+                    e = (e1[0] + e2[0], e1[1] + e2[1], e1[2] + e2[2])
+                    acc[e] = acc.get(e, 0.0) + c1 * c2
+            pair[p, q] = acc
+    mx = np.zeros((1000, len(x_exp)))
+    for n, (p, q, r) in enumerate(product(range(10), repeat=3)):
+        for e1, c1 in pair[p, q].items():
+            for e2, c2 in rho[r].items():
+                e = (e1[0] + e2[0], e1[1] + e2[1], e1[2] + e2[2])
+                mx[n, x_index[e]] += c1 * c2
+    return t_exp, x_exp, mt, mx
+
+
+def _skew(d):
+    return np.array([[0.0, -d[2], d[1]], [d[2], 0.0, -d[0]],
+                     [-d[1], d[0], 0.0]])
+
+
+def _w(b):
+    """``t - b`` as an affine vector: 3x4 matrix ``A`` with ``v = A tau``."""
+    return np.hstack([-b[:, None], np.eye(3)])
+
+
+def _cross_ww(bj, bk):
+    """``(t - bj) x (t - bk) = t x (bj - bk) + bj x bk`` as 3x4."""
+    return np.hstack([np.cross(bj, bk)[:, None], -_skew(bj - bk)])
+
+
+def _dot_w(bi, a):
+    """Scalar ``(t - bi) . (A tau)`` when ``A``'s linear part is skew."""
+    return np.concatenate([[-bi @ a[:, 0]], a[:, 0] - a[:, 1:].T @ bi])
+
+
+def _dot_rot(k, a, b, home):
+    """Add ``(A tau) . (R_home R(x) b)`` to the scalar ``k`` (4x10)."""
+    g = home.T @ a                                          # (3, 4)
+    k[:, 1:] += np.einsum('pa,q->apq', g, b).reshape(4, 9)
+
+
+def _factors(base, plat, home):
+    """The 40 signed triple products of 4x10 factors whose sum is det J."""
+    w = [_w(b) for b in base]
+    first, second, third = [], [], []
+    for s, c, sign in SPLITS:
+        i, j, k = s
+        cjk, cki, cij = (_cross_ww(base[j], base[k]),
+                         _cross_ww(base[k], base[i]),
+                         _cross_ww(base[i], base[j]))
+        u = np.zeros((4, 10))
+        u[:, 0] = _dot_w(base[i], cjk)
+        u[0, 0] += plat[i] @ np.cross(plat[j], plat[k])
+        _dot_rot(u, cjk, plat[i], home)
+        _dot_rot(u, cki, plat[j], home)
+        _dot_rot(u, cij, plat[k], home)
+        _dot_rot(u, w[i], np.cross(plat[j], plat[k]), home)
+        _dot_rot(u, w[j], np.cross(plat[k], plat[i]), home)
+        _dot_rot(u, w[k], np.cross(plat[i], plat[j]), home)
+        kk, m, n = c
+        x = np.zeros((4, 4, 10))
+        _dot_rot(x[0], _cross_ww(base[m], base[n]), plat[m], home)
+        _dot_rot(x[1], w[kk], np.cross(plat[n], plat[kk]), home)
+        _dot_rot(x[2], w[m], np.cross(plat[n], plat[m]), home)
+        _dot_rot(x[3], _cross_ww(base[kk], base[n]), plat[kk], home)
+        first += [sign * u, -sign * u]
+        second += [x[0], x[2]]
+        third += [x[1], x[3]]
+    return np.array(first), np.array(second), np.array(third)
+
+
+def build_coefficients(base_points, platform_points, home_rotation=None):
+    """Exact coefficients of ``N(t, x)`` for a geometry.
+
+    Parameters
+    ----------
+    base_points : array-like, shape (6, 3)
+    platform_points : array-like, shape (6, 3)
+        In the platform frame.
+    home_rotation : array-like, shape (3, 3), optional
+        ``R = R_home R(x)``; identity by default.
+
+    Returns
+    -------
+    ndarray, shape (20, 84)
+        ``C[i, j]`` multiplies ``t**t_exp[i] * x**x_exp[j]``.
+    """
+    base = np.asarray(base_points, dtype=float)
+    plat = np.asarray(platform_points, dtype=float)
+    home = np.eye(3) if home_rotation is None else np.asarray(home_rotation)
+    _, _, mt, mx = _tables()
+    f1, f2, f3 = _factors(base, plat, home)
+    tensor = np.einsum('nap,nbq,ncr->abcpqr', f1, f2, f3, optimize=True)
+    return mt.T @ (tensor.reshape(64, 1000) @ mx)
+
+
+class SingularityPolynomial:
+    """``N(t, x) = (1 + x.x)^3 det J`` with its exact coefficients.
+
+    Parameters
+    ----------
+    coefficients : array-like, shape (20, 84)
+        From :func:`build_coefficients`.
+
+    Notes
+    -----
+    Degree <= 3 in the position ``t``, <= 6 in the Rodrigues parameters
+    ``x``, <= 9 in total; at most 20 x 84 = 1680 terms.
+    """
+
+    def __init__(self, coefficients):
+        self.t_exponents, self.x_exponents, _, _ = _tables()
+        self.coefficients = np.asarray(coefficients, dtype=float)
+        self._t_deriv = [self._deriv_table(self.t_exponents, k, 4)
+                         for k in range(3)]
+        self._x_deriv = [self._deriv_table(self.x_exponents, k, 7)
+                         for k in range(3)]
+
+    @staticmethod
+    def _deriv_table(exps, k, size):
+        lowered = exps.copy()
+        lowered[:, k] = np.maximum(lowered[:, k] - 1, 0)
+        return exps[:, k].astype(float), lowered
+
+    @staticmethod
+    def _monomials(values, exps, size):
+        pw = values[..., :, None] ** np.arange(size)       # (..., 3, size)
+        return (pw[..., 0, exps[:, 0]] * pw[..., 1, exps[:, 1]]
+                * pw[..., 2, exps[:, 2]]), pw
+
+    def _with_derivatives(self, values, exps, derivs, size):
+        pw = values[..., :, None] ** np.arange(size)
+        cols = [pw[..., k, exps[:, k]] for k in range(3)]
+        mono = cols[0] * cols[1] * cols[2]
+        out = [mono]
+        for k, (factor, lowered) in enumerate(derivs):
+            low = pw[..., k, lowered[:, k]]
+            others = [cols[m] for m in range(3) if m != k]
+            out.append(factor * low * others[0] * others[1])
+        return out
+
+    def terms(self, tolerance=0.0):
+        """Non-zero terms as ``(exponents (6,), coefficient)`` pairs.
+
+        ``tolerance`` is relative to the largest coefficient.
+        """
+        c = self.coefficients
+        limit = tolerance * np.max(np.abs(c)) if c.size else 0.0
+        out = []
+        for i, te in enumerate(self.t_exponents):
+            for j, xe in enumerate(self.x_exponents):
+                if c[i, j] != 0.0 and abs(c[i, j]) > limit:
+                    out.append((np.concatenate([te, xe]), c[i, j]))
+        return out
+
+    def __call__(self, position, rodrigues):
+        """Evaluate ``N``; broadcasts ``(..., 3)`` inputs to ``(...)``."""
+        t = np.asarray(position, dtype=float)
+        x = np.asarray(rodrigues, dtype=float)
+        mt, _ = self._monomials(t, self.t_exponents, 4)
+        mx, _ = self._monomials(x, self.x_exponents, 7)
+        return np.sum((mt @ self.coefficients) * mx, axis=-1)
+
+    def value_and_gradient(self, position, rodrigues):
+        """``N`` and its six partials ``(dN/dt, dN/dx)``.
+
+        Parameters
+        ----------
+        position : array-like, shape (..., 3)
+        rodrigues : array-like, shape (..., 3)
+
+        Returns
+        -------
+        (ndarray of shape (...), ndarray of shape (..., 6))
+        """
+        t = np.asarray(position, dtype=float)
+        x = np.asarray(rodrigues, dtype=float)
+        mt = self._with_derivatives(t, self.t_exponents, self._t_deriv, 4)
+        mx = self._with_derivatives(x, self.x_exponents, self._x_deriv, 7)
+        if t.ndim == 1 and x.ndim == 1:
+            g = np.array(mt) @ self.coefficients @ np.array(mx).T
+            return g[0, 0], np.concatenate([g[1:, 0], g[0, 1:]])
+        a = mt[0] @ self.coefficients
+        value = np.sum(a * mx[0], axis=-1)
+        grad = [np.sum((mt[k] @ self.coefficients) * mx[0], axis=-1)
+                for k in (1, 2, 3)]
+        grad += [np.sum(a * mx[k], axis=-1) for k in (1, 2, 3)]
+        return value, np.stack(grad, axis=-1)

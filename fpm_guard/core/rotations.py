@@ -1,0 +1,168 @@
+"""Quaternions, rotation matrices and Rodrigues parameters (numpy only).
+
+Quaternions are in ``geometry_msgs`` order ``(qx, qy, qz, qw)``.  Rodrigues
+parameters are ``x = tan(theta / 2) n`` for a rotation of angle ``theta``
+about the unit axis ``n`` (Di Gregorio, Eq. 20).
+"""
+
+import numpy as np
+
+#: Smallest ``|qw|`` of a relative rotation accepted as finite Rodrigues
+#: parameters: ``|x| <= 1e6``, i.e. within about 2e-6 rad of a half turn.
+REPRESENTATION_TOLERANCE = 1e-6
+
+
+class RepresentationSingularityError(ValueError):
+    """A rotation at a half turn from home: the Rodrigues parameters are infinite."""
+
+
+def normalize_quaternions(quaternions):
+    """Return unit quaternions, checking shape and values.
+
+    Parameters
+    ----------
+    quaternions : array-like, shape (..., 4)
+        ``(qx, qy, qz, qw)``; any non-zero norm.
+
+    Returns
+    -------
+    ndarray, shape (..., 4)
+        Unit quaternions.
+
+    Raises
+    ------
+    ValueError
+        Wrong shape, a non-finite value, or a zero quaternion.
+    """
+    q = np.asarray(quaternions, dtype=float)
+    if q.shape[-1:] != (4,):
+        raise ValueError(
+            f'Expected `orientation` to have shape (..., 4), got {q.shape}.')
+    if not np.all(np.isfinite(q)):
+        raise ValueError('Expected a finite orientation quaternion, got a '
+                         'NaN or infinite component.')
+    norm = np.sqrt(np.sum(q * q, axis=-1, keepdims=True))
+    if np.any(norm < 1e-12):
+        raise ValueError('Expected a non-zero orientation quaternion, got '
+                         'a zero one.')
+    return q / norm
+
+
+def quaternion_multiply(p, q):
+    """Hamilton product ``p * q`` of quaternions ``(x, y, z, w)``, broadcast."""
+    p = np.asarray(p, dtype=float)
+    q = np.asarray(q, dtype=float)
+    pv, pw = p[..., :3], p[..., 3:]
+    qv, qw = q[..., :3], q[..., 3:]
+    v = pw * qv + qw * pv + np.cross(pv, qv)
+    w = pw * qw - np.sum(pv * qv, axis=-1, keepdims=True)
+    return np.concatenate([v, w], axis=-1)
+
+
+def quaternion_conjugate(q):
+    """Conjugate (the inverse for unit quaternions), ``(x, y, z, w)``."""
+    q = np.asarray(q, dtype=float)
+    return np.concatenate([-q[..., :3], q[..., 3:]], axis=-1)
+
+
+def matrix_from_quaternion(q):
+    """Rotation matrices from unit quaternions.
+
+    Parameters
+    ----------
+    q : array-like, shape (..., 4)
+        Unit quaternions ``(x, y, z, w)``.
+
+    Returns
+    -------
+    ndarray, shape (..., 3, 3)
+    """
+    q = np.asarray(q, dtype=float)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    r = np.empty(q.shape[:-1] + (3, 3))
+    r[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    r[..., 0, 1] = 2 * (x * y - z * w)
+    r[..., 0, 2] = 2 * (x * z + y * w)
+    r[..., 1, 0] = 2 * (x * y + z * w)
+    r[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    r[..., 1, 2] = 2 * (y * z - x * w)
+    r[..., 2, 0] = 2 * (x * z - y * w)
+    r[..., 2, 1] = 2 * (y * z + x * w)
+    r[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return r
+
+
+def matrix_from_rodrigues(x):
+    r"""Rotation matrices from Rodrigues parameters (Eq. 20).
+
+    .. math::
+
+        R = \frac{2 (x x^T + [x]_\times) + (1 - x \cdot x) I}{1 + x \cdot x}
+
+    Parameters
+    ----------
+    x : array-like, shape (..., 3)
+
+    Returns
+    -------
+    ndarray, shape (..., 3, 3)
+
+    References
+    ----------
+    Di Gregorio, Eq. (20).
+
+    >>> matrix_from_rodrigues([0.0, 0.0, 1.0]).round(12)  # 90 deg about z
+    array([[ 0., -1.,  0.],
+           [ 1.,  0.,  0.],
+           [ 0.,  0.,  1.]])
+    """
+    x = np.asarray(x, dtype=float)
+    xx = np.sum(x * x, axis=-1)[..., None, None]
+    outer = x[..., :, None] * x[..., None, :]
+    skew = np.zeros(x.shape[:-1] + (3, 3))
+    skew[..., 0, 1] = -x[..., 2]
+    skew[..., 0, 2] = x[..., 1]
+    skew[..., 1, 0] = x[..., 2]
+    skew[..., 1, 2] = -x[..., 0]
+    skew[..., 2, 0] = -x[..., 1]
+    skew[..., 2, 1] = x[..., 0]
+    return (2 * (outer + skew) + (1 - xx) * np.eye(3)) / (1 + xx)
+
+
+def rodrigues_from_quaternion(q, home=(0.0, 0.0, 0.0, 1.0),
+                              tolerance=REPRESENTATION_TOLERANCE):
+    """Rodrigues parameters of ``q`` measured from the home orientation.
+
+    The relative rotation is ``q_rel = conj(home) * q`` (so ``R = R_home
+    R(x)``).  ``q`` and ``-q`` are the same rotation: the sign with
+    ``qw_rel >= 0`` is taken, so a rotation "beyond" a half turn is read as
+    the shorter rotation the other way round and ``|theta| <= pi`` always.
+
+    Parameters
+    ----------
+    q : array-like, shape (..., 4)
+        Unit quaternions ``(x, y, z, w)``.
+    home : array-like, shape (4,)
+        Unit home quaternion.
+    tolerance : float
+        Smallest accepted ``qw_rel``.
+
+    Returns
+    -------
+    ndarray, shape (..., 3)
+
+    Raises
+    ------
+    RepresentationSingularityError
+        ``qw_rel < tolerance``: the rotation is (within ``tolerance``) a
+        half turn from home, where the Rodrigues parameters are infinite.
+    """
+    rel = quaternion_multiply(quaternion_conjugate(home), q)
+    w = rel[..., 3:]
+    sign = np.where(w < 0.0, -1.0, 1.0)
+    w = w * sign
+    if np.any(w < tolerance):
+        raise RepresentationSingularityError(
+            'Orientation is a half turn from the home orientation: the '
+            'Rodrigues parameters are infinite (representation singularity).')
+    return rel[..., :3] * sign / w

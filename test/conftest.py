@@ -1,0 +1,20 @@
+"""Test configuration shared by every test.
+
+Tests that start rclpy keep DDS traffic on loopback and in a domain of their
+own: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, a ``ROS_DOMAIN_ID`` in
+1..101 derived from the pid, and ``ROS_LOG_DIR`` in a temporary folder.
+These are set here, before any test module imports rclpy.
+"""
+
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.pop('ROS_LOCALHOST_ONLY', None)
+os.environ['ROS_DOMAIN_ID'] = str(1 + os.getpid() % 101)
+os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='fpm_guard_log_'))
+os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))

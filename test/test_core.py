@@ -1,0 +1,326 @@
+"""Identities of the core on seeded random geometries and poses."""
+
+import numpy as np
+import pytest
+
+from fpm_guard.core import (GeometryError, Mechanism,
+                            RepresentationSingularityError, det_laplace,
+                            jacobian, matrix_from_quaternion,
+                            matrix_from_rodrigues, normalize_quaternions,
+                            platform_points_in_base, rodrigues_from_quaternion)
+from helpers import random_mechanism, random_pose, random_quaternion, \
+    z_rotation
+
+SEEDS = range(6)
+
+
+@pytest.mark.parametrize('seed', SEEDS)
+def test_three_determinants_agree(seed):
+    rng = np.random.default_rng(seed)
+    mech = random_mechanism(rng)
+    for _ in range(5):
+        t, q = random_pose(rng)
+        lu = mech.det(t, q, 'lu')
+        assert mech.det(t, q, 'eq8') == pytest.approx(lu, rel=1e-9)
+        assert mech.det(t, q, 'eq10') == pytest.approx(lu, rel=1e-9)
+
+
+@pytest.mark.parametrize('seed', SEEDS)
+def test_det_independent_of_reference_point(seed):
+    rng = np.random.default_rng(seed)
+    mech = random_mechanism(rng)
+    t, q = random_pose(rng)
+    dets = [np.linalg.det(mech.jacobian(t, q, reference=rng.normal(size=3)))
+            for _ in range(4)]
+    assert np.allclose(dets, dets[0], rtol=1e-9, atol=0)
+
+
+@pytest.mark.parametrize('seed', SEEDS)
+def test_polynomial_equals_scaled_determinant(seed):
+    rng = np.random.default_rng(seed)
+    mech = random_mechanism(rng)
+    for _ in range(5):
+        t, q = random_pose(rng)
+        x = mech.rodrigues(q)
+        expected = (1 + x @ x) ** 3 * mech.det(t, q)
+        assert mech.polynomial(t, x) == pytest.approx(expected, rel=1e-9)
+        assert mech.evaluate(t, q).det_j == pytest.approx(mech.det(t, q),
+                                                         rel=1e-9)
+
+
+def test_polynomial_with_a_home_orientation():
+    rng = np.random.default_rng(7)
+    home = random_quaternion(rng, 1.0)
+    mech = random_mechanism(rng, home_orientation=home)
+    for _ in range(5):
+        t, q = random_pose(rng)
+        x = mech.rodrigues(q)
+        assert np.allclose(mech.rotation(x), matrix_from_quaternion(q))
+        assert mech.polynomial(t, x) == pytest.approx(
+            (1 + x @ x) ** 3 * mech.det(t, q), rel=1e-9)
+    assert np.allclose(mech.rodrigues(home), 0.0)
+
+
+@pytest.mark.parametrize('seed', SEEDS)
+def test_gradient_against_finite_differences(seed):
+    rng = np.random.default_rng(seed)
+    mech = random_mechanism(rng)
+    t, q = random_pose(rng)
+    x = mech.rodrigues(q)
+    value, grad = mech.polynomial.value_and_gradient(t, x)
+    h = 1e-6
+    fd = []
+    for e in np.eye(6):
+        fd.append((mech.polynomial(t + h * e[:3], x + h * e[3:])
+                   - mech.polynomial(t - h * e[:3], x - h * e[3:])) / (2 * h))
+    assert value == pytest.approx(mech.polynomial(t, x))
+    assert np.allclose(grad, fd, rtol=1e-6, atol=1e-9 * np.max(np.abs(fd)))
+
+
+def test_degree_structure_of_coefficients():
+    mech = random_mechanism(np.random.default_rng(3))
+    terms = mech.polynomial.terms(1e-12)
+    exps = np.array([e for e, _ in terms])
+    assert exps[:, :3].sum(axis=1).max() == 3
+    assert exps[:, 3:].sum(axis=1).max() == 6
+    assert exps.sum(axis=1).max() <= 9
+    assert len(terms) <= 1680
+
+
+def test_degrees_from_determinant_alone():
+    """Independent of the coefficients: finite differences of s^3 det J."""
+    rng = np.random.default_rng(4)
+    mech = random_mechanism(rng)
+    t0, q0 = random_pose(rng)
+    x0 = mech.rodrigues(q0)
+
+    def n_lu(t, x):
+        r = matrix_from_rodrigues(x)
+        p = platform_points_in_base(t, r, mech.platform_points)
+        return (1 + x @ x) ** 3 * np.linalg.det(
+            jacobian(p, mech.base_points, t))
+
+    d = rng.normal(size=3)
+    along_t = [n_lu(t0 + 0.05 * k * d, x0) for k in range(8)]
+    along_x = [n_lu(t0, x0 + 0.05 * k * d) for k in range(12)]
+    scale_t = np.max(np.abs(along_t))
+    scale_x = np.max(np.abs(along_x))
+    assert abs(np.diff(along_t, 3)[0]) > 1e-8 * scale_t      # really cubic
+    assert np.max(np.abs(np.diff(along_t, 4))) < 1e-9 * scale_t * 16
+    assert abs(np.diff(along_x, 6)[0]) > 1e-8 * scale_x      # degree six
+    assert np.max(np.abs(np.diff(along_x, 7))) < 1e-8 * scale_x * 128
+
+
+def test_six_four_identity():
+    mech = Mechanism.from_file()
+    six_four = Mechanism.from_file(
+        str(_geometry('hexapod_6_4.yaml')))
+    assert six_four.mechanism_type == '6-4'
+    assert mech.mechanism_type == '6-6'
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        t, q = random_pose(rng, 0.6)
+        t = t + [0, 0, -0.1]
+        p1 = six_four.points(t, q)[0]
+        u, v = six_four.minors(t, q, reference=p1)
+        assert u[(0, 1, 2)] * v[(3, 4, 5)] == pytest.approx(
+            six_four.det(t, q), rel=1e-9)
+
+
+def _geometry(name):
+    from fpm_guard.core import geometry_dir
+    return geometry_dir() / name
+
+
+def test_normalized_determinant_is_unit_free():
+    rng = np.random.default_rng(6)
+    metres = random_mechanism(rng)
+    mm = Mechanism(metres.base_points * 1000, metres.platform_points * 1000,
+                   metres.home_position * 1000,
+                   characteristic_length=metres.characteristic_length * 1000)
+    t, q = random_pose(rng)
+    a, b = metres.evaluate(t, q), mm.evaluate(t * 1000, q)
+    assert b.det_normalized == pytest.approx(a.det_normalized, rel=1e-9)
+    assert b.det_j == pytest.approx(a.det_j * 1e27, rel=1e-9)     # L^9
+    assert b.distance == pytest.approx(a.distance * 1000, rel=1e-9)
+
+
+def test_units_key_converts_to_metres(tmp_path):
+    demo = Mechanism.from_file()
+    f = tmp_path / 'mm.yaml'
+    f.write_text('units: mm\nbase_points: ' + str(
+        (demo.base_points * 1000).tolist()) + '\nplatform_points: '
+        + str((demo.platform_points * 1000).tolist())
+        + '\nhome: {position: [0, 0, 300]}\ncharacteristic_length: 150\n')
+    mm = Mechanism.from_file(f)
+    assert np.allclose(mm.base_points, demo.base_points)
+    t, q = [0.01, 0.0, 0.3], z_rotation(20)
+    assert mm.evaluate(t, q).det_j == pytest.approx(demo.evaluate(t, q).det_j)
+
+
+def test_batch_matches_single():
+    rng = np.random.default_rng(8)
+    mech = random_mechanism(rng)
+    poses = [random_pose(rng) for _ in range(20)]
+    batch = mech.evaluate_batch([p for p, _ in poses], [q for _, q in poses])
+    for k, (t, q) in enumerate(poses):
+        one = mech.evaluate(t, q)
+        for key in ('det_j', 'det_normalized', 'distance', 'polynomial'):
+            assert batch[key][k] == pytest.approx(getattr(one, key), rel=1e-9)
+        assert np.allclose(batch['gradient'][k], one.gradient, rtol=1e-9)
+        assert np.allclose(batch['leg_lengths'][k], one.leg_lengths)
+    assert batch['valid'].all()
+
+
+def test_normalized_determinant_definition():
+    rng = np.random.default_rng(9)
+    mech = random_mechanism(rng)
+    t, q = random_pose(rng)
+    e = mech.evaluate(t, q)
+    assert e.det_normalized == pytest.approx(
+        e.det_j / (np.prod(e.leg_lengths) * mech.characteristic_length ** 3))
+    assert e.distance == pytest.approx(abs(e.polynomial) / np.sqrt(
+        np.sum(e.gradient[:3] ** 2)
+        + np.sum(e.gradient[3:] ** 2) / mech.characteristic_length ** 2))
+
+
+# -- quaternions and the representation singularity ------------------------
+
+def test_quaternion_normalized_and_sign_free():
+    mech = Mechanism.from_file()
+    t = [0.01, -0.02, 0.31]
+    q = z_rotation(30) + [0.02, 0.0, 0.0, 0.0]
+    a = mech.evaluate(t, q)
+    b = mech.evaluate(t, 3.0 * q)
+    c = mech.evaluate(t, -q)
+    assert b.det_j == pytest.approx(a.det_j)
+    assert c.det_j == pytest.approx(a.det_j)
+    assert np.allclose(c.rodrigues, a.rodrigues)
+
+
+@pytest.mark.parametrize('bad,match', [
+    ([0.0, 0.0, 0.0, 0.0], 'non-zero'),
+    ([np.nan, 0.0, 0.0, 1.0], 'finite'),
+    ([0.0, np.inf, 0.0, 1.0], 'finite'),
+    ([0.0, 0.0, 1.0], r'shape \(\.\.\., 4\)'),
+])
+def test_bad_quaternions(bad, match):
+    with pytest.raises(ValueError, match=match):
+        Mechanism.from_file().evaluate([0, 0, 0.3], bad)
+
+
+def test_bad_position():
+    with pytest.raises(ValueError, match='finite'):
+        Mechanism.from_file().evaluate([0, np.nan, 0.3], [0, 0, 0, 1])
+    with pytest.raises(ValueError, match=r'shape \(3,\)'):
+        Mechanism.from_file().evaluate([0, 0.3], [0, 0, 0, 1])
+
+
+def test_half_turn_is_a_representation_singularity():
+    mech = Mechanism.from_file()
+    with pytest.raises(RepresentationSingularityError, match='half turn'):
+        mech.evaluate([0, 0, 0.3], z_rotation(180))
+    batch = mech.evaluate_batch([[0, 0, 0.3]] * 2,
+                                [z_rotation(180), z_rotation(10)])
+    assert batch['valid'].tolist() == [False, True]
+    assert np.isnan(batch['det_j'][0]) and np.isfinite(batch['det_j'][1])
+
+
+def test_beyond_half_turn_reads_as_the_shorter_rotation():
+    mech = Mechanism.from_file()
+    t = [0.0, 0.01, 0.3]
+    beyond = mech.evaluate(t, z_rotation(200))
+    other_way = mech.evaluate(t, z_rotation(-160))
+    assert np.allclose(beyond.rodrigues, other_way.rodrigues)
+    assert beyond.det_j == pytest.approx(other_way.det_j)
+    assert beyond.rodrigues[2] == pytest.approx(np.tan(np.radians(-80)))
+
+
+def test_rodrigues_convention():
+    q = normalize_quaternions([0.1, -0.2, 0.3, 0.9])
+    x = rodrigues_from_quaternion(q)
+    assert np.allclose(matrix_from_rodrigues(x), matrix_from_quaternion(q))
+    assert np.allclose(x, q[:3] / q[3])
+
+
+def test_laplace_signs_on_random_matrices():
+    m = np.random.default_rng(10).normal(size=(50, 6, 6))
+    assert np.allclose(det_laplace(m), np.linalg.det(m))
+
+
+# -- geometry validation ---------------------------------------------------
+
+def test_types():
+    demo = Mechanism.from_file()
+    b, a = demo.base_points.copy(), demo.platform_points.copy()
+    home = [0, 0, 0.3]
+    assert Mechanism(b, a, home).mechanism_type == '6-6'
+    a64 = a.copy()
+    a64[1] = a64[2] = a64[0]
+    assert Mechanism(b, a64, home).mechanism_type == '6-4'
+    b36 = b.copy()
+    b36[1], b36[3], b36[5] = b36[0], b36[2], b36[4]
+    assert Mechanism(b36, a, home).mechanism_type == '3-6'
+    a33 = a.copy()
+    a33[2], a33[4], a33[0] = a33[1], a33[3], a33[5]
+    assert Mechanism(b36, a33, home).mechanism_type == '3-3'
+
+
+@pytest.mark.parametrize('change,match', [
+    (lambda b, a: (b[:5], a), r'base_points: expected shape \(6, 3\)'),
+    (lambda b, a: (b, a[:, :2]), r'platform_points: expected shape \(6, 3\)'),
+    (lambda b, a: (np.where(np.arange(3) == 0, np.nan, b), a),
+     'base_points: expected finite'),
+    (lambda b, a: (np.vstack([b[:5], b[:1]]), np.vstack([a[:5], a[:1]])),
+     'legs 1 and 6 join the same pair'),
+])
+def test_invalid_geometry(change, match):
+    demo = Mechanism.from_file()
+    b, a = change(demo.base_points.copy(), demo.platform_points.copy())
+    with pytest.raises(GeometryError, match=match):
+        Mechanism(b, a, [0, 0, 0.3])
+
+
+def test_zero_leg_at_home_refused():
+    demo = Mechanism.from_file()
+    a = demo.platform_points.copy()
+    home = demo.base_points[2] - a[2]
+    with pytest.raises(GeometryError, match='leg 3 has zero length'):
+        Mechanism(demo.base_points, a, home)
+
+
+def test_architecture_singularities_refused():
+    demo = Mechanism.from_file()
+    b = demo.base_points
+    # base and platform similar hexagons at the same angles
+    with pytest.raises(GeometryError, match='architecture singularity'):
+        Mechanism(b, 0.6 * b, [0, 0, 0.3])
+    # all base joints on one line: every leg meets that line at every pose
+    line = np.array([[x, 0.0, 0.0] for x in np.linspace(-0.2, 0.2, 6)])
+    with pytest.raises(GeometryError, match='architecture singularity'):
+        Mechanism(line, demo.platform_points, [0, 0, 0.3])
+
+
+def test_geometry_file_errors(tmp_path):
+    with pytest.raises(GeometryError, match='cannot read'):
+        Mechanism.from_file(tmp_path / 'missing.yaml')
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('name: x\nbase_points: [[0, 0, 0]\nplatform_points: 3\n')
+    with pytest.raises(GeometryError, match=r'bad\.yaml:\d+: invalid YAML'):
+        Mechanism.from_file(bad)
+    unknown = tmp_path / 'unknown.yaml'
+    unknown.write_text('bases: []\n')
+    with pytest.raises(GeometryError, match="unknown key 'bases'"):
+        Mechanism.from_file(unknown)
+    missing = tmp_path / 'missing_key.yaml'
+    missing.write_text('base_points: [[0, 0, 0]]\n')
+    with pytest.raises(GeometryError, match='missing platform_points'):
+        Mechanism.from_file(missing)
+
+
+def test_bundled_geometries_load():
+    demo = Mechanism.from_file()
+    assert demo.name == 'demo-hexapod'
+    assert demo.characteristic_length == pytest.approx(0.15)
+    home = demo.evaluate(demo.home_position, demo.home_orientation)
+    assert abs(home.det_normalized) > 1.0 and home.rank == 6
