@@ -202,7 +202,7 @@ def test_quaternion_normalized_and_sign_free():
     ([0.0, 0.0, 0.0, 0.0], 'non-zero'),
     ([np.nan, 0.0, 0.0, 1.0], 'finite'),
     ([0.0, np.inf, 0.0, 1.0], 'finite'),
-    ([0.0, 0.0, 1.0], r'shape \(\.\.\., 4\)'),
+    ([0.0, 0.0, 1.0], r'shape \(4,\)'),
 ])
 def test_bad_quaternions(bad, match):
     with pytest.raises(ValueError, match=match):

@@ -89,3 +89,12 @@ def test_segment_on_the_locus():
     q = z_rotation(90)
     check = mech.segment(([0, 0, 0.25], q), ([0, 0, 0.4], q))   # Fichter
     assert check.on_locus and check.crosses
+
+
+def test_bernstein_certificate():
+    from fpm_guard.core.segment import sign_certified
+    P = np.polynomial.polynomial
+    assert sign_certified(P.polyfromroots([1.5, 2, -1, 3, 4, -2, 5, 6, 7]))
+    # a dip below zero between samples is never certified away
+    assert not sign_certified(P.polyfromroots([0.4, 0.41, 2, 3, 4, 5, 6, 7,
+                                               8]))

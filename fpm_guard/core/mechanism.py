@@ -2,6 +2,7 @@
 
 from dataclasses import dataclass, field
 from functools import cached_property
+import math
 from pathlib import Path
 import sys
 
@@ -271,6 +272,7 @@ class Mechanism:
         except ValueError as e:
             raise GeometryError(str(e)) from None
         self.home_rotation = _rot.matrix_from_quaternion(self.home_orientation)
+        self._home = tuple(float(v) for v in self.home_orientation)
         if characteristic_length is None:
             radius = np.max(np.linalg.norm(
                 self.platform_points - self.platform_points.mean(0), axis=1))
@@ -449,23 +451,23 @@ class Mechanism:
             The orientation is a half turn from home.
         """
         t = _vector(position, 3, 'position')
-        q = _rot.normalize_quaternions(orientation)
-        if q.shape != (4,):
+        if np.shape(orientation) != (4,):
             raise ValueError('Expected `orientation` to have shape (4,), got '
-                             f'{q.shape}.')
-        x = _rot.rodrigues_from_quaternion(q, self.home_orientation)
-        r = _rot.matrix_from_quaternion(q)
+                             f'{np.shape(orientation)}.')
+        q, x, r = _rot.pose_terms(orientation, self._home)
         p = t + self.platform_points @ r.T
-        d = np.sqrt(np.sum((p - self.base_points) ** 2, axis=1))
+        legs = p - self.base_points
+        d = np.sqrt(np.einsum('ij,ij->i', legs, legs))
         value, grad = self.polynomial.value_and_gradient(t, x)
-        s = 1.0 + x @ x
+        s = 1.0 + x[0] * x[0] + x[1] * x[1] + x[2] * x[2]
         det = value / (s * s * s)
         length = self.characteristic_length
-        det_n = det / (np.prod(d) * length ** 3)
-        norm = np.sqrt(grad[:3] @ grad[:3] + (grad[3:] @ grad[3:])
-                       / (length * length))
+        det_n = det / (float(np.prod(d)) * length ** 3)
+        gt, gx = grad[:3], grad[3:]
+        norm = math.sqrt(gt @ gt + (gx @ gx) / (length * length))
         distance = abs(value) / norm if norm > 0.0 else (
-            0.0 if value == 0.0 else np.inf)
+            0.0 if value == 0.0 else math.inf)
+        q, x = np.array(q), np.array(x)
         return PoseEvaluation(self, t, q, x, p, d, float(value), grad,
                               float(det), float(det_n), float(distance))
 
@@ -542,8 +544,9 @@ class Mechanism:
         start, end : tuple of (array-like (3,), array-like (4,))
             ``(position, orientation)`` of each end.
         samples : int
-            Points at which ``|det J_n|`` is sampled for
-            ``min_abs_det_normalized`` (the crossings are exact).
+            Points at which ``|det J_n| = |N(s)| / ((1 + x.x)^3 prod d_i
+            L^3)`` is sampled for ``min_abs_det_normalized`` (the crossings
+            themselves are exact; the crossings are added to the samples).
 
         Returns
         -------
@@ -553,26 +556,44 @@ class Mechanism:
         tb = _vector(end[0], 3, 'end position')
         xa = self.rodrigues(start[1])
         xb = self.rodrigues(end[1])
-        nodes = _seg.segment_nodes()
-        values = self.polynomial(ta + nodes[:, None] * (tb - ta),
-                                 xa + nodes[:, None] * (xb - xa))
-        coeffs = _seg.coefficients_from_samples(values)
-        roots, on_locus = _seg.roots_in_unit_interval(
-            coeffs, reference=self.polynomial_scale)
+        coeffs, roots, on_locus = self.crossings(ta, xa, tb, xb)
         s = np.unique(np.concatenate([np.linspace(0.0, 1.0, samples),
                                       roots]))
-        det_n = self._det_normalized_line(ta, tb, xa, xb, s)
+        det_n = self._det_normalized_line(coeffs, ta, tb, xa, xb, s)
         return SegmentCheck(coeffs, roots, on_locus,
                             float(np.min(np.abs(det_n))))
 
-    def _det_normalized_line(self, ta, tb, xa, xb, s):
+    def crossings(self, ta, xa, tb, xb):
+        """Exact crossings of the segment ``(ta, xa) -> (tb, xb)``.
+
+        The lean path of :meth:`segment` for the guard: positions and
+        Rodrigues parameters (from home) as arrays of shape (3,).
+
+        Returns
+        -------
+        (ndarray (10,), ndarray, bool)
+            Coefficients of ``N(s)`` (low to high), the roots in [0, 1], and
+            whether the whole segment lies on the locus.
+        """
+        nodes = _seg.segment_nodes()[:, None]
+        values = self.polynomial(ta + nodes * (tb - ta),
+                                 xa + nodes * (xb - xa))
+        coeffs = _seg.coefficients_from_samples(values)
+        roots, on_locus = _seg.roots_in_unit_interval(
+            coeffs, reference=self.polynomial_scale)
+        return coeffs, roots, on_locus
+
+    def _det_normalized_line(self, coeffs, ta, tb, xa, xb, s):
+        """``det J_n`` along the segment from ``N(s)`` (no factorization)."""
         t = ta + s[:, None] * (tb - ta)
         x = xa + s[:, None] * (xb - xa)
-        r = self.rotation(x)
-        p = t[:, None, :] + np.einsum('npq,iq->nip', r, self.platform_points)
-        j = _jacobian(p, self.base_points, t)
-        d = np.prod(np.linalg.norm(p - self.base_points, axis=2), axis=1)
-        return np.linalg.det(j) / (d * self.characteristic_length ** 3)
+        p = t[:, None, :] + np.einsum('npq,iq->nip', self.rotation(x),
+                                      self.platform_points)
+        legs = p - self.base_points
+        d = np.prod(np.sqrt(np.einsum('nij,nij->ni', legs, legs)), axis=1)
+        scale = (1.0 + np.einsum('ni,ni->n', x, x)) ** 3
+        return _seg.evaluate_polynomial(coeffs, s) / (
+            scale * d * self.characteristic_length ** 3)
 
     def info(self):
         """A summary dict: name, type, L, home pose, polynomial terms."""

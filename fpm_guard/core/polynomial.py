@@ -187,52 +187,78 @@ class SingularityPolynomial:
     Parameters
     ----------
     coefficients : array-like, shape (20, 84)
-        From :func:`build_coefficients`.
+        From :func:`build_coefficients`; ``C[i, j]`` multiplies
+        ``t**t_exponents[i] * x**x_exponents[j]`` (graded order).
 
     Notes
     -----
     Degree <= 3 in the position ``t``, <= 6 in the Rodrigues parameters
-    ``x``, <= 9 in total; at most 20 x 84 = 1680 terms.
+    ``x``, <= 9 in total; at most 20 x 84 = 1680 terms.  The partials are
+    polynomials too: their coefficients are derived once, exactly, so that
+    value and gradient cost two small matrix products.
+
+    >>> import numpy as np
+    >>> p = SingularityPolynomial(np.eye(20, 84))  # 1 + t1 x1 + ...
+    >>> float(p([0.0, 0.0, 0.0], [0.0, 0.0, 0.0]))
+    1.0
     """
+
+    _CHUNK = 4096
 
     def __init__(self, coefficients):
         self.t_exponents, self.x_exponents, _, _ = _tables()
-        self.coefficients = np.asarray(coefficients, dtype=float)
-        self._t_deriv = [self._deriv_table(self.t_exponents, k, 4)
-                         for k in range(3)]
-        self._x_deriv = [self._deriv_table(self.x_exponents, k, 7)
-                         for k in range(3)]
-
-    @staticmethod
-    def _deriv_table(exps, k, size):
-        lowered = exps.copy()
-        lowered[:, k] = np.maximum(lowered[:, k] - 1, 0)
-        return exps[:, k].astype(float), lowered
-
-    @staticmethod
-    def _monomials(values, exps, size):
-        pw = values[..., :, None] ** np.arange(size)       # (..., 3, size)
-        return (pw[..., 0, exps[:, 0]] * pw[..., 1, exps[:, 1]]
-                * pw[..., 2, exps[:, 2]]), pw
-
-    def _with_derivatives(self, values, exps, derivs, size):
-        pw = values[..., :, None] ** np.arange(size)
-        cols = [pw[..., k, exps[:, k]] for k in range(3)]
-        mono = cols[0] * cols[1] * cols[2]
-        out = [mono]
-        for k, (factor, lowered) in enumerate(derivs):
-            low = pw[..., k, lowered[:, k]]
-            others = [cols[m] for m in range(3) if m != k]
-            out.append(factor * low * others[0] * others[1])
-        return out
+        c = np.asarray(coefficients, dtype=float)
+        if c.shape != (20, 84):
+            raise ValueError('Expected `coefficients` to have shape (20, 84), '
+                             f'got {c.shape}.')
+        self.coefficients = c
+        t_index = {tuple(e): i for i, e in enumerate(self.t_exponents)}
+        x_index = {tuple(e): i for i, e in enumerate(self.x_exponents)}
+        # d/dt_k: rows move to the degree <= 2 t-monomials (first 10).
+        dt = np.zeros((10, 3, 84))
+        dx = np.zeros((20, 3, 56))
+        for i, e in enumerate(self.t_exponents):
+            for k in range(3):
+                if e[k]:
+                    low = list(e)
+                    low[k] -= 1
+                    dt[t_index[tuple(low)], k] += e[k] * c[i]
+        for j, e in enumerate(self.x_exponents):
+            for k in range(3):
+                if e[k]:
+                    low = list(e)
+                    low[k] -= 1
+                    dx[:, k, x_index[tuple(low)]] += e[k] * c[:, j]
+        # Batched path: derivative coefficients on the full monomial bases.
+        dx84 = np.zeros((20, 3, 84))
+        dx84[:, :, :56] = dx
+        dt20 = np.zeros((20, 3, 84))
+        dt20[:10] = dt
+        self._bx = np.concatenate([c[:, None, :], dx84], axis=1).reshape(
+            20, 336)
+        self._bt = np.ascontiguousarray(
+            dt20.transpose(2, 1, 0).reshape(84, 60))
+        #: ``[C | dC/dx1 | dC/dx2 | dC/dx3]``, shape (20, 84 + 3 * 56).
+        self._cx = np.concatenate([c, dx.reshape(20, 168)], axis=1)
+        #: ``[dC/dt1 | dC/dt2 | dC/dt3]``, shape (10, 3 * 84).
+        self._ct = dt.reshape(10, 252)
+        self._t_plan, self._t_low, self._t_fac = self._build_plan(
+            self.t_exponents)
+        self._x_plan, self._x_low, self._x_fac = self._build_plan(
+            self.x_exponents)
+        e = self.t_exponents
+        self._t_flat = e[:, 0] * 16 + e[:, 1] * 4 + e[:, 2]
+        e = self.x_exponents
+        self._x_flat = e[:, 0] * 49 + e[:, 1] * 7 + e[:, 2]
 
     def terms(self, tolerance=0.0):
         """Non-zero terms as ``(exponents (6,), coefficient)`` pairs.
 
-        ``tolerance`` is relative to the largest coefficient.
+        Exponents are ``(t1, t2, t3, x1, x2, x3)``; ``tolerance`` is
+        relative to the largest coefficient (1e-12 drops round-off).
         """
         c = self.coefficients
-        limit = tolerance * np.max(np.abs(c)) if c.size else 0.0
+        limit = tolerance * np.max(np.abs(c))
         out = []
         for i, te in enumerate(self.t_exponents):
             for j, xe in enumerate(self.x_exponents):
@@ -240,12 +266,86 @@ class SingularityPolynomial:
                     out.append((np.concatenate([te, xe]), c[i, j]))
         return out
 
+    def _single(self, t, x):
+        t1, t2, t3 = t
+        x1, x2, x3 = x
+        tp = np.multiply.outer(np.multiply.outer(
+            [1.0, t1, t1 * t1, t1 * t1 * t1], [1.0, t2, t2 * t2, t2 ** 3]),
+            [1.0, t3, t3 * t3, t3 ** 3]).ravel().take(self._t_flat)
+        px = [[1.0, v, v * v, v ** 3, v ** 4, v ** 5, v ** 6]
+              for v in (x1, x2, x3)]
+        xp = np.multiply.outer(np.multiply.outer(px[0], px[1]),
+                               px[2]).ravel().take(self._x_flat)
+        a = tp @ self._cx
+        b = (tp[:10] @ self._ct).reshape(3, 84) @ xp
+        value = a[:84] @ xp
+        gx = a[84:].reshape(3, 56) @ xp[:56]
+        return value, b, gx
+
+    @staticmethod
+    def _build_plan(exps):
+        """Per degree: (columns, parent columns, variable) to grow monomials."""
+        index = {tuple(e): i for i, e in enumerate(exps)}
+        plan = []
+        for d in range(1, int(exps.sum(axis=1).max()) + 1):
+            cols, parents, var = [], [], []
+            for i, e in enumerate(exps):
+                if e.sum() != d:
+                    continue
+                k = int(np.flatnonzero(e)[0])
+                low = list(e)
+                low[k] -= 1
+                cols.append(i)
+                parents.append(index[tuple(low)])
+                var.append(k)
+            plan.append((np.array(cols), np.array(parents), np.array(var)))
+        lowered = np.zeros((3, len(exps)), dtype=np.int64)
+        factor = np.zeros((3, len(exps)))
+        for i, e in enumerate(exps):
+            for k in range(3):
+                if e[k]:
+                    low = list(e)
+                    low[k] -= 1
+                    lowered[k, i] = index[tuple(low)]
+                    factor[k, i] = e[k]
+        return plan, lowered, factor
+
+    @staticmethod
+    def _grow(values, plan, size):
+        out = np.empty((values.shape[0], size))
+        out[:, 0] = 1.0
+        for cols, parents, var in plan:
+            out[:, cols] = out[:, parents] * values[:, var]
+        return out
+
+    def _batch(self, t, x, value, grad):
+        mt = self._grow(t, self._t_plan, 20)
+        mx = self._grow(x, self._x_plan, 84)
+        n = mt.shape[0]
+        # [N | dN/dx_k] = sum_l mx_l (mt @ [C | E_k])_l, E_k = dC/dx_k
+        a = (mt @ self._bx).reshape(n, 4, 84)
+        a *= mx[:, None, :]
+        both = a.sum(axis=2)
+        value[:] = both[:, 0]
+        grad[:, 3:] = both[:, 1:]
+        # dN/dt_k = sum_i mt_i (mx @ F_k)_i, F_k = (dC/dt_k)^T
+        b = (mx @ self._bt).reshape(n, 3, 20)
+        b *= mt[:, None, :]
+        grad[:, :3] = b.sum(axis=2)
+
+    def _monomials(self, values, exps, size):
+        v = np.asarray(values, dtype=float)
+        flat = v.reshape(-1, 3)
+        plan = self._t_plan if size == 4 else self._x_plan
+        out = self._grow(flat, plan, len(exps))
+        return out.reshape(v.shape[:-1] + (len(exps),))
+
     def __call__(self, position, rodrigues):
         """Evaluate ``N``; broadcasts ``(..., 3)`` inputs to ``(...)``."""
         t = np.asarray(position, dtype=float)
         x = np.asarray(rodrigues, dtype=float)
-        mt, _ = self._monomials(t, self.t_exponents, 4)
-        mx, _ = self._monomials(x, self.x_exponents, 7)
+        mt = self._monomials(t, self.t_exponents, 4)
+        mx = self._monomials(x, self.x_exponents, 7)
         return np.sum((mt @ self.coefficients) * mx, axis=-1)
 
     def value_and_gradient(self, position, rodrigues):
@@ -253,23 +353,22 @@ class SingularityPolynomial:
 
         Parameters
         ----------
-        position : array-like, shape (..., 3)
-        rodrigues : array-like, shape (..., 3)
+        position : array-like, shape (3,) or (n, 3)
+        rodrigues : array-like, shape (3,) or (n, 3)
 
         Returns
         -------
-        (ndarray of shape (...), ndarray of shape (..., 6))
+        (float or ndarray (n,), ndarray (6,) or (n, 6))
         """
         t = np.asarray(position, dtype=float)
         x = np.asarray(rodrigues, dtype=float)
-        mt = self._with_derivatives(t, self.t_exponents, self._t_deriv, 4)
-        mx = self._with_derivatives(x, self.x_exponents, self._x_deriv, 7)
         if t.ndim == 1 and x.ndim == 1:
-            g = np.array(mt) @ self.coefficients @ np.array(mx).T
-            return g[0, 0], np.concatenate([g[1:, 0], g[0, 1:]])
-        a = mt[0] @ self.coefficients
-        value = np.sum(a * mx[0], axis=-1)
-        grad = [np.sum((mt[k] @ self.coefficients) * mx[0], axis=-1)
-                for k in (1, 2, 3)]
-        grad += [np.sum(a * mx[k], axis=-1) for k in (1, 2, 3)]
-        return value, np.stack(grad, axis=-1)
+            value, gt, gx = self._single(t.tolist(), x.tolist())
+            return float(value), np.concatenate([gt, gx])
+        n = t.shape[0]
+        value = np.empty(n)
+        grad = np.empty((n, 6))
+        for lo in range(0, n, self._CHUNK):
+            hi = min(n, lo + self._CHUNK)
+            self._batch(t[lo:hi], x[lo:hi], value[lo:hi], grad[lo:hi])
+        return value, grad

@@ -5,6 +5,8 @@ parameters are ``x = tan(theta / 2) n`` for a rotation of angle ``theta``
 about the unit axis ``n`` (Di Gregorio, Eq. 20).
 """
 
+import math
+
 import numpy as np
 
 #: Smallest ``|qw|`` of a relative rotation accepted as finite Rodrigues
@@ -166,3 +168,47 @@ def rodrigues_from_quaternion(q, home=(0.0, 0.0, 0.0, 1.0),
             'Orientation is a half turn from the home orientation: the '
             'Rodrigues parameters are infinite (representation singularity).')
     return rel[..., :3] * sign / w
+
+
+def pose_terms(quaternion, home=(0.0, 0.0, 0.0, 1.0),
+               tolerance=REPRESENTATION_TOLERANCE):
+    """Single-pose fast path: unit quaternion, Rodrigues parameters, matrix.
+
+    Plain-float version of :func:`normalize_quaternions`,
+    :func:`rodrigues_from_quaternion` and :func:`matrix_from_quaternion`
+    for one quaternion (the guard's per-message path); same errors.
+
+    Returns
+    -------
+    (list of 4 floats, list of 3 floats, ndarray (3, 3))
+    """
+    try:
+        x, y, z, w = (float(v) for v in quaternion)
+    except (TypeError, ValueError):
+        raise ValueError('Expected `orientation` to have shape (4,), got '
+                         f'{np.shape(quaternion)}.') from None
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    if not math.isfinite(norm):
+        raise ValueError('Expected a finite orientation quaternion, got a '
+                         'NaN or infinite component.')
+    if norm < 1e-12:
+        raise ValueError('Expected a non-zero orientation quaternion, got '
+                         'a zero one.')
+    x, y, z, w = x / norm, y / norm, z / norm, w / norm
+    hx, hy, hz, hw = home
+    hx, hy, hz = -hx, -hy, -hz
+    rw = hw * w - hx * x - hy * y - hz * z
+    rx = hw * x + w * hx + hy * z - hz * y
+    ry = hw * y + w * hy + hz * x - hx * z
+    rz = hw * z + w * hz + hx * y - hy * x
+    if rw < 0.0:
+        rx, ry, rz, rw = -rx, -ry, -rz, -rw
+    if rw < tolerance:
+        raise RepresentationSingularityError(
+            'Orientation is a half turn from the home orientation: the '
+            'Rodrigues parameters are infinite (representation singularity).')
+    matrix = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    return [x, y, z, w], [rx / rw, ry / rw, rz / rw], matrix

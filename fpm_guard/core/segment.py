@@ -23,7 +23,26 @@ def _nodes():
     k = np.arange(DEGREE + 1)
     nodes = 0.5 - 0.5 * np.cos((2 * k + 1) * np.pi / (2 * (DEGREE + 1)))
     inverse = np.linalg.inv(np.vander(nodes, DEGREE + 1, increasing=True))
-    return nodes, inverse
+    # monomial -> Bernstein coefficients on [0, 1]:
+    # b_k = sum_{j <= k} C(k, j) / C(n, j) c_j
+    from math import comb
+    n = DEGREE
+    bern = np.array([[comb(k, j) / comb(n, j) if j <= k else 0.0
+                      for j in range(n + 1)] for k in range(n + 1)])
+    return nodes, inverse, bern
+
+
+def sign_certified(coefficients, margin=1e-12):
+    """True when ``N(s)`` provably keeps one sign on [0, 1].
+
+    The Bernstein coefficients of a polynomial on [0, 1] bound it (convex
+    hull property): if they all share one strict sign, there is no root.
+    This is the fast exact path for short steps far from the locus.
+    """
+    b = _nodes()[2] @ np.asarray(coefficients, dtype=float)
+    big = np.max(np.abs(b))
+    return bool(big > 0.0 and (np.all(b > margin * big)
+                               or np.all(b < -margin * big)))
 
 
 def segment_nodes():
@@ -107,6 +126,9 @@ def roots_in_unit_interval(coefficients, tolerance=TOUCH_TOLERANCE,
     scale = np.sum(np.abs(c))
     if not np.isfinite(scale) or scale == 0.0:
         return np.array([0.0]), True
+    if c.size == DEGREE + 1 and sign_certified(c) and \
+            abs(c[0]) > tolerance * scale and abs(c.sum()) > tolerance * scale:
+        return np.empty(0), False
     # Values at the Chebyshev nodes bound |N| on [0, 1] (Lebesgue constant
     # ~2.5) and, unlike the coefficients, carry no amplified round-off.
     magnitude = np.max(np.abs(_horner(c, segment_nodes())))
