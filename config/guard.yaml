@@ -1,0 +1,32 @@
+# Parameters of the fpm_guard node for the bundled demo hexapod.
+# Use: ros2 run fpm_guard guard --ros-args --params-file config/guard.yaml
+/**:
+  ros__parameters:
+    # Geometry YAML of the mechanism (read-only); empty = bundled demo hexapod.
+    geometry_file: ""
+    # Depth of the reliable keep-last pose_cmd / pose_safe queues (read-only).
+    qos_depth: 10
+    # Margin metric: det_normalized (det J / (prod d_i L^3), unit-free),
+    # det_raw (|det J| in geometry units^9) or distance (|N| / |grad N|, m).
+    metric: det_normalized
+    # Reject poses whose metric is <= reject_band.
+    reject_band: 0.02
+    # Flag accepted poses whose metric is <= warn_band (must be >= reject_band).
+    warn_band: 0.25
+    # Hysteresis: once flagged, stay flagged until metric > warn_band * leave_factor.
+    leave_factor: 1.2
+    # filter: drop or hold rejected poses; flag_only: republish everything.
+    mode: filter
+    # drop, or hold: republish the last accepted pose with the new stamp.
+    on_reject: drop
+    # Reject steps whose straight segment from the last accepted pose crosses det J = 0.
+    check_segment: true
+    # Accept poses inside the reject band that move away from the locus.
+    allow_escape: true
+    # Reject poses in any other frame; empty = accept any frame.
+    expected_frame_id: ""
+    # QoS of pose_cmd / pose_safe may be overridden here, e.g.:
+    # qos_overrides:
+    #   /pose_cmd:
+    #     subscription:
+    #       depth: 20

@@ -1,0 +1,183 @@
+"""The guard's decision logic: one verdict per pose command (no ROS).
+
+Verdicts, checked in this order:
+
+``reject_invalid``
+    NaN or infinite values, a zero quaternion, a pose at the representation
+    singularity (a half turn from home), or a wrong frame (the node's
+    check); ``reason`` says which.
+``escape``
+    inside the reject band but the metric grows from the last accepted
+    pose and the segment from it does not cross the locus: accepted when
+    ``allow_escape``, so a platform caught inside a band tightened at run
+    time can back out.
+``reject_band``
+    the metric is inside the reject band (``metric <= reject_band``).
+``reject_crossing``
+    the straight segment (linear in position and Rodrigues parameters) from
+    the last accepted pose crosses or touches ``det J = 0`` although the
+    new pose is outside the band (the exact degree-9 check).
+``flag`` / ``pass``
+    accepted, inside / outside the warning band.  Once flagged, a pose stays
+    flagged until the metric exceeds ``warn_band * leave_factor``
+    (hysteresis, so the flag does not chatter).
+"""
+
+from dataclasses import dataclass, field, replace
+import math
+
+from fpm_guard.core.rotations import RepresentationSingularityError
+
+METRICS = ('det_normalized', 'det_raw', 'distance')
+MODES = ('filter', 'flag_only')
+ON_REJECT = ('drop', 'hold')
+VERDICTS = ('pass', 'flag', 'escape', 'reject_band', 'reject_crossing',
+            'reject_invalid')
+ACCEPTED = ('pass', 'flag', 'escape')
+
+#: Crossings closer than this to the last accepted pose (s = 0) are that
+#: pose itself lying on the locus, not a crossing of the step.
+START_TOLERANCE = 1e-9
+
+
+@dataclass(frozen=True)
+class GuardConfig:
+    """The tunable settings; :meth:`validated` checks them together."""
+
+    metric: str = 'det_normalized'
+    reject_band: float = 0.02
+    warn_band: float = 0.25
+    leave_factor: float = 1.2
+    mode: str = 'filter'
+    on_reject: str = 'drop'
+    check_segment: bool = True
+    allow_escape: bool = True
+    expected_frame_id: str = ''
+
+    def validated(self):
+        """Return self, or raise ValueError naming the bad setting."""
+        if self.metric not in METRICS:
+            raise ValueError(f'metric must be one of {", ".join(METRICS)}, '
+                             f'got {self.metric!r}')
+        if self.mode not in MODES:
+            raise ValueError(f'mode must be one of {", ".join(MODES)}, got '
+                             f'{self.mode!r}')
+        if self.on_reject not in ON_REJECT:
+            raise ValueError(f'on_reject must be one of '
+                             f'{", ".join(ON_REJECT)}, got '
+                             f'{self.on_reject!r}')
+        for name in ('reject_band', 'warn_band', 'leave_factor'):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(
+                    value):
+                raise ValueError(f'{name} must be a finite number, got '
+                                 f'{value!r}')
+        if self.reject_band < 0.0:
+            raise ValueError(f'reject_band must be >= 0, got '
+                             f'{self.reject_band}')
+        if self.warn_band < self.reject_band:
+            raise ValueError(f'warn_band ({self.warn_band}) must be >= '
+                             f'reject_band ({self.reject_band})')
+        if self.leave_factor < 1.0:
+            raise ValueError(f'leave_factor must be >= 1, got '
+                             f'{self.leave_factor}')
+        return self
+
+    def updated(self, **changes):
+        """A validated copy with ``changes`` applied (all or nothing)."""
+        unknown = set(changes) - set(self.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f'unknown setting {sorted(unknown)[0]!r}')
+        return replace(self, **changes).validated()
+
+
+@dataclass
+class Verdict:
+    """The outcome for one pose."""
+
+    verdict: str
+    metric: float = math.nan
+    reason: str = ''
+    evaluation: object = None
+    crossing_s: list = field(default_factory=list)
+
+    @property
+    def accepted(self):
+        """True for pass, flag and escape."""
+        return self.verdict in ACCEPTED
+
+
+class Guard:
+    """Verdicts for a stream of poses, with the state the stream needs.
+
+    Parameters
+    ----------
+    mechanism : Mechanism
+    config : GuardConfig
+
+    The state is the last accepted pose (position, Rodrigues parameters,
+    metric) and the flag state.  Replacing :attr:`config` keeps it: the
+    platform is still where it was.
+    """
+
+    def __init__(self, mechanism, config=None):
+        self.mechanism = mechanism
+        self.config = (config or GuardConfig()).validated()
+        self.last = None          # PoseEvaluation of the last accepted pose
+        self.flagged = False
+
+    def metric_of(self, evaluation):
+        """The configured metric of a :class:`PoseEvaluation`."""
+        m = self.config.metric
+        if m == 'det_normalized':
+            return abs(evaluation.det_normalized)
+        if m == 'det_raw':
+            return abs(evaluation.det_j)
+        return evaluation.distance
+
+    def assess(self, position, orientation):
+        """The verdict for one pose; does not change the state.
+
+        Call :meth:`commit` with the verdict when the pose is forwarded.
+        """
+        try:
+            e = self.mechanism.evaluate(position, orientation)
+        except RepresentationSingularityError as exc:
+            return Verdict('reject_invalid', reason=str(exc))
+        except ValueError as exc:
+            return Verdict('reject_invalid', reason=str(exc))
+        cfg = self.config
+        metric = self.metric_of(e)
+        crossing = []
+        if cfg.check_segment and self.last is not None:
+            _, roots, on_locus = self.mechanism.crossings(
+                self.last.position, self.last.rodrigues, e.position,
+                e.rodrigues)
+            crossing = [float(s) for s in roots if s > START_TOLERANCE]
+            if on_locus:
+                crossing = crossing or [1.0]
+        if metric <= cfg.reject_band:
+            if cfg.allow_escape and self.last is not None and \
+                    metric > self.metric_of(self.last) and not crossing:
+                return Verdict('escape', metric, evaluation=e)
+            return Verdict('reject_band', metric,
+                           f'{cfg.metric} {metric:.6g} <= reject_band '
+                           f'{cfg.reject_band:.6g}', e, crossing)
+        if crossing:
+            return Verdict('reject_crossing', metric,
+                           f'segment from the last accepted pose crosses '
+                           f'det J = 0 at s = {crossing[0]:.6g}', e, crossing)
+        limit = cfg.warn_band * (cfg.leave_factor if self.flagged else 1.0)
+        if metric <= limit:
+            return Verdict('flag', metric, evaluation=e)
+        return Verdict('pass', metric, evaluation=e)
+
+    def commit(self, verdict):
+        """Record a forwarded pose as the platform's last accepted pose."""
+        e = verdict.evaluation
+        if e is None:
+            return
+        self.last = e
+        self.flagged = verdict.verdict in ('flag', 'escape') or (
+            verdict.verdict.startswith('reject'))
+

@@ -1,0 +1,80 @@
+"""``python -m fpm_guard.demo``: the guard live on the demo hexapod.
+
+Starts the guard node in its own process, then streams a trajectory that
+twists the platform about the vertical axis from 0 into the Fichter
+singularity at 90 degrees and back out, plus one malformed command, and
+prints each verdict as it comes back, then a summary.
+"""
+
+from collections import Counter
+import math
+import sys
+import time
+
+import rclpy
+
+from fpm_guard.client import (GuardClient, ros_environment, start_node,
+                              status_values, stop_node, z_twist)
+
+
+def trajectory():
+    """(label, position, orientation) of the demo sweep."""
+    out = []
+    angles = list(range(0, 100, 5)) + list(range(95, -1, -5))
+    for a in angles:
+        p, q = z_twist(a)
+        out.append((f'twist {a:3d} deg', p, q))
+        if a == 60 and len(out) < 20:
+            out.append(('NaN position', (math.nan, 0.0, 0.3), q))
+    return out
+
+
+def main(rate_hz=20.0):
+    """Run the demo; returns the exit code."""
+    env = ros_environment()
+    proc = start_node(env=env)
+    rclpy.init()
+    client = GuardClient()
+    code = 0
+    try:
+        client.wait_matched(proc=proc)
+        poses = trajectory()
+        print(f'{"#":>3}  {"command":<16}{"verdict":<17}{"|det J_n|":>11}'
+              f'{"distance m":>12}  note')
+        seen = 0
+        for i, (label, p, q) in enumerate(poses):
+            client.send(p, q)
+            statuses = client.wait_status(i + 1, timeout=5.0)
+            for k in range(seen, len(statuses)):
+                v = status_values(statuses[k])
+                det_n = abs(float(v.get('det_normalized', 'nan')))
+                dist = float(v.get('distance', 'nan'))
+                note = v.get('reason', '')
+                print(f'{k + 1:>3}  {poses[k][0]:<16}{v["verdict"]:<17}'
+                      f'{det_n:>11.4g}{dist:>12.4g}  {note[:60]}')
+            seen = len(statuses)
+            time.sleep(1.0 / rate_hz)
+        statuses = client.wait_status(len(poses))
+        counts = Counter(status_values(s)['verdict'] for s in statuses)
+        safe = client.drain_safe()
+        print(f'\nsummary: {len(poses)} commands, {len(statuses)} verdicts, '
+              f'{len(safe)} republished on pose_safe; '
+              + ', '.join(f'{k} {n}' for k, n in sorted(counts.items())))
+        if len(statuses) != len(poses):
+            code = 1
+    except RuntimeError as e:
+        print(f'fpm_guard demo: error: {e}', file=sys.stderr)
+        code = 1
+    finally:
+        client.close()
+        rclpy.try_shutdown()
+        rc, _, err = stop_node(proc)
+        if rc != 0:
+            print(f'guard node exited with {rc}: {err.strip()[-500:]}',
+                  file=sys.stderr)
+            code = code or rc
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

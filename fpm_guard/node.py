@@ -1,0 +1,260 @@
+"""The guard node: a singularity safety filter for pose commands.
+
+Subscribes ``pose_cmd`` (``geometry_msgs/PoseStamped``), republishes every
+accepted command unchanged on ``pose_safe``, one ``~/status``
+(``diagnostic_msgs/DiagnosticArray``) and one ``~/margin``
+(``std_msgs/Float64``) per input, and a summary on ``/diagnostics`` about
+once a second.  The mathematics is in :mod:`fpm_guard.core`; this module
+only converts messages and parameters.
+
+Run: ``ros2 run fpm_guard guard --ros-args --params-file guard.yaml`` or
+``python -m fpm_guard.node --ros-args ...``.
+"""
+
+from collections import Counter
+import math
+import sys
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped
+import rclpy
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange,
+                                ParameterDescriptor, SetParametersResult)
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos_overriding_options import QoSOverridingOptions
+from std_msgs.msg import Float64
+
+from fpm_guard.core import Mechanism
+from fpm_guard.core.guard import Guard, GuardConfig, Verdict, VERDICTS
+
+LEVEL = {'pass': DiagnosticStatus.OK, 'flag': DiagnosticStatus.WARN,
+         'escape': DiagnosticStatus.WARN}
+BIG = 1e12
+
+#: Parameters that map onto :class:`GuardConfig` fields.
+DYNAMIC = ('metric', 'reject_band', 'warn_band', 'leave_factor', 'mode',
+           'on_reject', 'check_segment', 'allow_escape', 'expected_frame_id')
+
+DESCRIPTIONS = {
+    'metric': 'det_normalized (det J / (prod d_i L^3), unit-free), det_raw '
+              '(|det J|, geometry units^9) or distance (|N| / |grad N|, m)',
+    'reject_band': 'reject poses whose metric is <= this',
+    'warn_band': 'flag accepted poses whose metric is <= this (>= '
+                 'reject_band)',
+    'leave_factor': 'once flagged, stay flagged until metric > warn_band x '
+                    'this (>= 1)',
+    'mode': 'filter (drop or hold rejected poses) or flag_only (republish '
+            'everything, verdicts still computed)',
+    'on_reject': 'drop, or hold: republish the last accepted pose with the '
+                 'new stamp',
+    'check_segment': 'reject a step whose straight segment from the last '
+                     'accepted pose crosses det J = 0 (exact check)',
+    'allow_escape': 'accept poses inside the reject band that move away '
+                    'from the locus',
+    'expected_frame_id': 'reject poses in another frame (empty: any)',
+}
+
+
+def _kv(key, value):
+    return KeyValue(key=key, value=value)
+
+
+def _num(v):
+    return f'{v:.9g}'
+
+
+class GuardNode(Node):
+    """Parameters, topics and diagnostics around :class:`Guard`."""
+
+    def __init__(self, **kwargs):
+        super().__init__('fpm_guard', **kwargs)
+        geometry = self.declare_parameter(
+            'geometry_file', '', ParameterDescriptor(
+                description='geometry YAML; empty: the bundled demo hexapod',
+                read_only=True)).value
+        depth = self.declare_parameter(
+            'qos_depth', 10, ParameterDescriptor(
+                description='depth of the pose_cmd and pose_safe queues',
+                read_only=True,
+                integer_range=[IntegerRange(from_value=1, to_value=10000,
+                                            step=1)])).value
+        defaults = GuardConfig()
+        values = {}
+        for name in DYNAMIC:
+            default = getattr(defaults, name)
+            desc = ParameterDescriptor(description=DESCRIPTIONS[name])
+            if name == 'leave_factor':
+                desc.floating_point_range = [FloatingPointRange(
+                    from_value=1.0, to_value=BIG, step=0.0)]
+            elif isinstance(default, float):
+                desc.floating_point_range = [FloatingPointRange(
+                    from_value=0.0, to_value=BIG, step=0.0)]
+            values[name] = self.declare_parameter(name, default, desc).value
+        self.mechanism = Mechanism.from_file(geometry or None)
+        self.guard = Guard(self.mechanism, GuardConfig(**values))
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                         reliability=ReliabilityPolicy.RELIABLE)
+        overrides = QoSOverridingOptions.with_default_policies()
+        self.safe_pub = self.create_publisher(
+            PoseStamped, 'pose_safe', qos,
+            qos_overriding_options=overrides)
+        self.status_pub = self.create_publisher(DiagnosticArray, '~/status',
+                                                QoSProfile(depth=100))
+        self.margin_pub = self.create_publisher(Float64, '~/margin',
+                                                QoSProfile(depth=100))
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
+                                              QoSProfile(depth=10))
+        self.sub = self.create_subscription(
+            PoseStamped, 'pose_cmd', self._on_pose, qos,
+            qos_overriding_options=overrides)
+        self.totals = Counter()
+        self.window = Counter()
+        self.window_min = math.inf
+        self.last_metric = math.nan
+        self.last_safe = None
+        self._warned = {}
+        self.create_timer(1.0, self._publish_diagnostics)
+        self.get_logger().info(
+            f'guarding {self.mechanism.name} ({self.mechanism.mechanism_type})'
+            f': metric {self.guard.config.metric}, reject <= '
+            f'{self.guard.config.reject_band:g}, warn <= '
+            f'{self.guard.config.warn_band:g}')
+
+    # -- parameters -------------------------------------------------------
+    def _on_set_parameters(self, params):
+        changes = {p.name: p.value for p in params if p.name in DYNAMIC}
+        try:
+            for name, value in changes.items():
+                if isinstance(getattr(self.guard.config, name), float):
+                    changes[name] = float(value)
+            config = self.guard.config.updated(**changes)
+        except (TypeError, ValueError) as e:
+            return SetParametersResult(successful=False, reason=str(e))
+        self.guard.config = config
+        return SetParametersResult(successful=True)
+
+    # -- the per-message path ---------------------------------------------
+    def _on_pose(self, msg):
+        cfg = self.guard.config
+        p, o = msg.pose.position, msg.pose.orientation
+        if cfg.expected_frame_id and msg.header.frame_id != \
+                cfg.expected_frame_id:
+            verdict = Verdict('reject_invalid', reason=(
+                f'frame {msg.header.frame_id!r} is not the expected '
+                f'{cfg.expected_frame_id!r}'))
+        else:
+            verdict = self.guard.assess((p.x, p.y, p.z),
+                                        (o.x, o.y, o.z, o.w))
+        forward = verdict.accepted or (cfg.mode == 'flag_only'
+                                       and verdict.evaluation is not None)
+        if forward:
+            self.guard.commit(verdict)
+            self.last_safe = msg
+            self.safe_pub.publish(msg)
+        elif cfg.mode == 'flag_only':
+            self.safe_pub.publish(msg)       # invalid, forwarded as asked
+        elif cfg.on_reject == 'hold' and self.last_safe is not None:
+            held = PoseStamped()
+            held.header.stamp = msg.header.stamp
+            held.header.frame_id = self.last_safe.header.frame_id
+            held.pose = self.last_safe.pose
+            self.safe_pub.publish(held)
+        self._report(msg, verdict)
+
+    def _report(self, msg, verdict):
+        v = verdict.verdict
+        self.totals[v] += 1
+        self.window[v] += 1
+        metric = verdict.metric
+        self.last_metric = metric
+        if metric < self.window_min:
+            self.window_min = metric
+        status = DiagnosticStatus(level=LEVEL.get(v, DiagnosticStatus.ERROR),
+                                  name=f'{self.get_name()}: verdict',
+                                  message=v,
+                                  hardware_id=self.mechanism.name)
+        values = [_kv('verdict', v), _kv('metric', _num(metric))]
+        e = verdict.evaluation
+        if e is not None:
+            values += [_kv('det_j', _num(e.det_j)),
+                       _kv('det_normalized', _num(e.det_normalized)),
+                       _kv('distance', _num(e.distance)),
+                       _kv('polynomial', _num(e.polynomial)),
+                       _kv('gradient', ','.join(_num(g) for g in e.gradient))]
+        if verdict.crossing_s:
+            values.append(_kv('crossing_s', ','.join(
+                _num(s) for s in verdict.crossing_s)))
+        if verdict.reason:
+            values.append(_kv('reason', verdict.reason))
+            self._warn(v, verdict.reason)
+        status.values = values
+        array = DiagnosticArray(status=[status])
+        array.header = msg.header
+        self.status_pub.publish(array)
+        self.margin_pub.publish(Float64(data=float(metric)))
+
+    def _warn(self, kind, reason):
+        now = self.get_clock().now().nanoseconds
+        key = kind if kind != 'reject_invalid' else reason.split(':')[0][:40]
+        if now - self._warned.get(key, -10**19) >= 1_000_000_000:
+            self._warned[key] = now
+            self.get_logger().warn(f'{kind}: {reason}')
+
+    # -- /diagnostics -----------------------------------------------------
+    def _publish_diagnostics(self):
+        cfg = self.guard.config
+        w = self.window
+        rejected = sum(w[v] for v in VERDICTS if v.startswith('reject'))
+        level = (DiagnosticStatus.ERROR if rejected else
+                 DiagnosticStatus.WARN if w['flag'] + w['escape'] else
+                 DiagnosticStatus.OK)
+        total = sum(w.values())
+        message = (f'{total} poses: {rejected} rejected, {w["flag"]} flagged'
+                   if total else 'no pose commands in the last period')
+        values = [_kv(f'count_{v}', str(w[v])) for v in VERDICTS]
+        values += [_kv(f'total_{v}', str(self.totals[v])) for v in VERDICTS]
+        values += [
+            _kv('min_metric', _num(self.window_min)),
+            _kv('metric', _num(self.last_metric)),
+            _kv('metric_name', cfg.metric),
+            _kv('reject_band', _num(cfg.reject_band)),
+            _kv('warn_band', _num(cfg.warn_band)),
+            _kv('leave_factor', _num(cfg.leave_factor)),
+            _kv('mode', cfg.mode),
+            _kv('mechanism', self.mechanism.name),
+            _kv('mechanism_type', self.mechanism.mechanism_type)]
+        array = DiagnosticArray(status=[DiagnosticStatus(
+            level=level, name=f'{self.get_name()}: singularity guard',
+            message=message, hardware_id=self.mechanism.name,
+            values=values)])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(array)
+        self.window = Counter()
+        self.window_min = math.inf
+
+
+def main(args=None):
+    """Entry point of ``ros2 run fpm_guard guard``; returns the exit code."""
+    rclpy.init(args=args)
+    try:
+        node = GuardNode()
+    except Exception as e:  # noqa: BLE001 - one clear line, then exit 1
+        sys.stderr.write(f'fpm_guard: error: {e}\n')
+        rclpy.try_shutdown()
+        return 1
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
