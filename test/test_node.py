@@ -1,0 +1,292 @@
+"""The guard node in its own process over real rclpy and Fast DDS."""
+
+import math
+import signal
+
+import pytest
+import rclpy
+
+from fpm_guard.client import (GuardClient, ros_environment, start_node,
+                              status_values, stop_node, z_twist)
+
+GENERIC = ((0.01, -0.005, 0.31), (0.0, 0.0, 0.0871557, 0.9961947))
+
+
+@pytest.fixture(scope='module')
+def ros():
+    ros_environment()
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+
+
+@pytest.fixture
+def guard(ros):
+    """Factory: start a node with ``-p`` parameters and a matched client."""
+    started = []
+
+    def make(**params):
+        args = []
+        for k, v in params.items():
+            v = str(v).lower() if isinstance(v, bool) else v
+            args += ['-p', f'{k}:={v}']
+        proc = start_node(args)
+        client = GuardClient()
+        started.append((proc, client))
+        client.wait_matched(proc=proc)
+        return proc, client
+    yield make
+    for proc, client in started:
+        client.close()
+        rc, _, err = stop_node(proc)
+        assert rc == 0, err
+
+
+def level(status):
+    """DiagnosticStatus.level (a byte) as an int."""
+    return ord(status.level) if isinstance(status.level, bytes) else int(
+        status.level)
+
+
+def verdicts(client, n):
+    statuses = client.wait_status(n)
+    assert len(statuses) == n
+    return [status_values(s) for s in statuses]
+
+
+def test_generic_pose_passes_unchanged(guard):
+    _, c = guard()
+    sent = c.send(*GENERIC, frame_id='base_link', stamp_ns=1_234_567_890)
+    [v] = verdicts(c, 1)
+    assert v['verdict'] == 'pass' and 'reason' not in v
+    [safe] = c.drain_safe()
+    assert safe == sent            # header, frame, stamp and values
+    status = c.wait_status(1)[0]
+    assert status.header.stamp == sent.header.stamp
+    assert level(status.status[0]) == 0 and status.status[0].message == 'pass'
+    for key in ('metric', 'det_j', 'det_normalized', 'distance',
+                'polynomial'):
+        assert math.isfinite(float(v[key]))
+    assert len(v['gradient'].split(',')) == 6
+
+
+def test_near_singular_is_flagged_and_singular_dropped(guard):
+    _, c = guard()
+    c.send(*z_twist(85))
+    c.send(*z_twist(90))
+    v = verdicts(c, 2)
+    assert v[0]['verdict'] == 'flag'
+    assert v[1]['verdict'] == 'reject_band' and 'reject_band' in v[1][
+        'reason']
+    assert float(v[1]['metric']) < 1e-9
+    levels = [level(s.status[0]) for s in c.wait_status(2)]
+    assert levels == [1, 2]
+    assert len(c.drain_safe()) == 1
+
+
+def test_hold_republishes_the_last_accepted_pose(guard):
+    _, c = guard(on_reject='hold')
+    first = c.send(*z_twist(80), stamp_ns=10)
+    bad = c.send(*z_twist(90), stamp_ns=20)
+    verdicts(c, 2)
+    safe = c.drain_safe()
+    assert len(safe) == 2
+    assert safe[1].pose == first.pose
+    assert safe[1].header.stamp == bad.header.stamp
+
+
+def test_segment_crossing_between_safe_poses_is_rejected(guard):
+    _, c = guard()
+    c.send(*z_twist(85))
+    c.send(*z_twist(95))              # both outside the reject band
+    v = verdicts(c, 2)
+    assert v[1]['verdict'] == 'reject_crossing'
+    assert float(v[1]['metric']) > 0.02
+    assert 0.0 < float(v[1]['crossing_s']) < 1.0
+    assert len(c.drain_safe()) == 1
+
+
+def test_segment_check_can_be_disabled(guard):
+    _, c = guard(check_segment=False)
+    c.send(*z_twist(85))
+    c.send(*z_twist(95))
+    assert [v['verdict'] for v in verdicts(c, 2)] == ['flag', 'flag']
+
+
+def test_escape_after_the_band_is_tightened(guard):
+    _, c = guard()
+    c.send(*z_twist(80))                                  # metric ~0.27
+    assert verdicts(c, 1)[0]['verdict'] == 'pass'
+    ok, reason = c.set_parameters_atomically(reject_band=0.5, warn_band=1.0)
+    assert ok, reason
+    c.send(*z_twist(75))                  # ~0.44: inside, moving away
+    c.send(*z_twist(77))                  # smaller than the last accepted
+    v = verdicts(c, 3)
+    assert v[1]['verdict'] == 'escape'
+    assert v[2]['verdict'] == 'reject_band'
+    ok, _ = c.set_parameters(allow_escape=False)[0]
+    assert ok
+    c.send(*z_twist(74))                  # moving away, but no escape now
+    assert verdicts(c, 4)[3]['verdict'] == 'reject_band'
+
+
+@pytest.mark.parametrize('pose,frame,match', [
+    (((math.nan, 0.0, 0.3), (0, 0, 0, 1)), 'base', 'finite'),
+    (((0.0, math.inf, 0.3), (0, 0, 0, 1)), 'base', 'finite'),
+    (((0.0, 0.0, 0.3), (0, 0, 0, 0)), 'base', 'non-zero'),
+    (((0.0, 0.0, 0.3), (0, 0, math.nan, 1)), 'base', 'finite'),
+    (((0.0, 0.0, 0.3), (0, 0, 1, 0)), 'base', 'half turn'),
+    ((GENERIC[0], GENERIC[1]), 'world', "frame 'world' is not the expected"),
+])
+def test_invalid_inputs_are_rejected_with_reasons(guard, pose, frame, match):
+    _, c = guard(expected_frame_id='base')
+    c.send(*pose, frame_id=frame)
+    c.send(*GENERIC, frame_id='base')     # the node keeps working
+    v = verdicts(c, 2)
+    assert v[0]['verdict'] == 'reject_invalid'
+    assert match in v[0]['reason']
+    assert v[1]['verdict'] == 'pass'
+    assert len(c.drain_safe()) == 1
+
+
+def test_parameter_updates(guard):
+    _, c = guard()
+    c.send(*z_twist(80))
+    assert verdicts(c, 1)[0]['verdict'] == 'pass'
+    assert c.set_parameters(warn_band=0.3) == [(True, '')]
+    c.send(*z_twist(80))
+    assert verdicts(c, 2)[1]['verdict'] == 'flag'
+    ok, reason = c.set_parameters(warn_band=0.01)[0]
+    assert not ok and 'warn_band' in reason and 'reject_band' in reason
+    ok, reason = c.set_parameters(metric='volume')[0]
+    assert not ok and 'metric must be one of' in reason
+    ok, reason = c.set_parameters(reject_band=-1.0)[0]
+    assert not ok and reason
+    ok, reason = c.set_parameters(leave_factor=0.5)[0]
+    assert not ok
+    ok, reason = c.set_parameters(qos_depth=5)[0]
+    assert not ok and 'read-only' in reason.lower()
+    ok, reason = c.set_parameters_atomically(reject_band=0.001,
+                                             warn_band=0.001, mode='nope')
+    assert not ok and 'mode' in reason
+    c.send(*z_twist(80))                  # nothing changed: still flagged
+    assert verdicts(c, 3)[2]['verdict'] == 'flag'
+    assert c.set_parameters(metric='distance', reject_band=0.005,
+                            warn_band=0.05) == [(True, '')] * 3
+    c.send(*z_twist(80))                   # distance ~0.038 m: flag
+    v = verdicts(c, 4)[3]
+    assert v['verdict'] == 'flag' and float(v['metric']) == pytest.approx(
+        float(v['distance']))
+
+
+def test_flag_only_republishes_everything(guard):
+    _, c = guard(mode='flag_only')
+    c.send(*z_twist(80))
+    c.send(*z_twist(90))
+    v = verdicts(c, 2)
+    assert v[1]['verdict'] == 'reject_band'
+    assert len(c.drain_safe()) == 2
+
+
+def test_hysteresis(guard):
+    _, c = guard()
+    for angle in (80, 85, 80, 75, 80):
+        c.send(*z_twist(angle))
+    got = [v['verdict'] for v in verdicts(c, 5)]
+    # 80 deg (0.27) is above warn 0.25 but below 0.25 x 1.2 = 0.3
+    assert got == ['pass', 'flag', 'flag', 'pass', 'pass']
+
+
+def test_exactly_one_status_per_input_over_a_long_mixed_stream(guard):
+    _, c = guard(qos_depth=1000)
+    import time
+    sent = []
+    for i in range(600):
+        k = i % 6
+        if k == 0:
+            pose, frame = z_twist(90), 'base'
+        elif k == 1:
+            pose, frame = ((math.nan, 0, 0.3), (0, 0, 0, 1)), 'base'
+        elif k == 2:
+            pose, frame = ((0, 0, 0.3), (0, 0, 0, 0)), 'base'
+        else:
+            pose, frame = z_twist(10 * (k - 3)), 'base'
+        sent.append(c.send(*pose, frame_id=frame, stamp_ns=i + 1))
+        if i % 50 == 49:
+            time.sleep(0.02)
+    statuses = c.wait_status(600, timeout=30)
+    assert len(statuses) == 600
+    stamps = [s.header.stamp.nanosec for s in statuses]
+    assert sorted(stamps) == list(range(1, 601))
+    values = [status_values(s)['verdict'] for s in statuses]
+    accepted = {s.header.stamp.nanosec for s, v in zip(statuses, values)
+                if v in ('pass', 'flag', 'escape')}
+    safe = c.drain_safe(1.0)
+    assert {m.header.stamp.nanosec for m in safe} == accepted
+    assert len(safe) == len(accepted) == 300
+    c.wait_status(600)
+    deadline = time.monotonic() + 3
+    while time.monotonic() < deadline:
+        diag = [m for _, m in c.diagnostics]
+        totals = {}
+        for m in diag:
+            for kv in m.status[0].values:
+                if kv.key.startswith('total_'):
+                    totals[kv.key] = int(kv.value)
+        if sum(totals.values()) == 600:
+            break
+        time.sleep(0.2)
+    assert sum(totals.values()) == 600
+    assert totals['total_reject_invalid'] == 200
+    assert totals['total_reject_band'] == 100
+
+
+def test_diagnostics_summary(guard):
+    _, c = guard()
+    c.send(*z_twist(85))
+    verdicts(c, 1)
+    import time
+    deadline = time.monotonic() + 3.0
+    found = None
+    while time.monotonic() < deadline and found is None:
+        for _, m in list(c.diagnostics):
+            st = m.status[0]
+            vals = {kv.key: kv.value for kv in st.values}
+            if vals.get('count_flag') == '1':
+                found = st, vals
+        time.sleep(0.1)
+    assert found is not None
+    st, vals = found
+    assert level(st) == 1 and 'singularity guard' in st.name
+    assert vals['mechanism'] == 'demo-hexapod'
+    assert vals['mechanism_type'] == '6-6'
+    assert float(vals['warn_band']) == 0.25
+    assert float(vals['min_metric']) == pytest.approx(0.1216, abs=1e-3)
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_signals_end_the_node_cleanly(ros, sig):
+    proc = start_node()
+    client = GuardClient()
+    try:
+        client.wait_matched(proc=proc)
+    finally:
+        client.close()
+    rc, _, err = stop_node(proc, sig)
+    assert rc == 0, err
+    assert 'Traceback' not in err
+
+
+@pytest.mark.parametrize('args,match', [
+    (['-p', 'geometry_file:=/nonexistent/geometry.yaml'], 'cannot read'),
+    (['-p', 'warn_band:=0.001'], 'warn_band'),
+    (['-p', 'metric:=volume'], 'metric must be one of'),
+])
+def test_invalid_start_exits_nonzero_with_one_line(ros, args, match):
+    proc = start_node(args)
+    _, err = proc.communicate(timeout=60)
+    rc = proc.returncode
+    assert rc != 0
+    lines = [ln for ln in err.splitlines() if ln.startswith('fpm_guard:')]
+    assert len(lines) == 1 and match in lines[0]
+    assert 'Traceback' not in err
