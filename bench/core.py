@@ -12,10 +12,9 @@ import json
 import statistics
 import time
 
-import numpy as np
-
 from fpm_guard.core import Mechanism
 from fpm_guard.core.polynomial import build_coefficients
+import numpy as np
 
 
 def _per_call(fn, repeat, target=0.02):

@@ -108,7 +108,8 @@ def _read_poses(path):
 
 
 def _load(args):
-    from fpm_guard.core import GeometryError, Mechanism
+    from fpm_guard.core import GeometryError
+    from fpm_guard.core import Mechanism
     try:
         return Mechanism.from_file(args.geometry)
     except GeometryError as e:
@@ -215,7 +216,7 @@ def cmd_info(args, out):
 
 
 def build_parser():
-    """The argument parser (exposed for documentation and tests)."""
+    """Build the argument parser (exposed for documentation and tests)."""
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument('--geometry', metavar='FILE', default=None,
                         help='geometry YAML (default: bundled demo hexapod)')

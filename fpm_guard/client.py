@@ -16,12 +16,17 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import Parameter
+from rcl_interfaces.msg import ParameterType
+from rcl_interfaces.msg import ParameterValue
+from rcl_interfaces.srv import SetParameters
+from rcl_interfaces.srv import SetParametersAtomically
 import rclpy
-from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-from rcl_interfaces.srv import SetParameters, SetParametersAtomically
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import HistoryPolicy
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
 
 
 def ros_environment(domain_id=None):
@@ -63,7 +68,7 @@ def stop_node(proc, sig=signal.SIGINT, timeout=10.0):
 
 
 def pose_msg(position, orientation, frame_id='base', stamp_ns=0):
-    """A PoseStamped from plain numbers."""
+    """Build a PoseStamped from plain numbers."""
     msg = PoseStamped()
     msg.header.frame_id = frame_id
     msg.header.stamp.sec = int(stamp_ns // 1_000_000_000)

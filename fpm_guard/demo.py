@@ -11,10 +11,13 @@ import math
 import sys
 import time
 
+from fpm_guard.client import GuardClient
+from fpm_guard.client import ros_environment
+from fpm_guard.client import start_node
+from fpm_guard.client import status_values
+from fpm_guard.client import stop_node
+from fpm_guard.client import z_twist
 import rclpy
-
-from fpm_guard.client import (GuardClient, ros_environment, start_node,
-                              status_values, stop_node, z_twist)
 
 
 def trajectory():

@@ -15,19 +15,27 @@ from collections import Counter
 import math
 import sys
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticStatus
+from diagnostic_msgs.msg import KeyValue
+from fpm_guard.core import Mechanism
+from fpm_guard.core.guard import Guard
+from fpm_guard.core.guard import GuardConfig
+from fpm_guard.core.guard import Verdict
+from fpm_guard.core.guard import VERDICTS
 from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import FloatingPointRange
+from rcl_interfaces.msg import IntegerRange
+from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import SetParametersResult
 import rclpy
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange,
-                                ParameterDescriptor, SetParametersResult)
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import HistoryPolicy
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from std_msgs.msg import Float64
-
-from fpm_guard.core import Mechanism
-from fpm_guard.core.guard import Guard, GuardConfig, Verdict, VERDICTS
 
 LEVEL = {'pass': DiagnosticStatus.OK, 'flag': DiagnosticStatus.WARN,
          'escape': DiagnosticStatus.WARN}

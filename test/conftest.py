@@ -7,9 +7,9 @@ These are set here, before any test module imports rclpy.
 """
 
 import os
+from pathlib import Path
 import sys
 import tempfile
-from pathlib import Path
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_LOCALHOST_ONLY', None)

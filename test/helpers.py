@@ -1,12 +1,11 @@
 """Shared test helpers: seeded random geometries and poses (no ROS)."""
 
-import numpy as np
-
 from fpm_guard.core import Mechanism
+import numpy as np
 
 
 def random_mechanism(rng, home_orientation=None):
-    """A generic 6-6 with base radius ~0.3 m, platform ~0.15 m."""
+    """Build a generic 6-6 with base radius ~0.3 m, platform ~0.15 m."""
     base = rng.normal(scale=0.3, size=(6, 3))
     base[:, 2] *= 0.2
     plat = rng.normal(scale=0.15, size=(6, 3))
@@ -15,7 +14,7 @@ def random_mechanism(rng, home_orientation=None):
 
 
 def random_quaternion(rng, max_angle=1.5):
-    """A rotation of at most ``max_angle`` rad about a random axis."""
+    """Draw a rotation of at most ``max_angle`` rad about a random axis."""
     axis = rng.normal(size=3)
     axis /= np.linalg.norm(axis)
     half = rng.uniform(0.0, max_angle) / 2
@@ -23,7 +22,7 @@ def random_quaternion(rng, max_angle=1.5):
 
 
 def random_pose(rng, max_angle=1.5):
-    """A position near the usual workspace and an orientation."""
+    """Draw a position near the usual workspace and an orientation."""
     t = rng.normal(scale=0.1, size=3) + [0.0, 0.0, 0.4]
     return t, random_quaternion(rng, max_angle)
 

@@ -1,16 +1,15 @@
 """Constructed singular poses for each geometric condition (Section 2.1)."""
 
-import numpy as np
-import pytest
-
 from fpm_guard.core import Mechanism
 from helpers import z_rotation
+import numpy as np
+import pytest
 
 IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
 
 
 def _mechanism_through(points, base, t=np.array([0.0, 0.0, 0.35])):
-    """A mechanism whose platform joints sit at ``points`` at pose (t, I)."""
+    """Build a mechanism whose platform joints sit at ``points`` at pose (t, I)."""
     return Mechanism(base, points - t, t), t
 
 

@@ -2,16 +2,15 @@
 
 import json
 import os
+from pathlib import Path
 import shutil
 import subprocess
 import sys
-from pathlib import Path
-
-import numpy as np
-import pytest
 
 from fpm_guard.cli import main
 from fpm_guard.core import geometry_dir
+import numpy as np
+import pytest
 
 
 def run(capsys, *argv):

@@ -1,15 +1,21 @@
 """Identities of the core on seeded random geometries and poses."""
 
+from fpm_guard.core import det_laplace
+from fpm_guard.core import GeometryError
+from fpm_guard.core import jacobian
+from fpm_guard.core import matrix_from_quaternion
+from fpm_guard.core import matrix_from_rodrigues
+from fpm_guard.core import Mechanism
+from fpm_guard.core import normalize_quaternions
+from fpm_guard.core import platform_points_in_base
+from fpm_guard.core import RepresentationSingularityError
+from fpm_guard.core import rodrigues_from_quaternion
+from helpers import random_mechanism
+from helpers import random_pose
+from helpers import random_quaternion
+from helpers import z_rotation
 import numpy as np
 import pytest
-
-from fpm_guard.core import (GeometryError, Mechanism,
-                            RepresentationSingularityError, det_laplace,
-                            jacobian, matrix_from_quaternion,
-                            matrix_from_rodrigues, normalize_quaternions,
-                            platform_points_in_base, rodrigues_from_quaternion)
-from helpers import random_mechanism, random_pose, random_quaternion, \
-    z_rotation
 
 SEEDS = range(6)
 
@@ -44,8 +50,8 @@ def test_polynomial_equals_scaled_determinant(seed):
         x = mech.rodrigues(q)
         expected = (1 + x @ x) ** 3 * mech.det(t, q)
         assert mech.polynomial(t, x) == pytest.approx(expected, rel=1e-9)
-        assert mech.evaluate(t, q).det_j == pytest.approx(mech.det(t, q),
-                                                         rel=1e-9)
+        det = mech.det(t, q)
+        assert mech.evaluate(t, q).det_j == pytest.approx(det, rel=1e-9)
 
 
 def test_polynomial_with_a_home_orientation():

@@ -3,11 +3,14 @@
 import math
 import signal
 
+from fpm_guard.client import GuardClient
+from fpm_guard.client import ros_environment
+from fpm_guard.client import start_node
+from fpm_guard.client import status_values
+from fpm_guard.client import stop_node
+from fpm_guard.client import z_twist
 import pytest
 import rclpy
-
-from fpm_guard.client import (GuardClient, ros_environment, start_node,
-                              status_values, stop_node, z_twist)
 
 GENERIC = ((0.01, -0.005, 0.31), (0.0, 0.0, 0.0871557, 0.9961947))
 
@@ -22,7 +25,7 @@ def ros():
 
 @pytest.fixture
 def guard(ros):
-    """Factory: start a node with ``-p`` parameters and a matched client."""
+    """Start nodes (a factory): a node with ``-p`` parameters and a matched client."""
     started = []
 
     def make(**params):
@@ -43,7 +46,7 @@ def guard(ros):
 
 
 def level(status):
-    """DiagnosticStatus.level (a byte) as an int."""
+    """Return the level of a DiagnosticStatus (a byte) as an int."""
     return ord(status.level) if isinstance(status.level, bytes) else int(
         status.level)
 

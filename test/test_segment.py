@@ -1,10 +1,12 @@
 """Exact segment checks against dense sampling and constructed crossings."""
 
+from fpm_guard.core import Mechanism
+from fpm_guard.core import roots_in_unit_interval
+from helpers import random_mechanism
+from helpers import random_pose
+from helpers import z_rotation
 import numpy as np
 import pytest
-
-from fpm_guard.core import Mechanism, roots_in_unit_interval
-from helpers import random_mechanism, random_pose, z_rotation
 
 
 def _dense_sign_changes(mech, start, end, n=4001):

@@ -6,19 +6,26 @@ base frame, orientation quaternion ``(qx, qy, qz, qw)``, ``P_i = t + R a_i``,
 ``u_i = P_i - B_i``, ``v_i = (P_i - P) x u_i``, ``J = [U; V]``.
 """
 
-from fpm_guard.core.classify import DEFAULT_TOLERANCE, classify
+from fpm_guard.core.classify import classify
+from fpm_guard.core.classify import DEFAULT_TOLERANCE
 from fpm_guard.core.classify import normalized_jacobian
-from fpm_guard.core.jacobian import det_laplace, det_laplace_first_leg
-from fpm_guard.core.jacobian import jacobian, minors, platform_points_in_base
-from fpm_guard.core.mechanism import GeometryError, Mechanism
-from fpm_guard.core.mechanism import PoseEvaluation, SegmentCheck
-from fpm_guard.core.mechanism import default_geometry_path, geometry_dir
-from fpm_guard.core.polynomial import SingularityPolynomial
+from fpm_guard.core.jacobian import det_laplace
+from fpm_guard.core.jacobian import det_laplace_first_leg
+from fpm_guard.core.jacobian import jacobian
+from fpm_guard.core.jacobian import minors
+from fpm_guard.core.jacobian import platform_points_in_base
+from fpm_guard.core.mechanism import default_geometry_path
+from fpm_guard.core.mechanism import geometry_dir
+from fpm_guard.core.mechanism import GeometryError
+from fpm_guard.core.mechanism import Mechanism
+from fpm_guard.core.mechanism import PoseEvaluation
+from fpm_guard.core.mechanism import SegmentCheck
 from fpm_guard.core.polynomial import build_coefficients
-from fpm_guard.core.rotations import RepresentationSingularityError
+from fpm_guard.core.polynomial import SingularityPolynomial
 from fpm_guard.core.rotations import matrix_from_quaternion
 from fpm_guard.core.rotations import matrix_from_rodrigues
 from fpm_guard.core.rotations import normalize_quaternions
+from fpm_guard.core.rotations import RepresentationSingularityError
 from fpm_guard.core.rotations import rodrigues_from_quaternion
 from fpm_guard.core.segment import roots_in_unit_interval
 

@@ -23,7 +23,9 @@ Verdicts, checked in this order:
     (hysteresis, so the flag does not chatter).
 """
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
+from dataclasses import field
+from dataclasses import replace
 import math
 
 from fpm_guard.core.rotations import RepresentationSingularityError
@@ -84,7 +86,7 @@ class GuardConfig:
         return self
 
     def updated(self, **changes):
-        """A validated copy with ``changes`` applied (all or nothing)."""
+        """Return a validated copy with ``changes`` applied (all or nothing)."""
         unknown = set(changes) - set(self.__dataclass_fields__)
         if unknown:
             raise ValueError(f'unknown setting {sorted(unknown)[0]!r}')
@@ -103,7 +105,7 @@ class Verdict:
 
     @property
     def accepted(self):
-        """True for pass, flag and escape."""
+        """Tell whether the verdict accepts the pose (pass, flag, escape)."""
         return self.verdict in ACCEPTED
 
 
@@ -127,7 +129,7 @@ class Guard:
         self.flagged = False
 
     def metric_of(self, evaluation):
-        """The configured metric of a :class:`PoseEvaluation`."""
+        """Return the configured metric of a :class:`PoseEvaluation`."""
         m = self.config.metric
         if m == 'det_normalized':
             return abs(evaluation.det_normalized)
@@ -136,7 +138,7 @@ class Guard:
         return evaluation.distance
 
     def assess(self, position, orientation):
-        """The verdict for one pose; does not change the state.
+        """Return the verdict for one pose; the state is not changed.
 
         Call :meth:`commit` with the verdict when the pose is forwarded.
         """
@@ -180,4 +182,3 @@ class Guard:
         self.last = e
         self.flagged = verdict.verdict in ('flag', 'escape') or (
             verdict.verdict.startswith('reject'))
-

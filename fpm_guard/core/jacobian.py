@@ -38,7 +38,7 @@ def platform_points_in_base(position, rotation, platform_points):
 
 
 def jacobian(points, base_points, reference):
-    """The 6x6 matrix ``J = [U; V]`` of Eq. (6.4).
+    """Build the 6x6 matrix ``J = [U; V]`` of Eq. (6.4).
 
     Parameters
     ----------

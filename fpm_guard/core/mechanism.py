@@ -1,22 +1,24 @@
 """The mechanism: geometry, validation, evaluation of one pose or many."""
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from dataclasses import field
 from functools import cached_property
 import math
 from pathlib import Path
 import sys
 
-import numpy as np
-
-from fpm_guard.core.classify import DEFAULT_TOLERANCE
+from fpm_guard.core import rotations as _rot
+from fpm_guard.core import segment as _seg
 from fpm_guard.core.classify import classify as _classify_pose
-from fpm_guard.core.jacobian import det_laplace, det_laplace_first_leg
+from fpm_guard.core.classify import DEFAULT_TOLERANCE
+from fpm_guard.core.jacobian import det_laplace
+from fpm_guard.core.jacobian import det_laplace_first_leg
 from fpm_guard.core.jacobian import jacobian as _jacobian
 from fpm_guard.core.jacobian import minors as _minors
 from fpm_guard.core.jacobian import platform_points_in_base
-from fpm_guard.core import rotations as _rot
-from fpm_guard.core import segment as _seg
-from fpm_guard.core.polynomial import SingularityPolynomial, build_coefficients
+from fpm_guard.core.polynomial import build_coefficients
+from fpm_guard.core.polynomial import SingularityPolynomial
+import numpy as np
 
 #: Joint centres closer than this fraction of the mechanism's size coincide.
 COINCIDENCE_TOLERANCE = 1e-6
@@ -35,7 +37,7 @@ class GeometryError(ValueError):
 
 
 def geometry_dir():
-    """The folder holding the bundled geometry files."""
+    """Return the folder holding the bundled geometry files."""
     here = Path(__file__).resolve().parents[2] / 'config' / 'geometry'
     candidates = [here,
                   Path(sys.prefix) / 'share' / 'fpm_guard' / 'config'
@@ -122,20 +124,20 @@ class PoseEvaluation:
 
     @property
     def mechanism_type(self):
-        """The m-n type, e.g. ``'6-6'``."""
+        """Return the m-n type, e.g. ``6-6``."""
         return self.mechanism.mechanism_type
 
     @cached_property
     def jacobian(self):
         """``J`` with moments about the platform-frame origin, (6, 6)."""
         return _jacobian(self.points, self.mechanism.base_points,
-                             self.position)
+                         self.position)
 
     @cached_property
     def _classification(self):
         return _classify_pose(self.points, self.mechanism.base_points,
-                                  self.position,
-                                  self.mechanism.characteristic_length)
+                              self.position,
+                              self.mechanism.characteristic_length)
 
     @property
     def rank(self):
@@ -195,7 +197,7 @@ class SegmentCheck:
 
     @property
     def crosses(self):
-        """True when the segment crosses or touches ``det J = 0``."""
+        """Tell whether the segment crosses or touches ``det J = 0``."""
         return bool(self.on_locus or self.crossings.size)
 
     def as_dict(self):
@@ -288,8 +290,8 @@ class Mechanism:
         self.characteristic_length = length
         home_legs = np.linalg.norm(
             platform_points_in_base(self.home_position,
-                                         self.home_rotation,
-                                         self.platform_points)
+                                    self.home_rotation,
+                                    self.platform_points)
             - self.base_points, axis=1)
         short = np.flatnonzero(home_legs <= tol)
         if short.size:
@@ -407,18 +409,16 @@ class Mechanism:
         t = _vector(position, 3, 'position')
         p = self.points(t, orientation)
         return _jacobian(p, self.base_points,
-                             t if reference is None else reference)
+                         t if reference is None else reference)
 
     def det(self, position, orientation, method='lu'):
-        """``det J`` by ``'lu'``, ``'eq8'`` or ``'eq10'`` (moments about P_1).
-        """
+        """``det J`` by ``'lu'``, ``'eq8'`` or ``'eq10'`` (about P_1)."""
         t = _vector(position, 3, 'position')
         p = self.points(t, orientation)
         if method == 'lu':
             return float(np.linalg.det(_jacobian(p, self.base_points, t)))
         if method == 'eq8':
-            return float(det_laplace(_jacobian(p, self.base_points,
-                                                        t)))
+            return float(det_laplace(_jacobian(p, self.base_points, t)))
         if method == 'eq10':
             return float(det_laplace_first_leg(
                 _jacobian(p, self.base_points, p[0])))
@@ -530,8 +530,8 @@ class Mechanism:
         """
         t = _vector(position, 3, 'position')
         return _classify_pose(self.points(t, orientation),
-                                  self.base_points, t,
-                                  self.characteristic_length, tolerance)
+                              self.base_points, t,
+                              self.characteristic_length, tolerance)
 
     def segment(self, start, end, samples=65):
         """Exact check of the straight segment between two poses.
@@ -596,7 +596,7 @@ class Mechanism:
             scale * d * self.characteristic_length ** 3)
 
     def info(self):
-        """A summary dict: name, type, L, home pose, polynomial terms."""
+        """Summarize: name, type, L, home pose, polynomial terms."""
         return {'name': self.name, 'mechanism_type': self.mechanism_type,
                 'characteristic_length': self.characteristic_length,
                 'home': {'position': self.home_position.tolist(),

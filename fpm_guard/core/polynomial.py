@@ -28,9 +28,8 @@ mechanisms, Eqs. (8), (14), (16)-(20).
 from functools import lru_cache
 from itertools import product
 
-import numpy as np
-
 from fpm_guard.core.jacobian import SPLITS
+import numpy as np
 
 
 def _exponents(degree):
@@ -127,7 +126,7 @@ def _dot_rot(k, a, b, home):
 
 
 def _factors(base, plat, home):
-    """The 40 signed triple products of 4x10 factors whose sum is det J."""
+    """Return the 40 signed triple products (4x10 factors) summing to det J."""
     w = [_w(b) for b in base]
     first, second, third = [], [], []
     for s, c, sign in SPLITS:

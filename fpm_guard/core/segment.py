@@ -33,7 +33,7 @@ def _nodes():
 
 
 def sign_certified(coefficients, margin=1e-12):
-    """True when ``N(s)`` provably keeps one sign on [0, 1].
+    """Tell whether ``N(s)`` provably keeps one sign on [0, 1].
 
     The Bernstein coefficients of a polynomial on [0, 1] bound it (convex
     hull property): if they all share one strict sign, there is no root.
@@ -46,7 +46,7 @@ def sign_certified(coefficients, margin=1e-12):
 
 
 def segment_nodes():
-    """The ten sample points in [0, 1], shape (10,)."""
+    """Return the ten sample points in [0, 1], shape (10,)."""
     return _nodes()[0]
 
 

@@ -1,0 +1,79 @@
+"""``colcon build`` of the package installs a working ``guard``."""
+
+import os
+from pathlib import Path
+import shutil
+import subprocess
+import sys
+
+from fpm_guard.client import GuardClient
+from fpm_guard.client import stop_node
+from fpm_guard.client import z_twist
+import pytest
+import rclpy
+
+ROOT = Path(__file__).resolve().parents[1]
+COLCON = Path(sys.executable).parent / 'colcon'
+
+
+@pytest.fixture(scope='module')
+def workspace(tmp_path_factory):
+    if not COLCON.exists():
+        pytest.fail(f'colcon is not installed beside {sys.executable}')
+    ws = tmp_path_factory.mktemp('ws')
+    src = ws / 'src' / 'fpm_guard'
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(
+        '.venv', '.git', 'build', 'install', 'log', '__pycache__',
+        '*.egg-info', '.pytest_cache'))
+    proc = subprocess.run([str(COLCON), 'build', '--base-paths', 'src'],
+                          cwd=ws, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return ws
+
+
+def test_colcon_build_installs_the_package(workspace):
+    prefix = workspace / 'install' / 'fpm_guard'
+    assert (prefix / 'lib' / 'fpm_guard' / 'guard').is_file()
+    share = prefix / 'share' / 'fpm_guard'
+    for name in ('package.xml', 'config/guard.yaml',
+                 'config/geometry/demo_hexapod.yaml',
+                 'config/geometry/hexapod_6_4.yaml',
+                 'launch/guard.launch.py'):
+        assert (share / name).is_file(), name
+    assert (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages'
+            / 'fpm_guard').is_file()
+
+
+def test_installed_guard_runs_from_the_install(workspace):
+    prefix = workspace / 'install' / 'fpm_guard'
+    site = next(prefix.glob('lib/python3*/site-packages'))
+    env = dict(os.environ)
+    env['PYTHONPATH'] = str(site)
+    env['AMENT_PREFIX_PATH'] = f'{prefix}{os.pathsep}{sys.prefix}'
+    where = subprocess.run(
+        [sys.executable, '-c', 'import fpm_guard, fpm_guard.core as c; '
+         'print(fpm_guard.__file__); print(c.geometry_dir())'],
+        env=env, cwd=workspace, capture_output=True, text=True, timeout=60)
+    assert where.returncode == 0, where.stderr
+    module, geometry = where.stdout.split()
+    assert module.startswith(str(site))
+    assert geometry.startswith(str(prefix))
+    params = prefix / 'share' / 'fpm_guard' / 'config' / 'guard.yaml'
+    proc = subprocess.Popen(
+        [sys.executable, str(prefix / 'lib' / 'fpm_guard' / 'guard'),
+         '--ros-args', '--params-file', str(params)],
+        env=env, cwd=workspace, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True)
+    rclpy.init()
+    client = GuardClient()
+    try:
+        client.wait_matched(proc=proc)
+        client.send(*z_twist(90))
+        [status] = client.wait_status(1)
+        assert status.status[0].message == 'reject_band'
+    finally:
+        client.close()
+        rclpy.try_shutdown()
+        rc, _, err = stop_node(proc)
+    assert rc == 0, err
