@@ -241,10 +241,8 @@ class SingularityPolynomial:
         self._cx = np.concatenate([c, dx.reshape(20, 168)], axis=1)
         #: ``[dC/dt1 | dC/dt2 | dC/dt3]``, shape (10, 3 * 84).
         self._ct = dt.reshape(10, 252)
-        self._t_plan, self._t_low, self._t_fac = self._build_plan(
-            self.t_exponents)
-        self._x_plan, self._x_low, self._x_fac = self._build_plan(
-            self.x_exponents)
+        self._t_plan = self._build_plan(self.t_exponents)
+        self._x_plan = self._build_plan(self.x_exponents)
         e = self.t_exponents
         self._t_flat = e[:, 0] * 16 + e[:, 1] * 4 + e[:, 2]
         e = self.x_exponents
@@ -298,16 +296,7 @@ class SingularityPolynomial:
                 parents.append(index[tuple(low)])
                 var.append(k)
             plan.append((np.array(cols), np.array(parents), np.array(var)))
-        lowered = np.zeros((3, len(exps)), dtype=np.int64)
-        factor = np.zeros((3, len(exps)))
-        for i, e in enumerate(exps):
-            for k in range(3):
-                if e[k]:
-                    low = list(e)
-                    low[k] -= 1
-                    lowered[k, i] = index[tuple(low)]
-                    factor[k, i] = e[k]
-        return plan, lowered, factor
+        return plan
 
     @staticmethod
     def _grow(values, plan, size):
