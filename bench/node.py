@@ -3,7 +3,7 @@
 Usage: ``python bench/node.py [--duration 60] [--rate 1000] [--json]``.
 
 Both nodes run in their own process with the same QoS (reliable, keep
-last 10); one client process publishes ``pose_cmd`` at a fixed rate and
+last ``--depth``, default 10); one client process publishes ``pose_cmd`` at a fixed rate and
 times each ``pose_safe`` reply (``time.perf_counter`` at publish and in the
 subscription callback, matched by the stamp).  The commands are generic
 poses near home, all accepted, so the guard runs its full path (evaluation
@@ -44,13 +44,9 @@ def drive(client, rate, duration):
     period = 1.0 / rate
     start = time.perf_counter()
     for i in range(n):
-        target = start + i * period
-        while True:
-            now = time.perf_counter()
-            if now >= target:
-                break
-            if target - now > 0.0005:
-                time.sleep(target - now - 0.0003)
+        wait = start + i * period - time.perf_counter()
+        if wait > 0:
+            time.sleep(wait)         # no busy wait: the nodes need the cores
         p, q = poses[i % len(poses)]
         sent[i + 1] = time.perf_counter()
         client.send(p, q, stamp_ns=i + 1)
@@ -83,14 +79,14 @@ def measure(kind, args):
     env = ros_environment()
     if kind == 'relay':
         import subprocess
-        proc = subprocess.Popen([sys.executable, str(HERE / 'relay_node.py')],
+        proc = subprocess.Popen([sys.executable, str(HERE / 'relay_node.py'),
+                                 str(args.depth)],
                                 env=env, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True)
-        client = GuardClient(node_name='relay')
-        client.set_client = None
+        client = GuardClient(node_name='relay', watch_status=False)
     else:
-        proc = start_node(env=env)
-        client = GuardClient()
+        proc = start_node(['-p', f'qos_depth:={args.depth}'], env=env)
+        client = GuardClient(watch_status=False)
     try:
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline and not (
@@ -122,6 +118,9 @@ def main():
                         help='seconds per rate when probing the maximum')
     parser.add_argument('--rates', type=float, nargs='+',
                         default=[2000, 3000, 5000, 7500, 10000])
+    parser.add_argument('--depth', type=int, default=10,
+                        help='keep-last depth of both nodes (the guard\'s '
+                        'qos_depth)')
     parser.add_argument('--json', action='store_true')
     args = parser.parse_args()
     ros_environment()
@@ -138,7 +137,8 @@ def main():
     if args.json:
         print(json.dumps(res))
         return 0
-    print(f'{args.rate:g} Hz for {args.duration:g} s')
+    print(f'{args.rate:g} Hz for {args.duration:g} s, keep-last depth '
+          f'{args.depth}')
     print(f'{"":8}{"median us":>12}{"p99 us":>12}{"lost":>8}{"sent":>8}'
           f'{"max Hz":>10}')
     for k in ('relay', 'guard'):

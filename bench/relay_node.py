@@ -1,10 +1,14 @@
-"""Baseline for bench/node.py: a pass-through relay with the guard's QoS."""
+"""Baseline for bench/node.py: a pass-through relay with the guard's QoS.
+
+It spins with the guard's own executor choice (``fpm_guard.node.spin``), so
+the two differ only in what the callback does.
+"""
 
 import sys
 
+from fpm_guard.node import spin
 from geometry_msgs.msg import PoseStamped
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy
 from rclpy.qos import QoSProfile
@@ -14,9 +18,9 @@ from rclpy.qos import ReliabilityPolicy
 class Relay(Node):
     """Republish ``pose_cmd`` on ``pose_safe`` unchanged."""
 
-    def __init__(self):
+    def __init__(self, depth):
         super().__init__('relay')
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                          reliability=ReliabilityPolicy.RELIABLE)
         self.pub = self.create_publisher(PoseStamped, 'pose_safe', qos)
         self.create_subscription(PoseStamped, 'pose_cmd', self.pub.publish,
@@ -26,14 +30,7 @@ class Relay(Node):
 def main():
     """Spin the relay until SIGINT or SIGTERM."""
     rclpy.init()
-    node = Relay()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    spin(Relay(int(sys.argv[1]) if len(sys.argv) > 1 else 10))
     return 0
 
 

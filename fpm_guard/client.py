@@ -107,7 +107,8 @@ class GuardClient:
     """Talks to one guard node (``node_name``) over real rclpy topics."""
 
     def __init__(self, node_name='fpm_guard', pose_cmd='pose_cmd',
-                 pose_safe='pose_safe', depth=1000, context=None):
+                 pose_safe='pose_safe', depth=1000, context=None,
+                 watch_status=True):
         self.node = Node('fpm_guard_client', context=context)
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                          reliability=ReliabilityPolicy.RELIABLE)
@@ -116,12 +117,14 @@ class GuardClient:
         self.pub = self.node.create_publisher(PoseStamped, pose_cmd, qos)
         self.safe_sub = self.node.create_subscription(
             PoseStamped, pose_safe, self._keep(self.safe), qos)
-        self.status_sub = self.node.create_subscription(
-            DiagnosticArray, f'/{node_name}/status', self._keep(self.status),
-            QoSProfile(depth=depth))
-        self.diag_sub = self.node.create_subscription(
-            DiagnosticArray, '/diagnostics', self._keep(self.diagnostics),
-            QoSProfile(depth=100))
+        self.status_sub = self.diag_sub = None
+        if watch_status:
+            self.status_sub = self.node.create_subscription(
+                DiagnosticArray, f'/{node_name}/status',
+                self._keep(self.status), QoSProfile(depth=depth))
+            self.diag_sub = self.node.create_subscription(
+                DiagnosticArray, '/diagnostics', self._keep(self.diagnostics),
+                QoSProfile(depth=100))
         self.set_client = self.node.create_client(
             SetParameters, f'/{node_name}/set_parameters')
         self.atomic_client = self.node.create_client(
@@ -155,7 +158,8 @@ class GuardClient:
                                    + proc.stderr.read())
             if (self.pub.get_subscription_count() >= 1
                     and self.safe_sub.get_publisher_count() >= 1
-                    and self.status_sub.get_publisher_count() >= 1
+                    and (self.status_sub is None
+                         or self.status_sub.get_publisher_count() >= 1)
                     and self.set_client.service_is_ready()):
                 return
             time.sleep(0.05)

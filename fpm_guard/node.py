@@ -12,6 +12,7 @@ Run: ``ros2 run fpm_guard guard --ros-args --params-file guard.yaml`` or
 """
 
 from collections import Counter
+import gc
 import math
 import sys
 
@@ -30,6 +31,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy
 from rclpy.qos import QoSProfile
@@ -40,6 +42,8 @@ from std_msgs.msg import Float64
 LEVEL = {'pass': DiagnosticStatus.OK, 'flag': DiagnosticStatus.WARN,
          'escape': DiagnosticStatus.WARN}
 BIG = 1e12
+STATUS_KEYS = ('verdict', 'metric', 'det_j', 'det_normalized', 'distance',
+               'polynomial', 'gradient', 'crossing_s', 'reason')
 
 #: Parameters that map onto :class:`GuardConfig` fields.
 DYNAMIC = ('metric', 'reject_band', 'warn_band', 'leave_factor', 'mode',
@@ -125,6 +129,11 @@ class GuardNode(Node):
         self.last_metric = math.nan
         self.last_safe = None
         self._warned = {}
+        self._kv = {k: KeyValue(key=k) for k in STATUS_KEYS}
+        self._status = DiagnosticArray(status=[DiagnosticStatus(
+            name=f'{self.get_name()}: verdict',
+            hardware_id=self.mechanism.name)])
+        self._margin = Float64()
         self.create_timer(1.0, self._publish_diagnostics)
         self.get_logger().info(
             f'guarding {self.mechanism.name} ({self.mechanism.mechanism_type})'
@@ -181,29 +190,38 @@ class GuardNode(Node):
         self.last_metric = metric
         if metric < self.window_min:
             self.window_min = metric
-        status = DiagnosticStatus(level=LEVEL.get(v, DiagnosticStatus.ERROR),
-                                  name=f'{self.get_name()}: verdict',
-                                  message=v,
-                                  hardware_id=self.mechanism.name)
-        values = [_kv('verdict', v), _kv('metric', _num(metric))]
+        # One preallocated message each: publish() serializes at once.
+        kv = self._kv
+        kv['verdict'].value = v
+        kv['metric'].value = _num(metric)
+        values = [kv['verdict'], kv['metric']]
         e = verdict.evaluation
         if e is not None:
-            values += [_kv('det_j', _num(e.det_j)),
-                       _kv('det_normalized', _num(e.det_normalized)),
-                       _kv('distance', _num(e.distance)),
-                       _kv('polynomial', _num(e.polynomial)),
-                       _kv('gradient', ','.join(_num(g) for g in e.gradient))]
+            kv['det_j'].value = _num(e.det_j)
+            kv['det_normalized'].value = _num(e.det_normalized)
+            kv['distance'].value = _num(e.distance)
+            kv['polynomial'].value = _num(e.polynomial)
+            g = e.gradient.tolist()
+            kv['gradient'].value = ','.join(_num(c) for c in g)
+            values += [kv['det_j'], kv['det_normalized'], kv['distance'],
+                       kv['polynomial'], kv['gradient']]
         if verdict.crossing_s:
-            values.append(_kv('crossing_s', ','.join(
-                _num(s) for s in verdict.crossing_s)))
+            kv['crossing_s'].value = ','.join(
+                _num(s) for s in verdict.crossing_s)
+            values.append(kv['crossing_s'])
         if verdict.reason:
-            values.append(_kv('reason', verdict.reason))
+            kv['reason'].value = verdict.reason
+            values.append(kv['reason'])
             self._warn(v, verdict.reason)
+        array = self._status
+        status = array.status[0]
+        status.level = LEVEL.get(v, DiagnosticStatus.ERROR)
+        status.message = v
         status.values = values
-        array = DiagnosticArray(status=[status])
         array.header = msg.header
         self.status_pub.publish(array)
-        self.margin_pub.publish(Float64(data=float(metric)))
+        self._margin.data = float(metric)
+        self.margin_pub.publish(self._margin)
 
     def _warn(self, kind, reason):
         now = self.get_clock().now().nanoseconds
@@ -245,6 +263,25 @@ class GuardNode(Node):
         self.window_min = math.inf
 
 
+def spin(node):
+    """Spin ``node`` until SIGINT or SIGTERM, then shut down cleanly.
+
+    A ``SingleThreadedExecutor``: rclpy's experimental ``EventsExecutor``
+    was tried and, with these wheels, spun at 100 % CPU without
+    delivering messages and ignored SIGTERM.
+    """
+    executor = SingleThreadedExecutor()
+    try:
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
 def main(args=None):
     """Entry point of ``ros2 run fpm_guard guard``; returns the exit code."""
     rclpy.init(args=args)
@@ -254,13 +291,11 @@ def main(args=None):
         sys.stderr.write(f'fpm_guard: error: {e}\n')
         rclpy.try_shutdown()
         return 1
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    # Keep the objects made at start-up out of the collector's way: fewer
+    # and shorter pauses on the per-message path.
+    gc.collect()
+    gc.freeze()
+    spin(node)
     return 0
 
 

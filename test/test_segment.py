@@ -100,3 +100,36 @@ def test_bernstein_certificate():
     # a dip below zero between samples is never certified away
     assert not sign_certified(P.polyfromroots([0.4, 0.41, 2, 3, 4, 5, 6, 7,
                                                8]))
+
+
+def test_step_certificate_agrees_with_the_exact_check():
+    """Never certifies a step that crosses; certifies small safe steps."""
+    rng = np.random.default_rng(12)
+    mech = random_mechanism(rng)
+    certified = 0
+    for _ in range(300):
+        (ta, qa) = random_pose(rng)
+        size = 10.0 ** rng.uniform(-4, -0.5)
+        tb = ta + rng.normal(scale=size, size=3)
+        xa = mech.rodrigues(qa)
+        xb = xa + rng.normal(scale=size, size=3)
+        anchor = max(abs(mech.polynomial(ta, xa)), abs(mech.polynomial(tb,
+                                                                       xb)))
+        ok = mech.step_certified(ta, xa, tb, xb, anchor)
+        _, roots, on_locus = mech.crossings(ta, xa, tb, xb)
+        if ok:
+            certified += 1
+            assert roots.size == 0 and not on_locus
+    assert certified > 50
+
+
+def test_box_bounds_bound_the_partials():
+    rng = np.random.default_rng(13)
+    mech = random_mechanism(rng)
+    t_abs, x_abs = np.array([0.1, 0.1, 0.5]), np.array([0.3, 0.3, 0.3])
+    value, partials = mech.polynomial.box_bounds(t_abs, x_abs)
+    for _ in range(200):
+        t = rng.uniform(-1, 1, 3) * t_abs
+        x = rng.uniform(-1, 1, 3) * x_abs
+        v, g = mech.polynomial.value_and_gradient(t, x)
+        assert abs(v) <= value and np.all(np.abs(g) <= partials)

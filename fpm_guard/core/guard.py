@@ -151,10 +151,13 @@ class Guard:
         cfg = self.config
         metric = self.metric_of(e)
         crossing = []
-        if cfg.check_segment and self.last is not None:
+        last = self.last
+        if cfg.check_segment and last is not None and not \
+                self.mechanism.step_certified(
+                    last.position, last.rodrigues, e.position, e.rodrigues,
+                    max(abs(last.polynomial), abs(e.polynomial))):
             _, roots, on_locus = self.mechanism.crossings(
-                self.last.position, self.last.rodrigues, e.position,
-                e.rodrigues)
+                last.position, last.rodrigues, e.position, e.rodrigues)
             crossing = [float(s) for s in roots if s > START_TOLERANCE]
             if on_locus:
                 crossing = crossing or [1.0]

@@ -90,6 +90,21 @@ def _vector(value, size, name):
     return arr
 
 
+def _floats(value, size, name):
+    """``value`` as a list of ``size`` finite floats (the fast path)."""
+    try:
+        out = [float(v) for v in value]
+    except (TypeError, ValueError):
+        raise ValueError(f'{name}: expected {size} numbers') from None
+    if len(out) != size:
+        raise ValueError(f'Expected `{name}` to have shape ({size},), got '
+                         f'({len(out)},).')
+    if not all(math.isfinite(v) for v in out):
+        raise ValueError(f'{name}: expected finite numbers, got NaN or '
+                         'infinity')
+    return out
+
+
 def _clusters(points, tol):
     labels = []
     for i, p in enumerate(points):
@@ -297,6 +312,9 @@ class Mechanism:
         if short.size:
             raise GeometryError(f'leg {short[0] + 1} has zero length at the '
                                 'home pose')
+        self._box = None          # cached bounds of step_certified
+        self._box_pad = 0.002 * np.concatenate([np.full(3, length),
+                                                np.ones(3)])
         #: ``|N|`` of a pose with ``|det J_n| = 1`` and home leg lengths.
         self.polynomial_scale = float(np.prod(home_legs) * length ** 3)
         self.polynomial = SingularityPolynomial(build_coefficients(
@@ -450,20 +468,22 @@ class Mechanism:
         RepresentationSingularityError
             The orientation is a half turn from home.
         """
-        t = _vector(position, 3, 'position')
-        if np.shape(orientation) != (4,):
+        tl = _floats(position, 3, 'position')
+        if len(orientation) != 4:
             raise ValueError('Expected `orientation` to have shape (4,), got '
                              f'{np.shape(orientation)}.')
         q, x, r = _rot.pose_terms(orientation, self._home)
+        t = np.array(tl)
         p = t + self.platform_points @ r.T
         legs = p - self.base_points
         d = np.sqrt(np.einsum('ij,ij->i', legs, legs))
-        value, grad = self.polynomial.value_and_gradient(t, x)
+        value, gt, gx = self.polynomial._single(tl, x)
+        value = float(value)
+        grad = np.concatenate([gt, gx])
         s = 1.0 + x[0] * x[0] + x[1] * x[1] + x[2] * x[2]
         det = value / (s * s * s)
         length = self.characteristic_length
-        det_n = det / (float(np.prod(d)) * length ** 3)
-        gt, gx = grad[:3], grad[3:]
+        det_n = det / (math.prod(d.tolist()) * length ** 3)
         norm = math.sqrt(gt @ gt + (gx @ gx) / (length * length))
         distance = abs(value) / norm if norm > 0.0 else (
             0.0 if value == 0.0 else math.inf)
@@ -506,16 +526,20 @@ class Mechanism:
         valid = w >= _rot.REPRESENTATION_TOLERANCE
         x = rel[:, :3] * (sign / np.where(valid, w, 1.0))[:, None]
         x[~valid] = np.nan
+        n = t.shape[0]
         r = _rot.matrix_from_quaternion(q)
-        p = t[:, None, :] + np.einsum('npq,iq->nip', r, self.platform_points)
-        d = np.sqrt(np.sum((p - self.base_points) ** 2, axis=2))
+        # legs u_i = t + R a_i - B_i as (n, 3, 6): one BLAS product for R a_i
+        u = (r.reshape(-1, 3) @ self.platform_points.T).reshape(n, 3, 6)
+        u += (t[:, :, None] - self.base_points.T)
+        d = np.sqrt(np.einsum('npi,npi->ni', u, u))
         value, grad = self.polynomial.value_and_gradient(t, x)
-        s = 1.0 + np.sum(x * x, axis=1)
-        det = value / s ** 3
+        s = 1.0 + np.einsum('ni,ni->n', x, x)
+        det = value / (s * s * s)
         length = self.characteristic_length
         det_n = det / (np.prod(d, axis=1) * length ** 3)
-        norm = np.sqrt(np.sum(grad[:, :3] ** 2, axis=1)
-                       + np.sum(grad[:, 3:] ** 2, axis=1) / length ** 2)
+        gt, gx = grad[:, :3], grad[:, 3:]
+        norm = np.sqrt(np.einsum('ni,ni->n', gt, gt)
+                       + np.einsum('ni,ni->n', gx, gx) / length ** 2)
         with np.errstate(divide='ignore', invalid='ignore'):
             distance = np.abs(value) / norm
         return {'det_j': det, 'det_normalized': det_n, 'distance': distance,
@@ -582,6 +606,43 @@ class Mechanism:
         roots, on_locus = _seg.roots_in_unit_interval(
             coeffs, reference=self.polynomial_scale)
         return coeffs, roots, on_locus
+
+    def step_certified(self, ta, xa, tb, xb, anchor):
+        """Prove cheaply that ``N`` has no zero on a short segment.
+
+        With ``G_k`` bounding ``|dN/dv_k|`` over the box that holds the
+        segment (:meth:`SingularityPolynomial.box_bounds`), ``|N(s) - N(0)|
+        <= s sum_k |v_k(1) - v_k(0)| G_k``, so ``|N|`` at an end larger than
+        that sum rules out every crossing and touch.  Exact (with a margin
+        for round-off), and far cheaper than :meth:`crossings` for the small
+        steps of a command stream; when it fails, use :meth:`crossings`.
+
+        Parameters
+        ----------
+        ta, xa, tb, xb : ndarray, shape (3,)
+            Ends of the segment (position, Rodrigues parameters).
+        anchor : float
+            ``max(|N(a)|, |N(b)|)``.
+
+        Returns
+        -------
+        bool
+        """
+        step = np.abs(np.concatenate([tb - ta, xb - xa]))
+        corner = np.maximum(np.abs(np.concatenate([ta, xa])),
+                            np.abs(np.concatenate([tb, xb])))
+        box = self._box
+        pad = self._box_pad
+        if box is None or np.any(corner > box[0]) or np.any(
+                box[0] > 1.2 * corner + 4.0 * pad):
+            # Bounds over a box a little larger than needed, reused by the
+            # next steps while they stay inside it (and it stays tight).
+            outer = corner * 1.05 + pad
+            value, partials = self.polynomial.box_bounds(outer[:3],
+                                                         outer[3:])
+            box = self._box = (outer, value, partials)
+        _, value, partials = box
+        return bool(abs(anchor) > 1.001 * (step @ partials) + 1e-9 * value)
 
     def _det_normalized_line(self, coeffs, ta, tb, xa, xb, s):
         """``det J_n`` along the segment from ``N(s)`` (no factorization)."""

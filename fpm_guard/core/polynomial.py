@@ -202,7 +202,7 @@ class SingularityPolynomial:
     1.0
     """
 
-    _CHUNK = 4096
+    _CHUNK = 2048
 
     def __init__(self, coefficients):
         self.t_exponents, self.x_exponents, _, _ = _tables()
@@ -228,21 +228,26 @@ class SingularityPolynomial:
                     low = list(e)
                     low[k] -= 1
                     dx[:, k, x_index[tuple(low)]] += e[k] * c[:, j]
-        # Batched path: derivative coefficients on the full monomial bases.
-        dx84 = np.zeros((20, 3, 84))
-        dx84[:, :, :56] = dx
-        dt20 = np.zeros((20, 3, 84))
-        dt20[:10] = dt
-        self._bx = np.concatenate([c[:, None, :], dx84], axis=1).reshape(
-            20, 336)
-        self._bt = np.ascontiguousarray(
-            dt20.transpose(2, 1, 0).reshape(84, 60))
+        # Batched path (see _batch).
+        self._cx_r = np.ascontiguousarray(
+            dx.transpose(1, 0, 2).reshape(60, 56))          # (3*20, 56)
+        low = np.zeros((3, 20), dtype=np.int64)
+        fac = np.zeros((3, 20))
+        for i, e in enumerate(self.t_exponents):
+            for k in range(3):
+                if e[k]:
+                    lowered = list(e)
+                    lowered[k] -= 1
+                    low[k, i] = t_index[tuple(lowered)]
+                    fac[k, i] = e[k]
+        self._t_low, self._t_fac = low, fac
         #: ``[C | dC/dx1 | dC/dx2 | dC/dx3]``, shape (20, 84 + 3 * 56).
         self._cx = np.concatenate([c, dx.reshape(20, 168)], axis=1)
         #: ``[dC/dt1 | dC/dt2 | dC/dt3]``, shape (10, 3 * 84).
         self._ct = dt.reshape(10, 252)
         self._t_plan = self._build_plan(self.t_exponents)
         self._x_plan = self._build_plan(self.x_exponents)
+        self._abs = None
         e = self.t_exponents
         self._t_flat = e[:, 0] * 16 + e[:, 1] * 4 + e[:, 2]
         e = self.x_exponents
@@ -263,7 +268,9 @@ class SingularityPolynomial:
                     out.append((np.concatenate([te, xe]), c[i, j]))
         return out
 
-    def _single(self, t, x):
+    def _single(self, t, x, cx=None, ct=None):
+        cx = self._cx if cx is None else cx
+        ct = self._ct if ct is None else ct
         t1, t2, t3 = t
         x1, x2, x3 = x
         tp = np.multiply.outer(np.multiply.outer(
@@ -273,8 +280,8 @@ class SingularityPolynomial:
               for v in (x1, x2, x3)]
         xp = np.multiply.outer(np.multiply.outer(px[0], px[1]),
                                px[2]).ravel().take(self._x_flat)
-        a = tp @ self._cx
-        b = (tp[:10] @ self._ct).reshape(3, 84) @ xp
+        a = tp @ cx
+        b = (tp[:10] @ ct).reshape(3, 84) @ xp
         value = a[:84] @ xp
         gx = a[84:].reshape(3, 56) @ xp[:56]
         return value, b, gx
@@ -300,41 +307,74 @@ class SingularityPolynomial:
 
     @staticmethod
     def _grow(values, plan, size):
-        out = np.empty((values.shape[0], size))
-        out[:, 0] = 1.0
+        """Monomials as rows, shape (size, n), of (3, n) ``values``."""
+        out = np.empty((size, values.shape[1]))
+        out[0] = 1.0
         for cols, parents, var in plan:
-            out[:, cols] = out[:, parents] * values[:, var]
+            out[cols] = out[parents] * values[var]
         return out
 
     def _batch(self, t, x, value, grad):
-        mt = self._grow(t, self._t_plan, 20)
-        mx = self._grow(x, self._x_plan, 84)
-        n = mt.shape[0]
-        # [N | dN/dx_k] = sum_l mx_l (mt @ [C | E_k])_l, E_k = dC/dx_k
-        a = (mt @ self._bx).reshape(n, 4, 84)
-        a *= mx[:, None, :]
-        both = a.sum(axis=2)
-        value[:] = both[:, 0]
-        grad[:, 3:] = both[:, 1:]
-        # dN/dt_k = sum_i mt_i (mx @ F_k)_i, F_k = (dC/dt_k)^T
-        b = (mx @ self._bt).reshape(n, 3, 20)
-        b *= mt[:, None, :]
-        grad[:, :3] = b.sum(axis=2)
+        # Rows are monomials, columns poses: every gather is contiguous.
+        mt = self._grow(np.ascontiguousarray(t.T), self._t_plan, 20)
+        mx = self._grow(np.ascontiguousarray(x.T), self._x_plan, 84)
+        # N = sum_i mt_i q_i with q = C mx; dN/dt_k = sum_i dmt_i/dt_k q_i;
+        # dN/dx_k = sum_i mt_i (dC/dx_k mx)_i: BLAS products with 20
+        # outputs per pose, then 20-term sums.
+        q = self.coefficients @ mx                          # (20, n)
+        value[:] = np.einsum('in,in->n', mt, q)
+        dmt = mt[self._t_low] * self._t_fac[:, :, None]     # (3, 20, n)
+        grad[:, :3] = np.einsum('kin,in->nk', dmt, q)
+        r = (self._cx_r @ mx[:56]).reshape(3, 20, -1)       # (3, 20, n)
+        grad[:, 3:] = np.einsum('kin,in->nk', r, mt)
 
-    def _monomials(self, values, exps, size):
-        v = np.asarray(values, dtype=float)
-        flat = v.reshape(-1, 3)
-        plan = self._t_plan if size == 4 else self._x_plan
-        out = self._grow(flat, plan, len(exps))
-        return out.reshape(v.shape[:-1] + (len(exps),))
+    def box_bounds(self, t_abs, x_abs):
+        """Bounds of ``|N|`` and of its six partials over a box.
+
+        Evaluates the polynomials with absolute coefficients at the box
+        corner: for every ``|t_k| <= t_abs[k]`` and ``|x_k| <= x_abs[k]``,
+        ``|N| <= value`` and ``|dN/dv_k| <= partials[k]``.
+
+        Parameters
+        ----------
+        t_abs, x_abs : array-like, shape (3,)
+            Non-negative half-widths of the box about the origin.
+
+        Returns
+        -------
+        (float, ndarray (6,))
+        """
+        if self._abs is None:
+            self._abs = (np.abs(self._cx), np.abs(self._ct))
+        value, gt, gx = self._single(list(t_abs), list(x_abs), *self._abs)
+        return float(value), np.concatenate([gt, gx])
+
+    @staticmethod
+    def _monomials(values, exps, size):
+        """Monomials of (n, 3) ``values``: powers by repeated products, gathered."""
+        n = values.shape[0]
+        pw = np.empty((n, 3, size))
+        pw[:, :, 0] = 1.0
+        pw[:, :, 1] = values
+        for k in range(2, size):
+            np.multiply(pw[:, :, k - 1], values, out=pw[:, :, k])
+        out = pw[:, 0, exps[:, 0]]
+        out *= pw[:, 1, exps[:, 1]]
+        out *= pw[:, 2, exps[:, 2]]
+        return out
 
     def __call__(self, position, rodrigues):
         """Evaluate ``N``; broadcasts ``(..., 3)`` inputs to ``(...)``."""
         t = np.asarray(position, dtype=float)
         x = np.asarray(rodrigues, dtype=float)
+        shape = np.broadcast_shapes(t.shape, x.shape)[:-1]
+        t = np.broadcast_to(t, shape + (3,)).reshape(-1, 3)
+        x = np.broadcast_to(x, shape + (3,)).reshape(-1, 3)
         mt = self._monomials(t, self.t_exponents, 4)
         mx = self._monomials(x, self.x_exponents, 7)
-        return np.sum((mt @ self.coefficients) * mx, axis=-1)
+        a = mt @ self.coefficients
+        a *= mx
+        return a.sum(axis=1).reshape(shape)
 
     def value_and_gradient(self, position, rodrigues):
         """``N`` and its six partials ``(dN/dt, dN/dx)``.
