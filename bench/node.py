@@ -119,8 +119,8 @@ def main():
     parser.add_argument('--rates', type=float, nargs='+',
                         default=[2000, 3000, 5000, 7500, 10000])
     parser.add_argument('--depth', type=int, default=10,
-                        help='keep-last depth of both nodes (the guard\'s '
-                        'qos_depth)')
+                        help='keep-last depth of both nodes (qos_depth of '
+                        'the guard)')
     parser.add_argument('--json', action='store_true')
     args = parser.parse_args()
     ros_environment()
