@@ -3,8 +3,8 @@
 Usage: ``python bench/node.py [--duration 60] [--rate 1000] [--json]``.
 
 Both nodes run in their own process with the same QoS (reliable, keep
-last ``--depth``, default 10); one client process publishes ``pose_cmd`` at a fixed rate and
-times each ``pose_safe`` reply (``time.perf_counter`` at publish and in the
+last ``--depth``, default 100 as the guard); one client process publishes
+``pose_cmd`` at a fixed rate and times each ``pose_safe`` reply (``time.perf_counter`` at publish and in the
 subscription callback, matched by the stamp).  The commands are generic
 poses near home, all accepted, so the guard runs its full path (evaluation
 and the exact segment check).  Then each node is driven at increasing rates
@@ -118,7 +118,7 @@ def main():
                         help='seconds per rate when probing the maximum')
     parser.add_argument('--rates', type=float, nargs='+',
                         default=[2000, 3000, 5000, 7500, 10000])
-    parser.add_argument('--depth', type=int, default=10,
+    parser.add_argument('--depth', type=int, default=100,
                         help='keep-last depth of both nodes (qos_depth of '
                         'the guard)')
     parser.add_argument('--json', action='store_true')

@@ -30,8 +30,8 @@ from rcl_interfaces.msg import IntegerRange
 from rcl_interfaces.msg import ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy
 from rclpy.qos import QoSProfile
@@ -87,7 +87,7 @@ class GuardNode(Node):
                 description='geometry YAML; empty: the bundled demo hexapod',
                 read_only=True)).value
         depth = self.declare_parameter(
-            'qos_depth', 10, ParameterDescriptor(
+            'qos_depth', 100, ParameterDescriptor(
                 description='depth of the pose_cmd and pose_safe queues',
                 read_only=True,
                 integer_range=[IntegerRange(from_value=1, to_value=10000,
@@ -266,18 +266,19 @@ class GuardNode(Node):
 def spin(node):
     """Spin ``node`` until SIGINT or SIGTERM, then shut down cleanly.
 
-    A ``SingleThreadedExecutor``: rclpy's experimental ``EventsExecutor``
-    was tried and, with these wheels, spun at 100 % CPU without
-    delivering messages and ignored SIGTERM.
+    The default executor: rclpy's experimental ``EventsExecutor`` was tried
+    and, with these wheels, spun at 100 % CPU without delivering messages
+    and ignored SIGTERM.
     """
-    executor = SingleThreadedExecutor()
     try:
-        executor.add_node(node)
-        executor.spin()
+        rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        if rclpy.ok():
+            raise
+        # SIGINT or SIGTERM shut the context down before spin() started.
     finally:
-        executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
 
