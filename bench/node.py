@@ -4,8 +4,9 @@ Usage: ``python bench/node.py [--duration 60] [--rate 1000] [--json]``.
 
 Both nodes run in their own process with the same QoS (reliable, keep
 last ``--depth``, default 100 as the guard); one client process publishes
-``pose_cmd`` at a fixed rate and times each ``pose_safe`` reply (``time.perf_counter`` at publish and in the
-subscription callback, matched by the stamp).  The commands are generic
+``pose_cmd`` at a fixed rate and times each ``pose_safe`` reply
+(``time.perf_counter`` at publish and in the subscription callback, matched
+by the stamp).  The commands are generic
 poses near home, all accepted, so the guard runs its full path (evaluation
 and the exact segment check).  Then each node is driven at increasing rates
 for a few seconds to find the highest one it sustains with no loss.
