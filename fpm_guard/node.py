@@ -32,6 +32,7 @@ from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy
 from rclpy.qos import QoSProfile
@@ -263,15 +264,22 @@ class GuardNode(Node):
         self.window_min = math.inf
 
 
-def spin(node):
+def spin(node, executor=None):
     """Spin ``node`` until SIGINT or SIGTERM, then shut down cleanly.
 
-    The default executor: rclpy's experimental ``EventsExecutor`` was tried
-    and, with these wheels, spun at 100 % CPU without delivering messages
-    and ignored SIGTERM.
+    Pass an ``executor`` made before the node (as :func:`main` does) so that
+    a signal arriving during start-up finds it complete.  rclpy's
+    experimental ``EventsExecutor`` was tried and, with these wheels, spun
+    at 100 % CPU without delivering messages and ignored SIGTERM.
     """
+    executor = executor or SingleThreadedExecutor()
     try:
-        rclpy.spin(node)
+        # Keep the objects made at start-up out of the collector's way:
+        # fewer and shorter pauses on the per-message path.
+        gc.collect()
+        gc.freeze()
+        executor.add_node(node)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RCLError:
@@ -286,17 +294,19 @@ def spin(node):
 def main(args=None):
     """Entry point of ``ros2 run fpm_guard guard``; returns the exit code."""
     rclpy.init(args=args)
+    executor = SingleThreadedExecutor()
     try:
         node = GuardNode()
+    except KeyboardInterrupt:
+        rclpy.try_shutdown()
+        return 0
     except Exception as e:  # noqa: BLE001 - one clear line, then exit 1
+        if not rclpy.ok():      # a signal shut the context during start-up
+            return 0
         sys.stderr.write(f'fpm_guard: error: {e}\n')
         rclpy.try_shutdown()
         return 1
-    # Keep the objects made at start-up out of the collector's way: fewer
-    # and shorter pauses on the per-message path.
-    gc.collect()
-    gc.freeze()
-    spin(node)
+    spin(node, executor)
     return 0
 
 

@@ -293,3 +293,13 @@ def test_invalid_start_exits_nonzero_with_one_line(ros, args, match):
     lines = [ln for ln in err.splitlines() if ln.startswith('fpm_guard:')]
     assert len(lines) == 1 and match in lines[0]
     assert 'Traceback' not in err
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_signal_right_after_start_up_exits_cleanly(ros, sig):
+    proc = start_node()
+    line = proc.stderr.readline()          # the node's start-up log line
+    assert 'guarding demo-hexapod' in line
+    rc, _, err = stop_node(proc, sig)
+    assert rc == 0, err
+    assert 'Traceback' not in err
