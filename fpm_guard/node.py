@@ -191,6 +191,13 @@ class GuardNode(Node):
         self.last_metric = metric
         if metric < self.window_min:
             self.window_min = metric
+        if verdict.reason:
+            self._warn(v, verdict.reason)
+        if self.margin_pub.get_subscription_count():
+            self._margin.data = float(metric)
+            self.margin_pub.publish(self._margin)
+        if not self.status_pub.get_subscription_count():
+            return          # nobody listens: skip formatting (~25 us)
         # One preallocated message each: publish() serializes at once.
         kv = self._kv
         kv['verdict'].value = v
@@ -213,7 +220,6 @@ class GuardNode(Node):
         if verdict.reason:
             kv['reason'].value = verdict.reason
             values.append(kv['reason'])
-            self._warn(v, verdict.reason)
         array = self._status
         status = array.status[0]
         status.level = LEVEL.get(v, DiagnosticStatus.ERROR)
@@ -221,8 +227,6 @@ class GuardNode(Node):
         status.values = values
         array.header = msg.header
         self.status_pub.publish(array)
-        self._margin.data = float(metric)
-        self.margin_pub.publish(self._margin)
 
     def _warn(self, kind, reason):
         now = self.get_clock().now().nanoseconds
