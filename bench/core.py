@@ -70,6 +70,12 @@ def run(repeat=7, batch=100_000):
     tb, xb = np.asarray(t2), mech.rodrigues(q2)
     res['segment_check_us'] = _per_call(
         lambda: mech.crossings(ta, xa, tb, xb), repeat) * 1e6
+    # The guard's usual step: 0.1 mm and 1e-4 in x, proved crossing-free by
+    # the Bernstein-free box certificate (falls back to crossings()).
+    tc, xc = ta + 1e-4, xa + 1e-4
+    anchor = max(abs(mech.polynomial(ta, xa)), abs(mech.polynomial(tc, xc)))
+    res['step_certificate_us'] = _per_call(
+        lambda: mech.step_certified(ta, xa, tc, xc, anchor), repeat) * 1e6
     res['batch_size'] = batch
     res['repeat'] = repeat
     return res
