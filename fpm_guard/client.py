@@ -27,6 +27,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
+from std_msgs.msg import Float64
 
 
 def ros_environment(domain_id=None):
@@ -114,11 +115,15 @@ class GuardClient:
                          reliability=ReliabilityPolicy.RELIABLE)
         self.lock = threading.Lock()
         self.safe, self.status, self.diagnostics = [], [], []
+        self.margin = []
         self.pub = self.node.create_publisher(PoseStamped, pose_cmd, qos)
         self.safe_sub = self.node.create_subscription(
             PoseStamped, pose_safe, self._keep(self.safe), qos)
-        self.status_sub = self.diag_sub = None
+        self.status_sub = self.diag_sub = self.margin_sub = None
         if watch_status:
+            self.margin_sub = self.node.create_subscription(
+                Float64, f'/{node_name}/margin', self._keep(self.margin),
+                QoSProfile(depth=depth))
             self.status_sub = self.node.create_subscription(
                 DiagnosticArray, f'/{node_name}/status',
                 self._keep(self.status), QoSProfile(depth=depth))
@@ -160,6 +165,8 @@ class GuardClient:
                     and self.safe_sub.get_publisher_count() >= 1
                     and (self.status_sub is None
                          or self.status_sub.get_publisher_count() >= 1)
+                    and (self.margin_sub is None
+                         or self.margin_sub.get_publisher_count() >= 1)
                     and self.set_client.service_is_ready()):
                 return
             time.sleep(0.05)
@@ -196,6 +203,7 @@ class GuardClient:
         with self.lock:
             self.safe.clear()
             self.status.clear()
+            self.margin.clear()
             self.diagnostics.clear()
 
     def _call(self, client, request, timeout):

@@ -71,6 +71,43 @@ def test_generic_pose_passes_unchanged(guard):
                 'polynomial'):
         assert math.isfinite(float(v[key]))
     assert len(v['gradient'].split(',')) == 6
+    with c.lock:
+        margins = [m.data for _, m in c.margin]
+    assert margins == [pytest.approx(float(v['metric']))]
+
+
+def test_margin_for_every_input(guard):
+    _, c = guard()
+    for angle in (0, 85, 90, 95):
+        c.send(*z_twist(angle))
+    c.send((math.nan, 0.0, 0.3), (0, 0, 0, 1))
+    v = verdicts(c, 5)
+    c.drain_safe()
+    with c.lock:
+        margins = [m.data for _, m in c.margin]
+    assert len(margins) == 5
+    for value, status in zip(margins[:4], v[:4]):
+        assert value == pytest.approx(float(status['metric']))
+    assert math.isnan(margins[4])
+
+
+def test_qos_is_overridable_from_parameters(guard):
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.qos import qos_profile_sensor_data
+    _, c = guard()
+    best_effort = c.node.create_publisher(PoseStamped, 'pose_cmd',
+                                          qos_profile_sensor_data)
+    import time
+    time.sleep(1.0)
+    # a reliable subscriber never matches a best-effort publisher
+    assert best_effort.get_subscription_count() == 0
+    _, c2 = guard(**{'qos_overrides./pose_cmd.subscription.reliability':
+                     'best_effort'})
+    deadline = time.monotonic() + 10
+    while best_effort.get_subscription_count() < 1 and \
+            time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert best_effort.get_subscription_count() == 1
 
 
 def test_near_singular_is_flagged_and_singular_dropped(guard):
