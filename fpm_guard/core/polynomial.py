@@ -349,20 +349,6 @@ class SingularityPolynomial:
         value, gt, gx = self._single(list(t_abs), list(x_abs), *self._abs)
         return float(value), np.concatenate([gt, gx])
 
-    @staticmethod
-    def _monomials(values, exps, size):
-        """Monomials of (n, 3) ``values``: powers by repeated products, gathered."""
-        n = values.shape[0]
-        pw = np.empty((n, 3, size))
-        pw[:, :, 0] = 1.0
-        pw[:, :, 1] = values
-        for k in range(2, size):
-            np.multiply(pw[:, :, k - 1], values, out=pw[:, :, k])
-        out = pw[:, 0, exps[:, 0]]
-        out *= pw[:, 1, exps[:, 1]]
-        out *= pw[:, 2, exps[:, 2]]
-        return out
-
     def __call__(self, position, rodrigues):
         """Evaluate ``N``; broadcasts ``(..., 3)`` inputs to ``(...)``."""
         t = np.asarray(position, dtype=float)
@@ -370,11 +356,10 @@ class SingularityPolynomial:
         shape = np.broadcast_shapes(t.shape, x.shape)[:-1]
         t = np.broadcast_to(t, shape + (3,)).reshape(-1, 3)
         x = np.broadcast_to(x, shape + (3,)).reshape(-1, 3)
-        mt = self._monomials(t, self.t_exponents, 4)
-        mx = self._monomials(x, self.x_exponents, 7)
-        a = mt @ self.coefficients
-        a *= mx
-        return a.sum(axis=1).reshape(shape)
+        mt = self._grow(np.ascontiguousarray(t.T), self._t_plan, 20)
+        mx = self._grow(np.ascontiguousarray(x.T), self._x_plan, 84)
+        return np.einsum('in,in->n', mt, self.coefficients @ mx).reshape(
+            shape)
 
     def value_and_gradient(self, position, rodrigues):
         """``N`` and its six partials ``(dN/dt, dN/dx)``.
