@@ -330,3 +330,16 @@ def test_bundled_geometries_load():
     assert demo.characteristic_length == pytest.approx(0.15)
     home = demo.evaluate(demo.home_position, demo.home_orientation)
     assert abs(home.det_normalized) > 1.0 and home.rank == 6
+
+
+@pytest.mark.parametrize('position,orientation,match', [
+    ([0, 0, 0.3], 5.0, r'orientation.*shape \(4,\)'),
+    ([0, 0, 0.3], [[0, 0, 0, 1], [0, 0, 0, 1]], r'shape \(4,\), got \(2, 4\)'),
+    ([0, 0, 0.3], None, r'orientation.*shape \(4,\)'),
+    (5.0, [0, 0, 0, 1], 'position: expected 3 numbers'),
+    (None, [0, 0, 0, 1], 'position: expected 3 numbers'),
+    ([0, 0], [0, 0, 0, 1], r'position.*shape \(3,\)'),
+])
+def test_malformed_arguments_raise_value_errors(position, orientation, match):
+    with pytest.raises(ValueError, match=match):
+        Mechanism.from_file().evaluate(position, orientation)

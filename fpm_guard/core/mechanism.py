@@ -469,9 +469,6 @@ class Mechanism:
             The orientation is a half turn from home.
         """
         tl = _floats(position, 3, 'position')
-        if len(orientation) != 4:
-            raise ValueError('Expected `orientation` to have shape (4,), got '
-                             f'{np.shape(orientation)}.')
         q, x, r = _rot.pose_terms(orientation, self._home)
         t = np.array(tl)
         p = t + self.platform_points @ r.T
