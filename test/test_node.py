@@ -340,3 +340,23 @@ def test_signal_right_after_start_up_exits_cleanly(ros, sig):
     rc, _, err = stop_node(proc, sig)
     assert rc == 0, err
     assert 'Traceback' not in err
+
+
+def test_warnings_are_throttled_per_reason(ros):
+    proc = start_node()
+    client = GuardClient()
+    try:
+        client.wait_matched(proc=proc)
+        for _ in range(20):
+            client.send((math.nan, 0.0, 0.3), (0, 0, 0, 1))
+            client.send(*z_twist(90))
+        client.send((0.0, 0.0, 0.3), (0, 0, 0, 0))
+        assert len(client.wait_status(41)) == 41
+    finally:
+        client.close()
+        rc, _, err = stop_node(proc)
+    assert rc == 0, err
+    warnings = [ln for ln in err.splitlines() if '[WARN]' in ln]
+    assert sum('position: expected finite' in ln for ln in warnings) == 1
+    assert sum('reject_band' in ln for ln in warnings) == 1
+    assert sum('non-zero' in ln for ln in warnings) == 1
