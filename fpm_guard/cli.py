@@ -180,6 +180,51 @@ def cmd_segment(args, out):
     return 0
 
 
+def cmd_trajectory(args, out):
+    """Check every pose of a trajectory and every segment between them.
+
+    Exit status 1 when a segment crosses or touches the locus (or a pose is
+    singular), 0 when the whole trajectory is clear, 2 for bad input.
+    """
+    mech = _load(args)
+    poses = []
+    for n, p, q in _read_poses(args.poses):
+        e = _evaluate(mech, p, q, f'{args.poses}:{n}')
+        poses.append((n, p, q, e))
+    if not poses:
+        raise InputError(f'{args.poses}: no poses')
+    crossing = 0
+    worst = min(abs(e.det_normalized) for *_, e in poses)
+    if not args.json:
+        out.write(f'{"segment":>8} {"lines":>13}  {"min |det J_n|":>14}'
+                  '  crossings (s)\n')
+    for k, (a, b) in enumerate(zip(poses, poses[1:])):
+        check = mech.segment((a[1], a[2]), (b[1], b[2]))
+        worst = min(worst, check.min_abs_det_normalized)
+        crossing += check.crosses
+        if args.json:
+            out.write(_json(dict(check.as_dict(), segment=k, lines=[a[0],
+                                                                  b[0]])))
+        else:
+            out.write(f'{k:>8} {a[0]:>6}-{b[0]:<6}  '
+                      f'{check.min_abs_det_normalized:>14.6g}  '
+                      + (' '.join(f'{s:.6f}' for s in check.crossings)
+                         or '-') + '\n')
+    singular = sum(abs(e.det_normalized) == 0.0 or e.rank < 6
+                   for *_, e in poses)
+    summary = {'poses': len(poses), 'segments': len(poses) - 1,
+               'crossing_segments': int(crossing),
+               'singular_poses': int(singular),
+               'min_abs_det_normalized': float(worst)}
+    if args.json:
+        out.write(_json({'summary': summary}))
+    else:
+        out.write(f'{len(poses)} poses, {len(poses) - 1} segments: '
+                  f'{crossing} cross det J = 0, {singular} singular poses; '
+                  f'min |det J_n| {worst:.6g}\n')
+    return 1 if crossing or singular else 0
+
+
 def cmd_polynomial(args, out):
     """Export the singularity polynomial's terms."""
     mech = _load(args)
@@ -240,6 +285,11 @@ def build_parser():
     p.add_argument('--to', dest='end', nargs=7, type=_float, required=True,
                    metavar='V', help=POSE_HELP)
     p.set_defaults(func=cmd_segment)
+    p = sub.add_parser('trajectory', parents=[common],
+                       help='check a trajectory, segments included')
+    p.add_argument('--poses', metavar='FILE', required=True,
+                   help='JSON lines or CSV of poses, in order')
+    p.set_defaults(func=cmd_trajectory)
     p = sub.add_parser('polynomial', parents=[common],
                        help='export the singularity polynomial')
     p.add_argument('--tolerance', type=_float, default=1e-12,

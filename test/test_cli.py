@@ -175,3 +175,25 @@ def test_installed_console_script():
                          capture_output=True, text=True, env=_env(),
                          timeout=60)
     assert bad.returncode == 2 and 'Traceback' not in bad.stderr
+
+
+def test_trajectory_command(tmp_path, capsys):
+    f = tmp_path / 'traj.csv'
+    rows = ['x,y,z,qx,qy,qz,qw']
+    for deg in (0, 30, 60, 100, 60):
+        h = np.radians(deg) / 2
+        rows.append(f'0,0,0.3,0,0,{np.sin(h)},{np.cos(h)}')
+    f.write_text('\n'.join(rows) + '\n')
+    code, out, _ = run(capsys, 'trajectory', '--poses', str(f), '--json')
+    lines = [json.loads(ln) for ln in out.strip().splitlines()]
+    assert code == 1                              # it crosses the locus
+    segments, summary = lines[:-1], lines[-1]['summary']
+    assert [len(s['crossings']) for s in segments] == [0, 0, 1, 1]
+    assert segments[2]['lines'] == [4, 5]
+    assert summary['crossing_segments'] == 2 and summary['poses'] == 5
+    f.write_text('\n'.join(rows[:4]) + '\n')       # 0, 30, 60 deg: clear
+    code, out, _ = run(capsys, 'trajectory', '--poses', str(f))
+    assert code == 0 and '0 cross det J = 0' in out
+    f.write_text(rows[0] + '\n0,0,0.3,0,0,0,1\n0,0,0.3,0,0,0,0\n')
+    code, _, err = run(capsys, 'trajectory', '--poses', str(f))
+    assert code == 2 and 'traj.csv:3' in err
