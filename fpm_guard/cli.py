@@ -203,8 +203,8 @@ def cmd_trajectory(args, out):
         worst = min(worst, check.min_abs_det_normalized)
         crossing += check.crosses
         if args.json:
-            out.write(_json(dict(check.as_dict(), segment=k, lines=[a[0],
-                                                                  b[0]])))
+            row = dict(check.as_dict(), segment=k, lines=[a[0], b[0]])
+            out.write(_json(row))
         else:
             out.write(f'{k:>8} {a[0]:>6}-{b[0]:<6}  '
                       f'{check.min_abs_det_normalized:>14.6g}  '
