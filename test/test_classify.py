@@ -118,3 +118,19 @@ def test_classify_tolerance_is_a_parameter():
     assert near.rank == 6
     loose = mech.classify([0, 0, 0.3], z_rotation(89.999), tolerance=1e-3)
     assert loose['rank'] == 5
+
+
+def test_one_leg_perpendicular_to_the_common_normals_of_the_others():
+    """Legs 2..6 parallel: every u_1jk vanishes (condition (c))."""
+    rng = np.random.default_rng(4)
+    base = _base(rng)
+    points = base + [0.0, 0.0, 0.4]
+    points[0] = base[0] + [0.1, -0.05, 0.35]
+    mech, t = _mechanism_through(points, base)
+    e = mech.evaluate(t, IDENTITY)
+    assert abs(e.det_normalized) < 1e-10 and e.rank < 6
+    assert 'perpendicular_to_normals' in e.conditions
+    assert 0 in e.condition_details['perpendicular_to_normals']
+    tilted = np.array([0.1, 0.05, 0.0, 1.0])      # about a horizontal axis
+    moved = mech.evaluate(t + [0.01, 0.02, 0.0], tilted)
+    assert moved.rank == 6 and moved.conditions == []
