@@ -51,8 +51,14 @@ def run(repeat=7, batch=100_000):
     res = {}
     res['numpy_det_single_us'] = _per_call(lambda: np.linalg.det(j),
                                            repeat) * 1e6
-    res['evaluate_single_us'] = _per_call(lambda: mech.evaluate(t1, q1),
-                                          repeat) * 1e6
+
+    def full():
+        e = mech.evaluate(t1, q1)
+        return e.gradient, e.distance       # the lazy fields, forced
+
+    res['evaluate_single_us'] = _per_call(full, repeat) * 1e6
+    res['evaluate_value_only_us'] = _per_call(
+        lambda: mech.evaluate(t1, q1), repeat) * 1e6
     res['ratio_single'] = res['evaluate_single_us'] / res[
         'numpy_det_single_us']
     det_batch = _per_call(lambda: np.linalg.det(js), repeat, 0.2)

@@ -121,8 +121,10 @@ def _clusters(points, tol):
 class PoseEvaluation:
     """Everything known about one pose (see :meth:`Mechanism.evaluate`).
 
-    ``rank``, ``conditions``, ``condition_details``, ``twist`` and
-    ``min_singular_value`` are computed on first access.
+    ``gradient``, ``distance``, ``rank``, ``conditions``,
+    ``condition_details``, ``twist`` and ``min_singular_value`` are computed
+    on first access (the guard needs only ``det_normalized`` or ``det_j``
+    before it forwards a command).
     """
 
     mechanism: 'Mechanism' = field(repr=False)
@@ -132,10 +134,25 @@ class PoseEvaluation:
     points: np.ndarray = field(repr=False)
     leg_lengths: np.ndarray
     polynomial: float
-    gradient: np.ndarray
     det_j: float
     det_normalized: float
-    distance: float
+    terms: tuple = field(repr=False)
+
+    @cached_property
+    def gradient(self):
+        """``(dN/dt, dN/dx)``, shape (6,)."""
+        gt, gx = self.mechanism.polynomial._single_gradient(*self.terms)
+        return np.concatenate([gt, gx])
+
+    @cached_property
+    def distance(self):
+        """First-order distance ``|N| / |grad N|_W`` to the locus, metres."""
+        g = self.gradient
+        length = self.mechanism.characteristic_length
+        norm = math.sqrt(g[:3] @ g[:3] + (g[3:] @ g[3:]) / (length * length))
+        if norm > 0.0:
+            return abs(self.polynomial) / norm
+        return 0.0 if self.polynomial == 0.0 else math.inf
 
     @property
     def mechanism_type(self):
@@ -313,8 +330,7 @@ class Mechanism:
             raise GeometryError(f'leg {short[0] + 1} has zero length at the '
                                 'home pose')
         self._box = None          # cached bounds of step_certified
-        self._box_pad = 0.002 * np.concatenate([np.full(3, length),
-                                                np.ones(3)])
+        self._box_pad = [0.002 * length] * 3 + [0.002] * 3
         #: ``|N|`` of a pose with ``|det J_n| = 1`` and home leg lengths.
         self.polynomial_scale = float(np.prod(home_legs) * length ** 3)
         self.polynomial = SingularityPolynomial(build_coefficients(
@@ -474,19 +490,13 @@ class Mechanism:
         p = t + self.platform_points @ r.T
         legs = p - self.base_points
         d = np.sqrt(np.einsum('ij,ij->i', legs, legs))
-        value, gt, gx = self.polynomial._single(tl, x)
-        value = float(value)
-        grad = np.concatenate([gt, gx])
+        terms = self.polynomial._single_terms(tl, x)
+        value = self.polynomial._single_value(*terms)
         s = 1.0 + x[0] * x[0] + x[1] * x[1] + x[2] * x[2]
         det = value / (s * s * s)
-        length = self.characteristic_length
-        det_n = det / (math.prod(d.tolist()) * length ** 3)
-        norm = math.sqrt(gt @ gt + (gx @ gx) / (length * length))
-        distance = abs(value) / norm if norm > 0.0 else (
-            0.0 if value == 0.0 else math.inf)
-        q, x = np.array(q), np.array(x)
-        return PoseEvaluation(self, t, q, x, p, d, float(value), grad,
-                              float(det), float(det_n), float(distance))
+        det_n = det / (math.prod(d.tolist()) * self.characteristic_length ** 3)
+        return PoseEvaluation(self, t, np.array(q), np.array(x), p, d, value,
+                              det, det_n, terms)
 
     def evaluate_batch(self, positions, orientations):
         """Evaluate many poses.
@@ -625,21 +635,23 @@ class Mechanism:
         -------
         bool
         """
-        step = np.abs(np.concatenate([tb - ta, xb - xa]))
-        corner = np.maximum(np.abs(np.concatenate([ta, xa])),
-                            np.abs(np.concatenate([tb, xb])))
+        # Six numbers: plain floats are faster here than numpy calls.
+        a = [*ta.tolist(), *xa.tolist()]
+        b = [*tb.tolist(), *xb.tolist()]
+        corner = [max(abs(u), abs(v)) for u, v in zip(a, b)]
         box = self._box
         pad = self._box_pad
-        if box is None or np.any(corner > box[0]) or np.any(
-                box[0] > 1.2 * corner + 4.0 * pad):
+        if box is None or any(c > o or o > 1.2 * c + 4.0 * p
+                              for c, o, p in zip(corner, box[0], pad)):
             # Bounds over a box a little larger than needed, reused by the
             # next steps while they stay inside it (and it stays tight).
-            outer = corner * 1.05 + pad
+            outer = [1.05 * c + p for c, p in zip(corner, pad)]
             value, partials = self.polynomial.box_bounds(outer[:3],
                                                          outer[3:])
-            box = self._box = (outer, value, partials)
+            box = self._box = (outer, value, partials.tolist())
         _, value, partials = box
-        return bool(abs(anchor) > 1.001 * (step @ partials) + 1e-9 * value)
+        slope = sum(abs(v - u) * g for u, v, g in zip(a, b, partials))
+        return abs(anchor) > 1.001 * slope + 1e-9 * value
 
     def _det_normalized_line(self, coeffs, ta, tb, xa, xb, s):
         """``det J_n`` along the segment from ``N(s)`` (no factorization)."""

@@ -268,9 +268,8 @@ class SingularityPolynomial:
                     out.append((np.concatenate([te, xe]), c[i, j]))
         return out
 
-    def _single(self, t, x, cx=None, ct=None):
-        cx = self._cx if cx is None else cx
-        ct = self._ct if ct is None else ct
+    def _single_terms(self, t, x):
+        """Monomial vectors (20,) and (84,) of one pose (plain floats in)."""
         t1, t2, t3 = t
         x1, x2, x3 = x
         tp = np.multiply.outer(np.multiply.outer(
@@ -280,11 +279,24 @@ class SingularityPolynomial:
               for v in (x1, x2, x3)]
         xp = np.multiply.outer(np.multiply.outer(px[0], px[1]),
                                px[2]).ravel().take(self._x_flat)
-        a = tp @ cx
-        b = (tp[:10] @ ct).reshape(3, 84) @ xp
-        value = a[:84] @ xp
-        gx = a[84:].reshape(3, 56) @ xp[:56]
-        return value, b, gx
+        return tp, xp
+
+    def _single_value(self, tp, xp):
+        return float((tp @ self.coefficients) @ xp)
+
+    def _single_gradient(self, tp, xp, cx=None, ct=None):
+        """``(dN/dt (3,), dN/dx (3,))`` from :meth:`_single_terms`."""
+        cx = self._cx if cx is None else cx
+        ct = self._ct if ct is None else ct
+        gt = (tp[:10] @ ct).reshape(3, 84) @ xp
+        gx = (tp @ cx[:, 84:]).reshape(3, 56) @ xp[:56]
+        return gt, gx
+
+    def _single(self, t, x, cx=None, ct=None):
+        tp, xp = self._single_terms(t, x)
+        cx = self._cx if cx is None else cx
+        value = (tp @ cx[:, :84]) @ xp
+        return (value,) + self._single_gradient(tp, xp, cx, ct)
 
     @staticmethod
     def _build_plan(exps):
