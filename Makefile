@@ -13,7 +13,7 @@ $(STAMP): requirements.txt setup.py package.xml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet -r requirements.txt > $(VENV)/pip.log 2>&1 \
 	  || (tail -n 40 $(VENV)/pip.log; exit 1)
-	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e . \
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation --use-pep517 -e . \
 	  >> $(VENV)/pip.log 2>&1 || (tail -n 40 $(VENV)/pip.log; exit 1)
 	touch $(STAMP)
 
