@@ -154,8 +154,14 @@ class GuardClient:
                 store.append((stamp, msg))
         return callback
 
-    def wait_matched(self, timeout=20.0, proc=None):
-        """Wait until both legs match; raises RuntimeError on timeout."""
+    def wait_matched(self, timeout=20.0, proc=None, settle=0.5):
+        """Wait until both legs match; raises RuntimeError on timeout.
+
+        A reader that sees the node's writer does not prove that the writer
+        has matched the reader yet (discovery runs on both sides, and the
+        guard skips ``~/status`` while it has no subscriber), so a short
+        ``settle`` time follows.
+        """
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if proc is not None and proc.poll() is not None:
@@ -168,6 +174,7 @@ class GuardClient:
                     and (self.margin_sub is None
                          or self.margin_sub.get_publisher_count() >= 1)
                     and self.set_client.service_is_ready()):
+                time.sleep(settle)
                 return
             time.sleep(0.05)
         raise RuntimeError('guard node did not match within '
