@@ -225,6 +225,37 @@ def cmd_trajectory(args, out):
     return 1 if crossing or singular else 0
 
 
+def cmd_locus(args, out):
+    """Slice of the singularity locus at one orientation and height."""
+    from fpm_guard.core.locus import slice_grid, slice_segments, svg
+    mech = _load(args)
+    try:
+        axis, values = slice_grid(mech, args.orientation, args.z,
+                                  args.extent, args.resolution)
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    segments = slice_segments(axis, values)
+    if args.svg:
+        title = (f'{mech.name}: det J = 0 at z = {args.z:g} m, q = '
+                 + ' '.join(f'{v:g}' for v in args.orientation))
+        try:
+            with open(args.svg, 'w', encoding='utf-8') as f:
+                f.write(svg(segments, args.extent, title, mech.base_points))
+        except OSError as e:
+            raise InputError(f'{args.svg}: cannot write: '
+                             f'{e.strerror or e}') from None
+    result = {'z': args.z, 'orientation': list(args.orientation),
+              'extent': args.extent, 'resolution': args.resolution,
+              'count': int(len(segments)), 'segments': segments.tolist()}
+    if args.json:
+        out.write(_json(result))
+    else:
+        out.write(f'{len(segments)} segments of det J = 0 in the slice '
+                  f'z = {args.z:g} m, |x|, |y| <= {args.extent:g} m'
+                  + (f'; drawn in {args.svg}' if args.svg else '') + '\n')
+    return 0
+
+
 def cmd_polynomial(args, out):
     """Export the singularity polynomial's terms."""
     mech = _load(args)
@@ -290,6 +321,19 @@ def build_parser():
     p.add_argument('--poses', metavar='FILE', required=True,
                    help='JSON lines or CSV of poses, in order')
     p.set_defaults(func=cmd_trajectory)
+    p = sub.add_parser('locus', parents=[common],
+                       help='slice of the singularity locus (SVG, JSON)')
+    p.add_argument('--orientation', nargs=4, type=_float,
+                   default=[0.0, 0.0, 0.0, 1.0], metavar='Q',
+                   help='qx qy qz qw of the slice (default: identity)')
+    p.add_argument('--z', type=_float, default=0.3,
+                   help='height of the slice, metres (default 0.3)')
+    p.add_argument('--extent', type=_float, default=0.3,
+                   help='half-width of the square slice, metres')
+    p.add_argument('--resolution', type=int, default=201,
+                   help='grid points per side (default 201)')
+    p.add_argument('--svg', metavar='FILE', help='write a drawing')
+    p.set_defaults(func=cmd_locus)
     p = sub.add_parser('polynomial', parents=[common],
                        help='export the singularity polynomial')
     p.add_argument('--tolerance', type=_float, default=1e-12,
