@@ -6,12 +6,14 @@ and exit with status 2; there is never a traceback for bad input.
 """
 
 import argparse
+from collections import Counter
 import csv
 import io
 import json
 import math
 import sys
 
+from fpm_guard.core.guard import GuardConfig
 import numpy as np
 
 POSE_HELP = 'x y z qx qy qz qw (metres; quaternion in geometry_msgs order)'
@@ -256,6 +258,102 @@ def cmd_locus(args, out):
     return 0
 
 
+def _read_bag(path, topic):
+    """Yield ``(time_ns, frame_id, position, orientation)`` from a ROS bag.
+
+    Reads rosbag2 (sqlite3 or mcap) and rosbag1 files with the ``rosbags``
+    library; ``topic`` carries ``geometry_msgs/msg/PoseStamped`` or
+    ``geometry_msgs/msg/Pose``.
+    """
+    from pathlib import Path
+
+    try:
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import get_typestore, Stores
+    except ImportError:
+        raise InputError('reading bags needs the rosbags package (pip '
+                         'install rosbags)') from None
+    types = ('geometry_msgs/msg/PoseStamped', 'geometry_msgs/msg/Pose')
+    try:
+        with AnyReader([Path(path)], default_typestore=get_typestore(
+                Stores.ROS2_JAZZY)) as reader:
+            conns = [c for c in reader.connections if c.topic == topic]
+            if not conns:
+                have = ', '.join(f'{c.topic} ({c.msgtype})'
+                                 for c in reader.connections) or 'none'
+                raise InputError(f'{path}: no topic {topic} (topics: '
+                                 f'{have})')
+            bad = [c.msgtype for c in conns if c.msgtype not in types]
+            if bad:
+                raise InputError(f'{path}: {topic} is {bad[0]}, expected '
+                                 + ' or '.join(types))
+            for conn, stamp, raw in reader.messages(connections=conns):
+                msg = reader.deserialize(raw, conn.msgtype)
+                frame = ''
+                if conn.msgtype == types[0]:
+                    frame, msg = msg.header.frame_id, msg.pose
+                p, o = msg.position, msg.orientation
+                yield stamp, frame, (p.x, p.y, p.z), (o.x, o.y, o.z, o.w)
+    except InputError:
+        raise
+    except Exception as e:  # noqa: BLE001 - any reader error: one line
+        raise InputError(f'{path}: cannot read the bag: {e}') from None
+
+
+def cmd_bag(args, out):
+    """Replay a recorded pose stream through the guard's decision logic.
+
+    Exit status 1 when the guard would have rejected a command, 0 when it
+    would have accepted them all, 2 for bad input.
+    """
+    from fpm_guard.core.guard import Guard, Verdict
+    mech = _load(args)
+    try:
+        config = GuardConfig(
+            metric=args.metric, reject_band=args.reject_band,
+            warn_band=args.warn_band, leave_factor=args.leave_factor,
+            check_segment=not args.no_segment, allow_escape=not args.no_escape,
+            expected_frame_id=args.expected_frame_id).validated()
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    guard = Guard(mech, config)
+    counts = Counter()
+    worst = math.inf
+    for k, (stamp, frame, p, q) in enumerate(_read_bag(args.bag,
+                                                       args.topic)):
+        if config.expected_frame_id and frame != config.expected_frame_id:
+            v = Verdict('reject_invalid', reason=f'frame {frame!r} is not '
+                        f'the expected {config.expected_frame_id!r}')
+        else:
+            v = guard.assess(p, q)
+        if v.accepted:
+            guard.commit(v)
+        counts[v.verdict] += 1
+        if v.metric < worst:
+            worst = v.metric
+        if args.json:
+            out.write(_json({'index': k, 'time_ns': int(stamp),
+                             'verdict': v.verdict, 'metric': v.metric,
+                             'reason': v.reason, 'crossing_s': v.crossing_s}))
+        elif not v.verdict == 'pass' or args.verbose:
+            out.write(f'{k:>7} {stamp:>20} {v.verdict:<16} '
+                      f'{v.metric:>12.6g}  {v.reason}\n')
+    total = sum(counts.values())
+    rejected = sum(n for name, n in counts.items()
+                   if name.startswith('reject'))
+    summary = {'messages': total, 'counts': dict(counts),
+               'rejected': rejected, 'min_metric': worst,
+               'metric': config.metric}
+    if args.json:
+        out.write(_json({'summary': summary}))
+    else:
+        out.write(f'{total} messages on {args.topic}: '
+                  + ', '.join(f'{name} {n}' for name, n in
+                              sorted(counts.items()))
+                  + f'; smallest {config.metric} {worst:.6g}\n')
+    return 1 if rejected else 0
+
+
 def cmd_polynomial(args, out):
     """Export the singularity polynomial's terms."""
     mech = _load(args)
@@ -334,6 +432,26 @@ def build_parser():
                    help='grid points per side (default 201)')
     p.add_argument('--svg', metavar='FILE', help='write a drawing')
     p.set_defaults(func=cmd_locus)
+    p = sub.add_parser('bag', parents=[common],
+                       help='replay a recorded pose stream through the guard')
+    p.add_argument('bag', help='rosbag2 folder (sqlite3 or mcap) or file')
+    p.add_argument('--topic', default='/pose_cmd',
+                   help='PoseStamped or Pose topic (default /pose_cmd)')
+    defaults = GuardConfig()
+    p.add_argument('--metric', default=defaults.metric,
+                   help='det_normalized, det_raw or distance')
+    p.add_argument('--reject-band', type=_float, default=defaults.reject_band)
+    p.add_argument('--warn-band', type=_float, default=defaults.warn_band)
+    p.add_argument('--leave-factor', type=_float,
+                   default=defaults.leave_factor)
+    p.add_argument('--no-segment', action='store_true',
+                   help='skip the exact segment check between commands')
+    p.add_argument('--no-escape', action='store_true',
+                   help='never accept escapes from the reject band')
+    p.add_argument('--expected-frame-id', default='')
+    p.add_argument('--verbose', action='store_true',
+                   help='list passes too (text output)')
+    p.set_defaults(func=cmd_bag)
     p = sub.add_parser('polynomial', parents=[common],
                        help='export the singularity polynomial')
     p.add_argument('--tolerance', type=_float, default=1e-12,
