@@ -289,7 +289,7 @@ def _read_bag(path, topic):
                                  + ' or '.join(types))
             for conn, stamp, raw in reader.messages(connections=conns):
                 msg = reader.deserialize(raw, conn.msgtype)
-                frame = ''
+                frame = None                   # a bare Pose has no frame
                 if conn.msgtype == types[0]:
                     frame, msg = msg.header.frame_id, msg.pose
                 p, o = msg.position, msg.orientation
@@ -306,7 +306,7 @@ def cmd_bag(args, out):
     Exit status 1 when the guard would have rejected a command, 0 when it
     would have accepted them all, 2 for bad input.
     """
-    from fpm_guard.core.guard import Guard, Verdict
+    from fpm_guard.core.guard import Guard
     mech = _load(args)
     try:
         config = GuardConfig(
@@ -321,11 +321,7 @@ def cmd_bag(args, out):
     worst = math.inf
     for k, (stamp, frame, p, q) in enumerate(_read_bag(args.bag,
                                                        args.topic)):
-        if config.expected_frame_id and frame != config.expected_frame_id:
-            v = Verdict('reject_invalid', reason=f'frame {frame!r} is not '
-                        f'the expected {config.expected_frame_id!r}')
-        else:
-            v = guard.assess(p, q)
+        v = guard.assess(p, q, frame)
         if v.accepted:
             guard.commit(v)
         counts[v.verdict] += 1

@@ -22,7 +22,6 @@ from diagnostic_msgs.msg import KeyValue
 from fpm_guard.core import Mechanism
 from fpm_guard.core.guard import Guard
 from fpm_guard.core.guard import GuardConfig
-from fpm_guard.core.guard import Verdict
 from fpm_guard.core.guard import VERDICTS
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import FloatingPointRange
@@ -159,14 +158,8 @@ class GuardNode(Node):
     def _on_pose(self, msg):
         cfg = self.guard.config
         p, o = msg.pose.position, msg.pose.orientation
-        if cfg.expected_frame_id and msg.header.frame_id != \
-                cfg.expected_frame_id:
-            verdict = Verdict('reject_invalid', reason=(
-                f'frame {msg.header.frame_id!r} is not the expected '
-                f'{cfg.expected_frame_id!r}'))
-        else:
-            verdict = self.guard.assess((p.x, p.y, p.z),
-                                        (o.x, o.y, o.z, o.w))
+        verdict = self.guard.assess((p.x, p.y, p.z), (o.x, o.y, o.z, o.w),
+                                    msg.header.frame_id)
         forward = verdict.accepted or (cfg.mode == 'flag_only'
                                        and verdict.evaluation is not None)
         if forward:

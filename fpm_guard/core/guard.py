@@ -137,11 +137,17 @@ class Guard:
             return abs(evaluation.det_j)
         return evaluation.distance
 
-    def assess(self, position, orientation):
+    def assess(self, position, orientation, frame_id=None):
         """Return the verdict for one pose; the state is not changed.
 
-        Call :meth:`commit` with the verdict when the pose is forwarded.
+        ``frame_id`` is checked against ``expected_frame_id`` when both are
+        given.  Call :meth:`commit` with the verdict when the pose is
+        forwarded.
         """
+        expected = self.config.expected_frame_id
+        if expected and frame_id is not None and frame_id != expected:
+            return Verdict('reject_invalid', reason=(
+                f'frame {frame_id!r} is not the expected {expected!r}'))
         try:
             e = self.mechanism.evaluate(position, orientation)
         except RepresentationSingularityError as exc:

@@ -1,0 +1,77 @@
+"""The guard's decision logic in the core, without ROS."""
+
+import math
+
+from fpm_guard.core import Mechanism
+from fpm_guard.core.guard import Guard
+from fpm_guard.core.guard import GuardConfig
+import pytest
+
+
+def twist(deg, height=0.3):
+    h = math.radians(deg) / 2
+    return (0.0, 0.0, height), (0.0, 0.0, math.sin(h), math.cos(h))
+
+
+def run(guard, angles):
+    out = []
+    for a in angles:
+        v = guard.assess(*twist(a))
+        if v.accepted:
+            guard.commit(v)
+        out.append(v.verdict)
+    return out
+
+
+@pytest.fixture
+def mech():
+    return Mechanism.from_file()
+
+
+def test_verdict_sequence(mech):
+    g = Guard(mech)
+    assert run(g, [0, 60, 85, 90, 95, 80, 75]) == [
+        'pass', 'pass', 'flag', 'reject_band', 'reject_crossing', 'flag',
+        'pass']
+
+
+def test_escape_and_config_change_keep_the_last_pose(mech):
+    g = Guard(mech)
+    run(g, [80])
+    g.config = g.config.updated(reject_band=0.5, warn_band=1.0)
+    assert g.last is not None
+    assert run(g, [75, 77]) == ['escape', 'reject_band']
+    g.config = g.config.updated(allow_escape=False)
+    assert run(g, [74]) == ['reject_band']
+
+
+def test_metric_choice(mech):
+    e = mech.evaluate(*twist(80))
+    for metric, value in (('det_normalized', abs(e.det_normalized)),
+                          ('det_raw', abs(e.det_j)),
+                          ('distance', e.distance)):
+        g = Guard(mech, GuardConfig(metric=metric))
+        assert g.assess(*twist(80)).metric == pytest.approx(value)
+
+
+def test_frame_check(mech):
+    g = Guard(mech, GuardConfig(expected_frame_id='base'))
+    assert g.assess(*twist(0), 'base').verdict == 'pass'
+    v = g.assess(*twist(0), 'world')
+    assert v.verdict == 'reject_invalid' and "'world'" in v.reason
+    assert g.assess(*twist(0)).verdict == 'pass'      # no frame to check
+
+
+@pytest.mark.parametrize('changes,match', [
+    ({'warn_band': 0.001}, 'warn_band'),
+    ({'reject_band': -1.0}, 'reject_band must be >= 0'),
+    ({'leave_factor': 0.9}, 'leave_factor must be >= 1'),
+    ({'metric': 'volume'}, 'metric must be one of'),
+    ({'mode': 'x'}, 'mode must be one of'),
+    ({'on_reject': 'x'}, 'on_reject must be one of'),
+    ({'reject_band': math.nan}, 'finite'),
+    ({'colour': 1}, "unknown setting 'colour'"),
+])
+def test_invalid_settings(changes, match):
+    with pytest.raises(ValueError, match=match):
+        GuardConfig().updated(**changes)
