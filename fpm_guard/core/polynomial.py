@@ -214,14 +214,19 @@ class SingularityPolynomial:
         t_index = {tuple(e): i for i, e in enumerate(self.t_exponents)}
         x_index = {tuple(e): i for i, e in enumerate(self.x_exponents)}
         # d/dt_k: rows move to the degree <= 2 t-monomials (first 10).
+        # dt_k monomial i -> e_ik * monomial t_low[k, i] (batched path too).
         dt = np.zeros((10, 3, 84))
         dx = np.zeros((20, 3, 56))
+        t_low = np.zeros((3, 20), dtype=np.int64)
+        t_fac = np.zeros((3, 20))
         for i, e in enumerate(self.t_exponents):
             for k in range(3):
                 if e[k]:
                     low = list(e)
                     low[k] -= 1
-                    dt[t_index[tuple(low)], k] += e[k] * c[i]
+                    t_low[k, i] = t_index[tuple(low)]
+                    t_fac[k, i] = e[k]
+                    dt[t_low[k, i], k] += e[k] * c[i]
         for j, e in enumerate(self.x_exponents):
             for k in range(3):
                 if e[k]:
@@ -231,16 +236,7 @@ class SingularityPolynomial:
         # Batched path (see _batch).
         self._cx_r = np.ascontiguousarray(
             dx.transpose(1, 0, 2).reshape(60, 56))          # (3*20, 56)
-        low = np.zeros((3, 20), dtype=np.int64)
-        fac = np.zeros((3, 20))
-        for i, e in enumerate(self.t_exponents):
-            for k in range(3):
-                if e[k]:
-                    lowered = list(e)
-                    lowered[k] -= 1
-                    low[k, i] = t_index[tuple(lowered)]
-                    fac[k, i] = e[k]
-        self._t_low, self._t_fac = low, fac
+        self._t_low, self._t_fac = t_low, t_fac
         #: ``[C | dC/dx1 | dC/dx2 | dC/dx3]``, shape (20, 84 + 3 * 56).
         self._cx = np.concatenate([c, dx.reshape(20, 168)], axis=1)
         #: ``[dC/dt1 | dC/dt2 | dC/dt3]``, shape (10, 3 * 84).
