@@ -10,6 +10,8 @@ from fpm_guard.core import normalize_quaternions
 from fpm_guard.core import platform_points_in_base
 from fpm_guard.core import RepresentationSingularityError
 from fpm_guard.core import rodrigues_from_quaternion
+from fpm_guard.core.jacobian import columns_floats
+from fpm_guard.core.jacobian import det_floats
 from helpers import random_mechanism
 from helpers import random_pose
 from helpers import random_quaternion
@@ -52,6 +54,49 @@ def test_polynomial_equals_scaled_determinant(seed):
         assert mech.polynomial(t, x) == pytest.approx(expected, rel=1e-9)
         det = mech.det(t, q)
         assert mech.evaluate(t, q).det_j == pytest.approx(det, rel=1e-9)
+
+
+@pytest.mark.parametrize('seed', SEEDS)
+def test_plain_float_path_matches_arrays_and_polynomial(seed):
+    # evaluate() takes det J from columns_floats/det_floats; check it
+    # against numpy's LU of jacobian() and against the polynomial's own
+    # single-pose evaluation (two formulas for one determinant).
+    rng = np.random.default_rng(seed)
+    mech = random_mechanism(rng)
+    for _ in range(5):
+        t, q = random_pose(rng)
+        x = mech.rodrigues(q)
+        r = matrix_from_quaternion(normalize_quaternions(q))
+        legs = list(zip(mech.platform_points.tolist(),
+                        mech.base_points.tolist()))
+        cols, lengths = columns_floats(t.tolist(), r.tolist(), legs)
+        j = jacobian(platform_points_in_base(t, r, mech.platform_points),
+                     mech.base_points, t)
+        assert np.allclose(np.array(cols).T, j, rtol=1e-12, atol=1e-15)
+        assert np.allclose(lengths, np.linalg.norm(j[:3].T, axis=1))
+        e = mech.evaluate(t, q)
+        single = mech.polynomial._single_value(
+            *mech.polynomial._single_terms(t.tolist(), x.tolist()))
+        assert e.polynomial == pytest.approx(single, rel=1e-9)
+        assert e.det_j == pytest.approx(np.linalg.det(j), rel=1e-9)
+        assert np.allclose(e.points, mech.points(t, q))
+        assert np.allclose(e.rodrigues, x)
+
+
+def test_det_floats_against_lapack():
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 3, 6):
+        for _ in range(20):
+            a = rng.normal(size=(n, n))
+            assert det_floats(a.tolist()) == pytest.approx(
+                np.linalg.det(a), rel=1e-10, abs=1e-14)
+    singular = rng.normal(size=(6, 6))
+    singular[:, 4] = 0.0                       # a zero pivot column
+    assert det_floats(singular.tolist()) == 0.0
+    swapped = np.eye(6)[[1, 0, 2, 3, 4, 5]]    # one row swap: -1
+    assert det_floats(swapped.tolist()) == -1.0
+    rank5 = rng.normal(size=(6, 5)) @ rng.normal(size=(5, 6))
+    assert abs(det_floats(rank5.tolist())) < 1e-12
 
 
 def test_polynomial_with_a_home_orientation():

@@ -160,7 +160,7 @@ class Guard:
         last = self.last
         if cfg.check_segment and last is not None and not \
                 self.mechanism.step_certified(
-                    last.position, last.rodrigues, e.position, e.rodrigues,
+                    last.t, last.x, e.t, e.x,
                     max(abs(last.polynomial), abs(e.polynomial))):
             _, roots, on_locus = self.mechanism.crossings(
                 last.position, last.rodrigues, e.position, e.rodrigues)

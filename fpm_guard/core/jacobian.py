@@ -2,10 +2,13 @@
 
 Conventions (Di Gregorio, Eqs. 5-10): ``u_i = P_i - B_i``,
 ``v_i = (P_i - P) x u_i`` and ``J = [U; V]`` with column ``i`` equal to
-``(u_i; v_i)``.  All functions broadcast over leading axes.
+``(u_i; v_i)``.  The array functions broadcast over leading axes;
+:func:`columns_floats` and :func:`det_floats` are the plain-float path for
+one pose.
 """
 
 from itertools import combinations
+import math
 
 import numpy as np
 
@@ -136,3 +139,75 @@ def det_laplace_first_leg(j):
     """
     u, v = minors(j)
     return sum(sign * u[s] * v[c] for s, c, sign in SPLITS if s[0] == 0)
+
+
+# -- one pose in plain floats (the guard's per-message path) ---------------
+
+def columns_floats(position, rotation, legs):
+    """Columns ``(u_i; v_i)`` of ``J`` for one pose, as plain floats.
+
+    The plain-float twin of :func:`jacobian` with the moments about the
+    platform-frame origin ``P = t``.  Python arithmetic on 36 numbers is
+    cheaper here than numpy's per-call overhead.
+
+    Parameters
+    ----------
+    position : sequence of 3 floats
+        ``t``.
+    rotation : 3 sequences of 3 floats
+        The rows of ``R``.
+    legs : sequence of 6 pairs of 3 floats
+        ``(a_i, B_i)``: platform point in the platform frame, base point.
+
+    Returns
+    -------
+    (list of 6 lists of 6 floats, list of 6 floats)
+        The columns of ``J`` and the leg lengths ``|u_i|``.
+    """
+    t1, t2, t3 = position
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rotation
+    columns = []
+    lengths = []
+    for (ax, ay, az), (bx, by, bz) in legs:
+        px = r00 * ax + r01 * ay + r02 * az          # P_i - P = R a_i
+        py = r10 * ax + r11 * ay + r12 * az
+        pz = r20 * ax + r21 * ay + r22 * az
+        ux = t1 + px - bx                            # u_i = P_i - B_i
+        uy = t2 + py - by
+        uz = t3 + pz - bz
+        columns.append([ux, uy, uz, py * uz - pz * uy, pz * ux - px * uz,
+                        px * uy - py * ux])
+        lengths.append(math.sqrt(ux * ux + uy * uy + uz * uz))
+    return columns, lengths
+
+
+def det_floats(rows):
+    """Return the determinant of a small square matrix of plain floats.
+
+    Gaussian elimination with partial pivoting (what LAPACK's ``getrf``
+    does for ``np.linalg.det``), in Python arithmetic.  ``rows`` is
+    overwritten.  Returns exactly 0.0 when a pivot column is all zeros.
+    """
+    n = len(rows)
+    det = 1.0
+    for k in range(n):
+        pivot, size = k, abs(rows[k][k])
+        for i in range(k + 1, n):
+            v = abs(rows[i][k])
+            if v > size:
+                pivot, size = i, v
+        if size == 0.0:
+            return 0.0
+        if pivot != k:
+            rows[k], rows[pivot] = rows[pivot], rows[k]
+            det = -det
+        top = rows[k]
+        p = top[k]
+        det *= p
+        for i in range(k + 1, n):
+            row = rows[i]
+            f = row[k] / p
+            if f != 0.0:
+                for j in range(k + 1, n):
+                    row[j] -= f * top[j]
+    return det

@@ -11,6 +11,8 @@ from fpm_guard.core import rotations as _rot
 from fpm_guard.core import segment as _seg
 from fpm_guard.core.classify import classify as _classify_pose
 from fpm_guard.core.classify import DEFAULT_TOLERANCE
+from fpm_guard.core.jacobian import columns_floats as _columns_floats
+from fpm_guard.core.jacobian import det_floats as _det_floats
 from fpm_guard.core.jacobian import det_laplace
 from fpm_guard.core.jacobian import det_laplace_first_leg
 from fpm_guard.core.jacobian import jacobian as _jacobian
@@ -121,22 +123,53 @@ def _clusters(points, tol):
 class PoseEvaluation:
     """Everything known about one pose (see :meth:`Mechanism.evaluate`).
 
+    ``t``, ``q`` and ``x`` are the position, the unit quaternion and the
+    Rodrigues parameters as plain floats.  The arrays (``position``,
+    ``orientation``, ``rodrigues``, ``points``, ``leg_lengths``), the
     ``gradient``, ``distance``, ``rank``, ``conditions``,
-    ``condition_details``, ``twist`` and ``min_singular_value`` are computed
-    on first access (the guard needs only ``det_normalized`` or ``det_j``
-    before it forwards a command).
+    ``condition_details``, ``twist`` and ``min_singular_value`` are
+    computed on first access: the guard needs only ``det_normalized`` or
+    ``det_j`` before it forwards a command.
     """
 
     mechanism: 'Mechanism' = field(repr=False)
-    position: np.ndarray
-    orientation: np.ndarray
-    rodrigues: np.ndarray
-    points: np.ndarray = field(repr=False)
-    leg_lengths: np.ndarray
+    t: tuple
+    q: tuple
+    x: tuple
     polynomial: float
     det_j: float
     det_normalized: float
-    terms: tuple = field(repr=False)
+    lengths: tuple = field(repr=False)
+
+    @cached_property
+    def position(self):
+        """Platform-frame origin in the base frame, (3,)."""
+        return np.array(self.t)
+
+    @cached_property
+    def orientation(self):
+        """Orientation as a unit quaternion ``(qx, qy, qz, qw)``, (4,)."""
+        return np.array(self.q)
+
+    @cached_property
+    def rodrigues(self):
+        """Rodrigues parameters measured from home, (3,)."""
+        return np.array(self.x)
+
+    @cached_property
+    def leg_lengths(self):
+        """``|P_i - B_i|``, (6,)."""
+        return np.array(self.lengths)
+
+    @cached_property
+    def points(self):
+        """Platform joint centres ``P_i`` in the base frame, (6, 3)."""
+        return self.mechanism.points(self.position, self.orientation)
+
+    @cached_property
+    def terms(self):
+        """Monomial vectors of the polynomial at this pose, (20,), (84,)."""
+        return self.mechanism.polynomial._single_terms(self.t, self.x)
 
     @cached_property
     def gradient(self):
@@ -330,6 +363,10 @@ class Mechanism:
             raise GeometryError(f'leg {short[0] + 1} has zero length at the '
                                 'home pose')
         self._box = None          # cached bounds of step_certified
+        # Plain-float geometry of the per-pose path (evaluate).
+        self._legs = tuple(zip(map(tuple, self.platform_points.tolist()),
+                               map(tuple, self.base_points.tolist())))
+        self._length_cubed = length ** 3
         self._box_pad = [0.002 * length] * 3 + [0.002] * 3
         #: ``|N|`` of a pose with ``|det J_n| = 1`` and home leg lengths.
         self.polynomial_scale = float(np.prod(home_legs) * length ** 3)
@@ -484,19 +521,18 @@ class Mechanism:
         RepresentationSingularityError
             The orientation is a half turn from home.
         """
-        tl = _floats(position, 3, 'position')
+        t = tuple(_floats(position, 3, 'position'))
         q, x, r = _rot.pose_terms(orientation, self._home)
-        t = np.array(tl)
-        p = t + self.platform_points @ r.T
-        legs = p - self.base_points
-        d = np.sqrt(np.einsum('ij,ij->i', legs, legs))
-        terms = self.polynomial._single_terms(tl, x)
-        value = self.polynomial._single_value(*terms)
+        # N = (1 + x.x)^3 det J (Di Gregorio, section 3.3), det J by
+        # pivoted elimination in plain floats: the polynomial's own value to
+        # round-off (tested), at a fraction of numpy's per-call cost.  The
+        # polynomial gives the gradient, on demand.
+        columns, lengths = _columns_floats(t, r, self._legs)
+        det = _det_floats(columns)
         s = 1.0 + x[0] * x[0] + x[1] * x[1] + x[2] * x[2]
-        det = value / (s * s * s)
-        det_n = det / (math.prod(d.tolist()) * self.characteristic_length ** 3)
-        return PoseEvaluation(self, t, np.array(q), np.array(x), p, d, value,
-                              det, det_n, terms)
+        det_n = det / (math.prod(lengths) * self._length_cubed)
+        return PoseEvaluation(self, t, q, x, det * s * s * s, det, det_n,
+                              tuple(lengths))
 
     def evaluate_batch(self, positions, orientations):
         """Evaluate many poses.
@@ -626,8 +662,9 @@ class Mechanism:
 
         Parameters
         ----------
-        ta, xa, tb, xb : ndarray, shape (3,)
-            Ends of the segment (position, Rodrigues parameters).
+        ta, xa, tb, xb : sequences of 3 floats
+            Ends of the segment (position, Rodrigues parameters); plain
+            floats (:attr:`PoseEvaluation.t`, ``.x``) are fastest.
         anchor : float
             ``max(|N(a)|, |N(b)|)``.
 
@@ -636,8 +673,8 @@ class Mechanism:
         bool
         """
         # Six numbers: plain floats are faster here than numpy calls.
-        a = [*ta.tolist(), *xa.tolist()]
-        b = [*tb.tolist(), *xb.tolist()]
+        a = [*ta, *xa]
+        b = [*tb, *xb]
         corner = [max(abs(u), abs(v)) for u, v in zip(a, b)]
         box = self._box
         pad = self._box_pad

@@ -180,7 +180,8 @@ def pose_terms(quaternion, home=(0.0, 0.0, 0.0, 1.0),
 
     Returns
     -------
-    (list of 4 floats, list of 3 floats, ndarray (3, 3))
+    (tuple of 4 floats, tuple of 3 floats, tuple of 3 tuples of 3 floats)
+        ``q``, ``x`` and the rows of ``R``.
     """
     try:
         x, y, z, w = (float(v) for v in quaternion)
@@ -207,8 +208,8 @@ def pose_terms(quaternion, home=(0.0, 0.0, 0.0, 1.0),
         raise RepresentationSingularityError(
             'Orientation is a half turn from the home orientation: the '
             'Rodrigues parameters are infinite (representation singularity).')
-    matrix = np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-    return [x, y, z, w], [rx / rw, ry / rw, rz / rw], matrix
+    matrix = (
+        (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)),
+        (2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)),
+        (2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)))
+    return (x, y, z, w), (rx / rw, ry / rw, rz / rw), matrix
