@@ -22,7 +22,10 @@ from diagnostic_msgs.msg import KeyValue
 from fpm_guard.core import Mechanism
 from fpm_guard.core.guard import Guard
 from fpm_guard.core.guard import GuardConfig
+from fpm_guard.core.guard import Verdict
 from fpm_guard.core.guard import VERDICTS
+from fpm_guard.wire import read_pose_stamped
+from fpm_guard.wire import restamp
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import FloatingPointRange
 from rcl_interfaces.msg import IntegerRange
@@ -37,11 +40,14 @@ from rclpy.qos import HistoryPolicy
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
+from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64
 
 LEVEL = {'pass': DiagnosticStatus.OK, 'flag': DiagnosticStatus.WARN,
          'escape': DiagnosticStatus.WARN}
 BIG = 1e12
+#: Commands taken per executor wake-up beyond the first (see _on_pose).
+DRAIN = 50
 STATUS_KEYS = ('verdict', 'metric', 'det_j', 'det_normalized', 'distance',
                'polynomial', 'gradient', 'crossing_s', 'reason')
 
@@ -75,6 +81,24 @@ def _kv(key, value):
 
 def _num(v):
     return f'{v:.9g}'
+
+
+def _deserialized_fields(data):
+    """Return :func:`read_pose_stamped`'s fields through rclpy, or None."""
+    try:
+        msg = deserialize_message(data, PoseStamped)
+    except Exception:  # noqa: BLE001 - any failure is an undecodable input
+        return None
+    p, o = msg.pose.position, msg.pose.orientation
+    return (msg.header.stamp.sec, msg.header.stamp.nanosec,
+            msg.header.frame_id, (p.x, p.y, p.z, o.x, o.y, o.z, o.w))
+
+
+def _held_message(held, stamp):
+    """Build the held pose (serialized) as a message with a new stamp."""
+    msg = deserialize_message(held, PoseStamped)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = stamp
+    return msg
 
 
 class GuardNode(Node):
@@ -122,7 +146,7 @@ class GuardNode(Node):
                                               QoSProfile(depth=10))
         self.sub = self.create_subscription(
             PoseStamped, 'pose_cmd', self._on_pose, qos,
-            qos_overriding_options=overrides)
+            qos_overriding_options=overrides, raw=True)
         self.totals = Counter()
         self.window = Counter()
         self.window_min = math.inf
@@ -155,28 +179,50 @@ class GuardNode(Node):
         return SetParametersResult(successful=True)
 
     # -- the per-message path ---------------------------------------------
-    def _on_pose(self, msg):
-        cfg = self.guard.config
-        p, o = msg.pose.position, msg.pose.orientation
-        verdict = self.guard.assess((p.x, p.y, p.z), (o.x, o.y, o.z, o.w),
-                                    msg.header.frame_id)
-        forward = verdict.accepted or (cfg.mode == 'flag_only'
-                                       and verdict.evaluation is not None)
-        if forward:
-            self.guard.commit(verdict)
-            self.last_safe = msg
-            self.safe_pub.publish(msg)
-        elif cfg.mode == 'flag_only':
-            self.safe_pub.publish(msg)       # invalid, forwarded as asked
-        elif cfg.on_reject == 'hold' and self.last_safe is not None:
-            held = PoseStamped()
-            held.header.stamp = msg.header.stamp
-            held.header.frame_id = self.last_safe.header.frame_id
-            held.pose = self.last_safe.pose
-            self.safe_pub.publish(held)
-        self._report(msg, verdict)
+    # ``pose_cmd`` is taken serialized (raw=True): an accepted command goes
+    # out as the bytes that came in, and no message object is built.
+    def _on_pose(self, data):
+        """Handle one command, then any that queued up meanwhile.
 
-    def _report(self, msg, verdict):
+        Each executor wake-up costs far more than a verdict, so the
+        commands already waiting are taken here, in order, up to
+        ``DRAIN`` of them: timers and parameter services still get their
+        turn between bursts.
+        """
+        self._handle(data)
+        handle = self.sub.handle
+        for _ in range(DRAIN):
+            with handle:
+                taken = handle.take_message(PoseStamped, True)
+            if taken is None:
+                return
+            self._handle(taken[0])
+
+    def _handle(self, data):
+        fields = read_pose_stamped(data) or _deserialized_fields(data)
+        if fields is None:
+            stamp, frame_id = (0, 0), ''
+            verdict = Verdict('reject_invalid', reason=(
+                f'undecodable message: {len(data)} bytes that are not a '
+                'serialized geometry_msgs/PoseStamped'))
+        else:
+            sec, nanosec, frame_id, v = fields
+            stamp = (sec, nanosec)
+            verdict = self.guard.assess(v[:3], v[3:], frame_id)
+        cfg = self.guard.config
+        if verdict.accepted or (cfg.mode == 'flag_only'
+                                and verdict.evaluation is not None):
+            self.guard.commit(verdict)
+            self.last_safe = data
+            self.safe_pub.publish(data)
+        elif cfg.mode == 'flag_only':
+            self.safe_pub.publish(data)       # invalid, forwarded as asked
+        elif cfg.on_reject == 'hold' and self.last_safe is not None:
+            self.safe_pub.publish(restamp(self.last_safe, data)
+                                  or _held_message(self.last_safe, stamp))
+        self._report(stamp, frame_id, verdict)
+
+    def _report(self, stamp, frame_id, verdict):
         v = verdict.verdict
         self.totals[v] += 1
         self.window[v] += 1
@@ -218,7 +264,9 @@ class GuardNode(Node):
         status.level = LEVEL.get(v, DiagnosticStatus.ERROR)
         status.message = v
         status.values = values
-        array.header = msg.header
+        header = array.header
+        header.stamp.sec, header.stamp.nanosec = stamp
+        header.frame_id = frame_id
         self.status_pub.publish(array)
 
     def _warn(self, kind, reason):

@@ -3,6 +3,7 @@
 import math
 import signal
 
+from fpm_guard import wire
 from fpm_guard.client import GuardClient
 from fpm_guard.client import ros_environment
 from fpm_guard.client import start_node
@@ -133,6 +134,44 @@ def test_hold_republishes_the_last_accepted_pose(guard):
     assert len(safe) == 2
     assert safe[1].pose == first.pose
     assert safe[1].header.stamp == bad.header.stamp
+
+
+def test_every_cdr_encoding_is_read_and_garbage_rejected(guard):
+    # pose_cmd is taken serialized: the node reads each encoding itself,
+    # forwards the very bytes, and gives undecodable bytes one verdict.
+    _, c = guard()
+    values = (*GENERIC[0], *GENERIC[1])
+    for k, enc in enumerate(sorted(wire.ENCAPSULATIONS)):
+        c.pub.publish(wire.write_pose_stamped(k, 5, 'base', values, enc))
+    c.pub.publish(b'\x00\x01\x00\x00 not a pose')
+    c.send(*GENERIC)
+    v = verdicts(c, 6)
+    assert [x['verdict'] for x in v] == ['pass'] * 4 + ['reject_invalid',
+                                                        'pass']
+    assert len({x['metric'] for x in v[:4]}) == 1
+    assert 'undecodable' in v[4]['reason']
+    stamps = [s.header.stamp.sec for s in c.wait_status(6)]
+    assert stamps[:5] == [0, 1, 2, 3, 0]
+    safe = c.drain_safe()
+    assert [s.header.stamp.sec for s in safe[:4]] == [0, 1, 2, 3]
+    assert len(safe) == 5
+
+
+def test_hold_across_encodings(guard):
+    # The held pose arrived big-endian, the rejected one little-endian:
+    # the node cannot patch the stamp into the held bytes and builds it.
+    _, c = guard(on_reject='hold')
+    position, orientation = z_twist(80)
+    c.pub.publish(wire.write_pose_stamped(
+        3, 4, 'held', (*position, *orientation), b'\x00\x00'))
+    bad = c.send(*z_twist(90), stamp_ns=20)
+    assert [x['verdict'] for x in verdicts(c, 2)] == ['pass', 'reject_band']
+    safe = c.drain_safe()
+    assert len(safe) == 2
+    assert safe[1].header.stamp == bad.header.stamp
+    assert safe[1].header.frame_id == 'held'
+    assert safe[1].pose == safe[0].pose
+    assert safe[1].pose.position.z == position[2]
 
 
 def test_segment_crossing_between_safe_poses_is_rejected(guard):
