@@ -18,6 +18,7 @@ find the highest rate it sustains with no loss.
 
 import argparse
 import json
+import os
 from pathlib import Path
 import statistics
 import subprocess
@@ -25,10 +26,11 @@ import sys
 import tempfile
 import time
 
-from fpm_guard.client import pose_msg
 from fpm_guard.client import ros_environment
 from fpm_guard.client import start_node
 from fpm_guard.client import stop_node
+from fpm_guard.wire import read_pose_stamped
+from fpm_guard.wire import write_pose_stamped
 from geometry_msgs.msg import PoseStamped
 import rclpy
 from rclpy.node import Node
@@ -38,6 +40,7 @@ from rclpy.qos import ReliabilityPolicy
 
 HERE = Path(__file__).resolve().parent
 END = 'end-of-bench'
+KINDS = ('relay', 'relay_raw', 'guard')
 
 
 def _qos(depth):
@@ -46,21 +49,35 @@ def _qos(depth):
 
 
 def receive(out_path):
-    """Receiver process: record (stamp, receipt) until the end marker."""
+    """Receiver process: record (stamp, receipt) until the end marker.
+
+    Serialized messages (``raw=True``) and the queue drained at each
+    wake-up, as the guard does: the receiver must not be what limits the
+    rate.
+    """
     rclpy.init()
     node = Node('bench_receiver')
     got = []
     done = []
 
-    def callback(msg):
+    def record(data):
         now = time.monotonic_ns()
-        if msg.header.frame_id == END:
+        sec, nanosec, frame_id, _ = read_pose_stamped(data)
+        if frame_id == END:
             done.append(True)
             return
-        got.append((msg.header.stamp.sec * 1_000_000_000
-                    + msg.header.stamp.nanosec, now))
+        got.append((sec * 1_000_000_000 + nanosec, now))
+
+    def callback(data):
+        record(data)
+        while True:
+            with sub.handle:
+                taken = sub.handle.take_message(PoseStamped, True)
+            if taken is None:
+                return
+            record(taken[0])
     sub = node.create_subscription(PoseStamped, 'pose_safe', callback,
-                                   _qos(10000))
+                                   _qos(10000), raw=True)
     while sub.get_publisher_count() < 1:
         rclpy.spin_once(node, timeout_sec=0.05)
     print('ready', flush=True)
@@ -73,10 +90,11 @@ def receive(out_path):
 
 
 def _poses(n):
+    """Seven numbers (position, quaternion) per pose."""
     out = []
     for i in range(n):
         a = 0.02 * ((i % 200) / 200.0 - 0.5)
-        out.append(((0.01 * a, 0.0, 0.3 + a), (0.0, 0.0, a, 1.0)))
+        out.append((0.01 * a, 0.0, 0.3 + a, 0.0, 0.0, a, 1.0))
     return out
 
 
@@ -93,9 +111,10 @@ def drive(pub, rate, duration):
         wait = start + i * period - time.perf_counter()
         if wait > 0:
             time.sleep(wait)         # no busy wait: the nodes need the cores
-        p, q = POSES[i % len(POSES)]
         stamp = time.monotonic_ns()
-        pub.publish(pose_msg(p, q, 'base', stamp))
+        pub.publish(write_pose_stamped(stamp // 1_000_000_000,
+                                       stamp % 1_000_000_000, 'base',
+                                       POSES[i % len(POSES)]))
         stamps.append(stamp)
     achieved = n / (time.perf_counter() - start)
     return stamps, achieved
@@ -112,12 +131,19 @@ def _summary(stamps, received):
             'lost': lost, 'sent': len(stamps)}
 
 
+def _cpu_seconds(pid):
+    """User plus system CPU time of a process so far (Linux /proc)."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
 def measure(kind, args, node):
-    """Run one node kind ('relay' or 'guard') through the whole bench."""
+    """Run one node kind (one of KINDS) through the whole bench."""
     env = ros_environment()
-    if kind == 'relay':
+    if kind.startswith('relay'):
+        cmd = [sys.executable, str(HERE / 'relay_node.py'), str(args.depth)]
         proc = subprocess.Popen(
-            [sys.executable, str(HERE / 'relay_node.py'), str(args.depth)],
+            cmd + (['--raw'] if kind == 'relay_raw' else []),
             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
             text=True)
     else:
@@ -135,14 +161,17 @@ def measure(kind, args, node):
         assert recv.stdout.readline().strip() == 'ready'
         time.sleep(0.5)
         drive(pub, args.rate, 1.0)                          # warm-up
+        cpu = _cpu_seconds(proc.pid)
         phases = [('main', args.rate) + drive(pub, args.rate,
                                               args.duration)]
+        time.sleep(0.2)
+        cpu = _cpu_seconds(proc.pid) - cpu
         for rate in args.rates:
             time.sleep(0.5)
             phases.append(('probe', rate) + drive(pub, rate, args.probe))
         time.sleep(1.0)
         for _ in range(20):
-            pub.publish(pose_msg(*POSES[0], END, 1))
+            pub.publish(write_pose_stamped(0, 1, END, POSES[0]))
             if recv.poll() is not None:
                 break
             time.sleep(0.1)
@@ -154,6 +183,7 @@ def measure(kind, args, node):
             recv.kill()
         stop_node(proc)
     result = _summary(phases[0][2], received)
+    result['cpu_us_per_msg'] = 1e6 * cpu / len(phases[0][2])
     result['max_rate_hz'] = 0
     result['probes'] = {}
     for _, rate, stamps, achieved in phases[1:]:
@@ -177,6 +207,9 @@ def main():
     parser.add_argument('--depth', type=int, default=100,
                         help='keep-last depth of both nodes (qos_depth of '
                         'the guard)')
+    parser.add_argument('--nodes', nargs='+', choices=KINDS, default=KINDS,
+                        help='nodes to measure, in this order (relay: '
+                        'typed messages, relay_raw: serialized bytes)')
     parser.add_argument('--json', action='store_true')
     parser.add_argument('--receive', metavar='FILE', help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -186,34 +219,40 @@ def main():
     rclpy.init()
     node = Node('bench_publisher')
     try:
-        res = {k: measure(k, args, node) for k in ('relay', 'guard')}
+        res = {k: measure(k, args, node) for k in args.nodes}
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-    r, g = res['relay'], res['guard']
-    if r['median_us'] and g['median_us']:
-        res['added_median_us'] = g['median_us'] - r['median_us']
-        res['added_p99_us'] = g['p99_us'] - r['p99_us']
-        res['ratio_median'] = g['median_us'] / r['median_us']
+    if 'guard' in res:
+        for base in ('relay', 'relay_raw'):
+            r, g = res.get(base), res['guard']
+            if r and r['median_us'] and g['median_us']:
+                res[f'added_vs_{base}'] = {
+                    'median_us': g['median_us'] - r['median_us'],
+                    'p99_us': g['p99_us'] - r['p99_us'],
+                    'ratio_median': g['median_us'] / r['median_us']}
     if args.json:
         print(json.dumps(res))
         return 0
     print(f'{args.rate:g} Hz for {args.duration:g} s, keep-last depth '
           f'{args.depth}')
-    print(f'{"":8}{"median us":>12}{"p99 us":>12}{"lost":>8}{"sent":>8}'
-          f'{"max Hz":>10}')
-    for k in ('relay', 'guard'):
+    print(f'{"":10}{"median us":>10}{"p99 us":>10}{"lost":>7}{"sent":>8}'
+          f'{"cpu us/msg":>11}{"max Hz":>8}')
+    for k in args.nodes:
         v = res[k]
-        print(f'{k:8}{v["median_us"] or 0:>12.0f}{v["p99_us"] or 0:>12.0f}'
-              f'{v["lost"]:>8}{v["sent"]:>8}{v["max_rate_hz"]:>10g}')
+        print(f'{k:10}{v["median_us"] or 0:>10.0f}{v["p99_us"] or 0:>10.0f}'
+              f'{v["lost"]:>7}{v["sent"]:>8}{v["cpu_us_per_msg"]:>11.1f}'
+              f'{v["max_rate_hz"]:>8g}')
         for rate, p in v['probes'].items():
             print(f'  probe {rate:>6} Hz: achieved {p["achieved_hz"]:.0f} Hz,'
                   f' lost {p["lost"]} of {p["sent"]}, median '
                   f'{p["median_us"] or 0:.0f} us')
-    if 'added_median_us' in res:
-        print(f'guard adds {res["added_median_us"]:.0f} us median, '
-              f'{res["added_p99_us"]:.0f} us p99 '
-              f'(x{res["ratio_median"]:.2f} median)')
+    for base in ('relay', 'relay_raw'):
+        a = res.get(f'added_vs_{base}')
+        if a:
+            print(f'guard against {base}: {a["median_us"]:+.0f} us median, '
+                  f'{a["p99_us"]:+.0f} us p99 (x{a["ratio_median"]:.2f} '
+                  'median)')
     return 0
 
 

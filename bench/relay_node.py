@@ -1,11 +1,20 @@
-"""Baseline for bench/node.py: a pass-through relay with the guard's QoS.
+"""Baselines for bench/node.py: pass-through relays with the guard's QoS.
 
-It spins with the guard's own executor choice (``fpm_guard.node.spin``), so
-the two differ only in what the callback does.
+Usage: ``relay_node.py [DEPTH] [--raw]``.
+
+- Plain: a typed subscription whose callback publishes the message, the
+  relay any rclpy user would write.
+- ``--raw``: the guard's transport without its checks.  It takes the
+  serialized bytes (``raw=True``, no message conversion), forwards them,
+  and drains the commands that queued up meanwhile at each wake-up, as
+  the guard does.
+
+Both spin with the guard's own executor choice (``fpm_guard.node.spin``).
 """
 
 import sys
 
+from fpm_guard.node import DRAIN
 from fpm_guard.node import spin
 from geometry_msgs.msg import PoseStamped
 import rclpy
@@ -18,19 +27,31 @@ from rclpy.qos import ReliabilityPolicy
 class Relay(Node):
     """Republish ``pose_cmd`` on ``pose_safe`` unchanged."""
 
-    def __init__(self, depth):
+    def __init__(self, depth, raw=False):
         super().__init__('relay')
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                          reliability=ReliabilityPolicy.RELIABLE)
         self.pub = self.create_publisher(PoseStamped, 'pose_safe', qos)
-        self.create_subscription(PoseStamped, 'pose_cmd', self.pub.publish,
-                                 qos)
+        self.sub = self.create_subscription(
+            PoseStamped, 'pose_cmd', self._drain if raw else self.pub.publish,
+            qos, raw=raw)
+
+    def _drain(self, data):
+        self.pub.publish(data)
+        handle = self.sub.handle
+        for _ in range(DRAIN):
+            with handle:
+                taken = handle.take_message(PoseStamped, True)
+            if taken is None:
+                return
+            self.pub.publish(taken[0])
 
 
 def main():
     """Spin the relay until SIGINT or SIGTERM."""
     rclpy.init()
-    spin(Relay(int(sys.argv[1]) if len(sys.argv) > 1 else 10))
+    args = [a for a in sys.argv[1:] if a != '--raw']
+    spin(Relay(int(args[0]) if args else 10, raw='--raw' in sys.argv))
     return 0
 
 
