@@ -78,10 +78,12 @@ def run(repeat=7, batch=100_000):
         lambda: mech.crossings(ta, xa, tb, xb), repeat) * 1e6
     # The guard's usual step: 0.1 mm and 1e-4 in x, proved crossing-free by
     # the Bernstein-free box certificate (falls back to crossings()).
+    # Plain floats, as the guard passes them (PoseEvaluation.t and .x).
     tc, xc = ta + 1e-4, xa + 1e-4
     anchor = max(abs(mech.polynomial(ta, xa)), abs(mech.polynomial(tc, xc)))
+    ends = [tuple(v.tolist()) for v in (ta, xa, tc, xc)]
     res['step_certificate_us'] = _per_call(
-        lambda: mech.step_certified(ta, xa, tc, xc, anchor), repeat) * 1e6
+        lambda: mech.step_certified(*ends, anchor), repeat) * 1e6
     res['batch_size'] = batch
     res['repeat'] = repeat
     return res
