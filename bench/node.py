@@ -29,6 +29,7 @@ import time
 from fpm_guard.client import ros_environment
 from fpm_guard.client import start_node
 from fpm_guard.client import stop_node
+from fpm_guard.node import waiting
 from fpm_guard.wire import read_pose_stamped
 from fpm_guard.wire import write_pose_stamped
 from geometry_msgs.msg import PoseStamped
@@ -70,12 +71,8 @@ def receive(out_path):
 
     def callback(data):
         record(data)
-        while True:
-            with sub.handle:
-                taken = sub.handle.take_message(PoseStamped, True)
-            if taken is None:
-                return
-            record(taken[0])
+        for queued in waiting(sub, limit=10000):
+            record(queued)
     sub = node.create_subscription(PoseStamped, 'pose_safe', callback,
                                    _qos(10000), raw=True)
     while sub.get_publisher_count() < 1:

@@ -14,8 +14,8 @@ Both spin with the guard's own executor choice (``fpm_guard.node.spin``).
 
 import sys
 
-from fpm_guard.node import DRAIN
 from fpm_guard.node import spin
+from fpm_guard.node import waiting
 from geometry_msgs.msg import PoseStamped
 import rclpy
 from rclpy.node import Node
@@ -38,13 +38,8 @@ class Relay(Node):
 
     def _drain(self, data):
         self.pub.publish(data)
-        handle = self.sub.handle
-        for _ in range(DRAIN):
-            with handle:
-                taken = handle.take_message(PoseStamped, True)
-            if taken is None:
-                return
-            self.pub.publish(taken[0])
+        for queued in waiting(self.sub):
+            self.pub.publish(queued)
 
 
 def main():

@@ -83,6 +83,23 @@ def _num(v):
     return f'{v:.9g}'
 
 
+def waiting(subscription, limit=DRAIN):
+    """Yield the messages already queued on a subscription, oldest first.
+
+    At most ``limit``; serialized bytes for a ``raw=True`` subscription.
+    Called from the subscription's callback, this serves a burst in one
+    executor wake-up.
+    """
+    handle = subscription.handle
+    for _ in range(limit):
+        with handle:
+            taken = handle.take_message(subscription.msg_type,
+                                        subscription.raw)
+        if taken is None:
+            return
+        yield taken[0]
+
+
 def _deserialized_fields(data):
     """Return :func:`read_pose_stamped`'s fields through rclpy, or None."""
     try:
@@ -190,13 +207,8 @@ class GuardNode(Node):
         turn between bursts.
         """
         self._handle(data)
-        handle = self.sub.handle
-        for _ in range(DRAIN):
-            with handle:
-                taken = handle.take_message(PoseStamped, True)
-            if taken is None:
-                return
-            self._handle(taken[0])
+        for queued in waiting(self.sub):
+            self._handle(queued)
 
     def _handle(self, data):
         fields = read_pose_stamped(data) or _deserialized_fields(data)
