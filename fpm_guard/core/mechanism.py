@@ -95,13 +95,13 @@ def _vector(value, size, name):
 def _floats(value, size, name):
     """``value`` as a list of ``size`` finite floats (the fast path)."""
     try:
-        out = [float(v) for v in value]
+        out = list(map(float, value))
     except (TypeError, ValueError):
         raise ValueError(f'{name}: expected {size} numbers') from None
     if len(out) != size:
         raise ValueError(f'Expected `{name}` to have shape ({size},), got '
                          f'({len(out)},).')
-    if not all(math.isfinite(v) for v in out):
+    if not all(map(math.isfinite, out)):
         raise ValueError(f'{name}: expected finite numbers, got NaN or '
                          'infinity')
     return out

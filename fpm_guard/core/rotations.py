@@ -184,7 +184,7 @@ def pose_terms(quaternion, home=(0.0, 0.0, 0.0, 1.0),
         ``q``, ``x`` and the rows of ``R``.
     """
     try:
-        x, y, z, w = (float(v) for v in quaternion)
+        x, y, z, w = map(float, quaternion)
     except (TypeError, ValueError):
         raise ValueError('Expected `orientation` to have shape (4,), got '
                          f'{np.shape(quaternion)}.') from None
