@@ -211,28 +211,44 @@ class GuardNode(Node):
             self._handle(queued)
 
     def _handle(self, data):
-        fields = read_pose_stamped(data) or _deserialized_fields(data)
-        if fields is None:
-            stamp, frame_id = (0, 0), ''
+        """One input, one verdict on ``~/status``; never raises."""
+        stamp, frame_id = (0, 0), ''
+        try:
+            fields = read_pose_stamped(data) or _deserialized_fields(data)
+            if fields is None:
+                verdict = Verdict('reject_invalid', reason=(
+                    f'undecodable message: {len(data)} bytes that are not '
+                    'a serialized geometry_msgs/PoseStamped'))
+            else:
+                sec, nanosec, frame_id, v = fields
+                stamp = (sec, nanosec)
+                verdict = self.guard.step(v[:3], v[3:], frame_id)
+                self._forward(verdict, data, stamp)
+        except Exception as e:  # noqa: BLE001 - last resort: keep serving
             verdict = Verdict('reject_invalid', reason=(
-                f'undecodable message: {len(data)} bytes that are not a '
-                'serialized geometry_msgs/PoseStamped'))
-        else:
-            sec, nanosec, frame_id, v = fields
-            stamp = (sec, nanosec)
-            verdict = self.guard.assess(v[:3], v[3:], frame_id)
-        cfg = self.guard.config
-        if verdict.accepted or (cfg.mode == 'flag_only'
-                                and verdict.evaluation is not None):
-            self.guard.commit(verdict)
-            self.last_safe = data
-            self.safe_pub.publish(data)
-        elif cfg.mode == 'flag_only':
-            self.safe_pub.publish(data)       # invalid, forwarded as asked
-        elif cfg.on_reject == 'hold' and self.last_safe is not None:
+                f'internal error ({type(e).__name__}): {e}'))
+        try:
+            self._report(stamp, frame_id, verdict)
+        except Exception as e:  # noqa: BLE001 - last resort: keep serving
+            self._warn('report', f'cannot report a verdict '
+                       f'({type(e).__name__}): {e}')
+
+    def _forward(self, verdict, data, stamp):
+        """Publish what :meth:`Guard.step` sends out (the same bytes).
+
+        Undecodable bytes are never forwarded, whatever the mode: a reader
+        could not use them, and an empty sample stalls the writer that
+        sends it (Fast DDS).
+        """
+        if verdict.forwarded is None:
+            return
+        if verdict.held:
             self.safe_pub.publish(restamp(self.last_safe, data)
                                   or _held_message(self.last_safe, stamp))
-        self._report(stamp, frame_id, verdict)
+            return
+        if verdict.evaluation is not None:
+            self.last_safe = data       # the bytes of Guard.last
+        self.safe_pub.publish(data)
 
     def _report(self, stamp, frame_id, verdict):
         v = verdict.verdict

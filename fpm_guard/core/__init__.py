@@ -9,6 +9,9 @@ base frame, orientation quaternion ``(qx, qy, qz, qw)``, ``P_i = t + R a_i``,
 from fpm_guard.core.classify import classify
 from fpm_guard.core.classify import DEFAULT_TOLERANCE
 from fpm_guard.core.classify import normalized_jacobian
+from fpm_guard.core.guard import Guard
+from fpm_guard.core.guard import GuardConfig
+from fpm_guard.core.guard import Verdict
 from fpm_guard.core.jacobian import det_laplace
 from fpm_guard.core.jacobian import det_laplace_first_leg
 from fpm_guard.core.jacobian import jacobian
@@ -30,12 +33,13 @@ from fpm_guard.core.rotations import rodrigues_from_quaternion
 from fpm_guard.core.segment import roots_in_unit_interval
 
 __all__ = [
-    'DEFAULT_TOLERANCE', 'GeometryError', 'Mechanism', 'PoseEvaluation',
+    'DEFAULT_TOLERANCE', 'GeometryError', 'Guard', 'GuardConfig', 'Mechanism',
+    'PoseEvaluation',
     'RepresentationSingularityError', 'SegmentCheck', 'SingularityPolynomial',
     'build_coefficients', 'classify', 'default_geometry_path',
     'det_laplace', 'det_laplace_first_leg', 'geometry_dir', 'jacobian',
     'matrix_from_quaternion', 'matrix_from_rodrigues', 'minors',
     'normalize_quaternions', 'normalized_jacobian',
     'platform_points_in_base', 'rodrigues_from_quaternion',
-    'roots_in_unit_interval',
+    'roots_in_unit_interval', 'Verdict',
 ]

@@ -102,6 +102,12 @@ class Verdict:
     reason: str = ''
     evaluation: object = None
     crossing_s: list = field(default_factory=list)
+    #: The pose that goes out, ``(position, orientation)`` as tuples of
+    #: floats (the command as given, or the held pose), or None; set by
+    #: :meth:`Guard.step`.
+    forwarded: object = None
+    #: True when :attr:`forwarded` is the held pose (``on_reject: hold``).
+    held: bool = False
 
     @property
     def accepted(self):
@@ -125,8 +131,40 @@ class Guard:
     def __init__(self, mechanism, config=None):
         self.mechanism = mechanism
         self.config = (config or GuardConfig()).validated()
-        self.last = None          # PoseEvaluation of the last accepted pose
+        self.last = None          # PoseEvaluation of the last forwarded pose
         self.flagged = False
+
+    def step(self, position, orientation, frame_id=None):
+        """Judge one command, decide what goes out, and record it.
+
+        The one forwarding policy of the node, ``bag`` and ``trajectory``:
+
+        * an accepted command (``pass``, ``flag``, ``escape``) goes out and
+          becomes the last forwarded pose;
+        * in ``flag_only`` mode every command goes out; one that could be
+          evaluated becomes the last forwarded pose even when rejected (the
+          platform is there now), an invalid one leaves the state alone;
+        * in ``filter`` mode a rejected command goes nowhere with
+          ``on_reject: drop``, and the last forwarded pose goes out again
+          (:attr:`Verdict.held`) with ``on_reject: hold``.
+
+        Returns
+        -------
+        Verdict
+            With :attr:`Verdict.forwarded` set.
+        """
+        try:
+            verdict = self.assess(position, orientation, frame_id)
+        except Exception as exc:  # noqa: BLE001 - last resort: one verdict
+            verdict = Verdict('reject_invalid', reason=(
+                f'internal error ({type(exc).__name__}): {exc}'))
+        if verdict.accepted or self.config.mode == 'flag_only':
+            verdict.forwarded = _as_pose(position, orientation)
+            self.commit(verdict)
+        elif self.config.on_reject == 'hold' and self.last is not None:
+            verdict.forwarded = (self.last.t, self.last.q)
+            verdict.held = True
+        return verdict
 
     def metric_of(self, evaluation):
         """Return the configured metric of a :class:`PoseEvaluation`."""
@@ -184,10 +222,18 @@ class Guard:
         return Verdict('pass', metric, evaluation=e)
 
     def commit(self, verdict):
-        """Record a forwarded pose as the platform's last accepted pose."""
+        """Record a forwarded pose as the platform's last forwarded pose."""
         e = verdict.evaluation
         if e is None:
             return
         self.last = e
         self.flagged = verdict.verdict in ('flag', 'escape') or (
             verdict.verdict.startswith('reject'))
+
+
+def _as_pose(position, orientation):
+    """The command as given, as tuples of floats (None where it is not)."""
+    try:
+        return tuple(map(float, position)), tuple(map(float, orientation))
+    except (TypeError, ValueError):
+        return None
