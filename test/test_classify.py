@@ -48,10 +48,12 @@ def test_all_legs_parallel_to_a_plane():
 def test_zero_leg():
     mech = Mechanism.from_file()
     t = mech.base_points[0] - mech.platform_points[0]
-    e = mech.evaluate(t, IDENTITY)
-    assert 'zero_leg' in e.conditions
-    assert e.condition_details['zero_leg'] == [0]
-    assert e.leg_lengths[0] == pytest.approx(0.0, abs=1e-12)
+    c = mech.classify(t, IDENTITY)
+    assert 'zero_leg' in c['conditions']
+    assert c['details']['zero_leg'] == [0]
+    # the guard's evaluation refuses the pose with a reason instead
+    with pytest.raises(ValueError, match='leg 1 has zero length'):
+        mech.evaluate(t, IDENTITY)
 
 
 def test_all_legs_through_a_point():

@@ -1,7 +1,7 @@
 """Exact segment checks against dense sampling and constructed crossings."""
 
 from fpm_guard.core import Mechanism
-from fpm_guard.core import roots_in_unit_interval
+from fpm_guard.core import sign_on_unit_interval
 from helpers import random_mechanism
 from helpers import random_pose
 from helpers import z_rotation
@@ -64,42 +64,73 @@ def test_segment_built_to_cross_twice_between_safe_poses():
     assert not short.crosses and short.min_abs_det_normalized > 0.05
 
 
+P = np.polynomial.polynomial
+
+
+def _padded(c):
+    """Ten coefficients (low to high), tiny honest error bounds."""
+    c = np.concatenate([c, np.zeros(10 - len(c))])
+    return c, 1e-15 * np.abs(c) + 1e-300
+
+
 def test_touch_is_found():
     # (s - 0.3)^2 (s + 2) (s - 3): a double root inside, no sign change.
-    c = np.polynomial.polynomial.polyfromroots([0.3, 0.3, -2.0, 3.0])
-    roots, on_locus = roots_in_unit_interval(c)
-    assert not on_locus
-    assert np.allclose(roots, [0.3], atol=1e-7)
+    check = sign_on_unit_interval(*_padded(P.polyfromroots(
+        [0.3, 0.3, -2.0, 3.0])), first_only=False)
+    assert check.status == 'touch' and not check.clear
+    assert np.allclose(check.touches, [0.3], atol=1e-6)
 
 
 def test_close_pair_and_endpoint_roots():
-    c = np.polynomial.polynomial.polyfromroots([0.5, 0.5 + 1e-6, 1.7, -1.0])
-    roots, _ = roots_in_unit_interval(c)
-    assert roots.size >= 1 and np.all(np.abs(roots - 0.5) < 1e-5)
-    c = np.polynomial.polynomial.polyfromroots([0.0, 2.0, 3.0])
-    assert np.allclose(roots_in_unit_interval(c)[0], [0.0])
+    check = sign_on_unit_interval(*_padded(P.polyfromroots(
+        [0.5, 0.5 + 1e-6, 1.7, -1.0])), first_only=False)
+    assert not check.clear
+    assert all(abs(s - 0.5) < 1e-5 for s in check.crossings + check.touches)
+    check = sign_on_unit_interval(*_padded(P.polyfromroots([0.0, 2.0, 3.0])))
+    assert check.status == 'start' and check.first == 0.0
+    check = sign_on_unit_interval(*_padded(P.polyfromroots([1.0, 2.0, 3.0])))
+    assert check.status == 'end' and check.first == 1.0
+
+
+def test_a_crossing_right_after_the_start_is_found():
+    """The start close to the locus (relative to the coefficients' size)."""
+    for root in (1e-6, 1e-9, 1e-12):
+        c = P.polyfromroots([root, 5.0, -7.0, 9.0, 11.0]) * 1e4
+        check = sign_on_unit_interval(*_padded(c))
+        assert check.status == 'crossing', root
+        assert check.first < 10 * root
 
 
 def test_no_roots_and_identically_zero():
-    assert roots_in_unit_interval([1.0, 0.5, 0.1])[0].size == 0
-    roots, on_locus = roots_in_unit_interval(np.zeros(10))
-    assert on_locus
+    assert sign_on_unit_interval(*_padded(np.array([1.0, 0.5, 0.1]))).clear
+    assert sign_on_unit_interval(np.zeros(10),
+                                 np.full(10, 1e-20)).status == 'on_locus'
+
+
+def test_undecidable_is_never_clear():
+    """Bounds as large as the polynomial: no decision, no pass."""
+    c = P.polyfromroots([1.5, 2, -1, 3, 4, -2, 5, 6, 7])
+    check = sign_on_unit_interval(c, np.abs(c) * 2)
+    assert not check.clear
+    check = sign_on_unit_interval(c * np.inf, np.abs(c))
+    assert check.status == 'overflow'
 
 
 def test_segment_on_the_locus():
     mech = Mechanism.from_file()
     q = z_rotation(90)
     check = mech.segment(([0, 0, 0.25], q), ([0, 0, 0.4], q))   # Fichter
-    assert check.on_locus and check.crosses
+    assert check.crosses and check.status in ('on_locus', 'start')
 
 
 def test_bernstein_certificate():
-    from fpm_guard.core.segment import sign_certified
-    P = np.polynomial.polynomial
-    assert sign_certified(P.polyfromroots([1.5, 2, -1, 3, 4, -2, 5, 6, 7]))
+    assert sign_on_unit_interval(*_padded(P.polyfromroots(
+        [1.5, 2, -1, 3, 4, -2, 5, 6, 7]))).clear
     # a dip below zero between samples is never certified away
-    assert not sign_certified(P.polyfromroots([0.4, 0.41, 2, 3, 4, 5, 6, 7,
-                                               8]))
+    check = sign_on_unit_interval(*_padded(P.polyfromroots(
+        [0.4, 0.41, 2, 3, 4, 5, 6, 7, 8])), first_only=False)
+    assert check.status == 'crossing'
+    assert np.allclose(check.crossings, [0.4, 0.41], atol=1e-9)
 
 
 def test_step_certificate_agrees_with_the_exact_check():
@@ -116,11 +147,70 @@ def test_step_certificate_agrees_with_the_exact_check():
         anchor = max(abs(mech.polynomial(ta, xa)), abs(mech.polynomial(tb,
                                                                        xb)))
         ok = mech.step_certified(ta, xa, tb, xb, anchor)
-        _, roots, on_locus = mech.crossings(ta, xa, tb, xb)
         if ok:
             certified += 1
-            assert roots.size == 0 and not on_locus
+            assert mech.crossings(ta, xa, tb, xb)[1].clear
+            assert not _dense_sign_changes(
+                mech, (ta, qa), (tb, _quaternion(mech, xb))).size
     assert certified > 50
+
+
+def _quaternion(mech, x):
+    """Orientation of Rodrigues parameters ``x`` measured from home."""
+    from fpm_guard.core.rotations import quaternion_multiply
+    rel = np.concatenate([x, [1.0]]) / np.sqrt(1.0 + x @ x)
+    return quaternion_multiply(mech.home_orientation, rel)
+
+
+def test_coefficient_bounds_hold_against_extended_precision():
+    """The bounds of the polynomial's coefficients cover their rounding."""
+    from fpm_guard.core.polynomial import _factors, _tables
+    if np.finfo(np.longdouble).eps > 1e-18:
+        pytest.skip('no extended precision on this platform')
+    for seed in range(3):
+        mech = random_mechanism(np.random.default_rng(seed))
+        base, plat = mech.base_points, mech.platform_points
+        f = [np.asarray(k, dtype=np.longdouble)
+             for k in _factors(base.astype(np.longdouble),
+                               plat.astype(np.longdouble),
+                               mech.home_rotation.astype(np.longdouble))]
+        _, _, mt, mx = _tables()
+        tensor = np.einsum('nap,nbq,ncr->abcpqr', *f)
+        exact = mt.T.astype(np.longdouble) @ (
+            tensor.reshape(64, 1000) @ mx.astype(np.longdouble))
+        diff = np.abs(exact - mech.polynomial.coefficients)
+        assert np.all(diff <= mech.polynomial.error)
+        assert np.max(mech.polynomial.error) < 1e-9 * np.max(
+            np.abs(mech.polynomial.coefficients))
+
+
+def test_along_matches_direct_evaluation_and_bounds_it():
+    rng = np.random.default_rng(14)
+    mech = random_mechanism(rng)
+    for _ in range(20):
+        (ta, qa), (tb, qb) = random_pose(rng), random_pose(rng)
+        xa, xb = mech.rodrigues(qa), mech.rodrigues(qb)
+        c, e = mech.polynomial.along(ta, xa, tb, xb)
+        s = np.linspace(0, 1, 11)
+        direct = mech.polynomial(ta + s[:, None] * (tb - ta),
+                                 xa + s[:, None] * (xb - xa))
+        mine = np.polyval(c[::-1], s)
+        assert np.all(np.abs(mine - direct)
+                      <= np.polyval(e[::-1], s) + 1e-12 * np.abs(direct))
+
+
+def test_pose_error_bound_covers_the_difference_to_lu():
+    """Plain-float det J against LAPACK, within the stated bound."""
+    rng = np.random.default_rng(15)
+    mech = random_mechanism(rng)
+    for _ in range(200):
+        t, q = random_pose(rng)
+        e = mech.evaluate(t, q)
+        lu = mech.det(t, q) * (1 + e.rodrigues @ e.rodrigues) ** 3
+        assert abs(e.polynomial - lu) <= 2 * e.polynomial_error
+        # in det J_n units: the guard decides down to |det J_n| ~ 1e-9
+        assert e.polynomial_error * abs(e.det_normalized) < \
+            1e-9 * abs(e.polynomial)
 
 
 def test_box_bounds_bound_the_partials():

@@ -30,7 +30,8 @@ from fpm_guard.core.rotations import matrix_from_rodrigues
 from fpm_guard.core.rotations import normalize_quaternions
 from fpm_guard.core.rotations import RepresentationSingularityError
 from fpm_guard.core.rotations import rodrigues_from_quaternion
-from fpm_guard.core.segment import roots_in_unit_interval
+from fpm_guard.core.segment import sign_on_unit_interval
+from fpm_guard.core.segment import SignCheck
 
 __all__ = [
     'DEFAULT_TOLERANCE', 'GeometryError', 'Guard', 'GuardConfig', 'Mechanism',
@@ -41,5 +42,5 @@ __all__ = [
     'matrix_from_quaternion', 'matrix_from_rodrigues', 'minors',
     'normalize_quaternions', 'normalized_jacobian',
     'platform_points_in_base', 'rodrigues_from_quaternion',
-    'roots_in_unit_interval', 'Verdict',
+    'sign_on_unit_interval', 'SignCheck', 'Verdict',
 ]

@@ -1,22 +1,26 @@
 """The guard's decision logic: one verdict per pose command (no ROS).
 
-Verdicts, checked in this order:
+Verdicts, checked in this order (the guarantee: docs/safety.md):
 
 ``reject_invalid``
     NaN or infinite values, a zero quaternion, a pose at the representation
-    singularity (a half turn from home), or a wrong frame (the node's
-    check); ``reason`` says which.
+    singularity (a half turn from home), a leg of zero length, a position
+    out of range, figures that overflow, a wrong frame, or an internal
+    error (the last-resort catch of :meth:`Guard.step`); ``reason`` says
+    which.
 ``escape``
-    inside the reject band but the metric grows from the last accepted
-    pose and the segment from it does not cross the locus: accepted when
+    inside the reject band but the metric grows from the last forwarded
+    pose and the segment from it is proved free of the locus: accepted when
     ``allow_escape``, so a platform caught inside a band tightened at run
     time can back out.
 ``reject_band``
-    the metric is inside the reject band (``metric <= reject_band``).
+    the metric is inside the reject band (``metric <= reject_band``), or
+    ``det J`` at the pose cannot be told from 0 in floating point.
 ``reject_crossing``
     the straight segment (linear in position and Rodrigues parameters) from
-    the last accepted pose crosses or touches ``det J = 0`` although the
-    new pose is outside the band (the exact degree-9 check).
+    the last forwarded pose cannot be proved free of ``det J = 0``: it
+    crosses or touches the locus, or comes within rounding error of it
+    (the exact degree-9 sign test, fail closed).
 ``flag`` / ``pass``
     accepted, inside / outside the warning band.  Once flagged, a pose stays
     flagged until the metric exceeds ``warn_band * leave_factor``
@@ -28,8 +32,6 @@ from dataclasses import field
 from dataclasses import replace
 import math
 
-from fpm_guard.core.rotations import RepresentationSingularityError
-
 METRICS = ('det_normalized', 'det_raw', 'distance')
 MODES = ('filter', 'flag_only')
 ON_REJECT = ('drop', 'hold')
@@ -37,9 +39,21 @@ VERDICTS = ('pass', 'flag', 'escape', 'reject_band', 'reject_crossing',
             'reject_invalid')
 ACCEPTED = ('pass', 'flag', 'escape')
 
-#: Crossings closer than this to the last accepted pose (s = 0) are that
-#: pose itself lying on the locus, not a crossing of the step.
-START_TOLERANCE = 1e-9
+#: Reasons of ``reject_crossing`` by the segment check's status.
+_STEP_REASONS = {
+    'crossing': 'segment from the last forwarded pose crosses det J = 0 at '
+                's = {:.6g}',
+    'touch': 'segment from the last forwarded pose touches det J = 0, or '
+             'comes within rounding error of it, at s = {:.6g}',
+    'start': 'the last forwarded pose cannot be told from det J = 0 in '
+             'floating point: no step from it can be proved safe',
+    'end': 'the commanded pose cannot be told from det J = 0 in floating '
+           'point (s = {:.6g})',
+    'on_locus': 'segment from the last forwarded pose lies on det J = 0 as '
+                'far as floating point can tell',
+    'overflow': 'the segment check overflows floating point: the step '
+                'cannot be proved free of det J = 0',
+}
 
 
 @dataclass(frozen=True)
@@ -188,34 +202,36 @@ class Guard:
                 f'frame {frame_id!r} is not the expected {expected!r}'))
         try:
             e = self.mechanism.evaluate(position, orientation)
-        except RepresentationSingularityError as exc:
-            return Verdict('reject_invalid', reason=str(exc))
-        except ValueError as exc:
+        except ValueError as exc:       # RepresentationSingularityError too
             return Verdict('reject_invalid', reason=str(exc))
         cfg = self.config
         metric = self.metric_of(e)
-        crossing = []
+        if not math.isfinite(metric):
+            return Verdict('reject_invalid', metric, (
+                f'{cfg.metric} is not finite ({metric}) at the commanded '
+                'pose'))
         last = self.last
-        if cfg.check_segment and last is not None and not \
-                self.mechanism.step_certified(
-                    last.t, last.x, e.t, e.x,
-                    max(abs(last.polynomial), abs(e.polynomial))):
-            _, roots, on_locus = self.mechanism.crossings(
-                last.position, last.rodrigues, e.position, e.rodrigues)
-            crossing = [float(s) for s in roots if s > START_TOLERANCE]
-            if on_locus:
-                crossing = crossing or [1.0]
+        check = None
+        if cfg.check_segment and last is not None:
+            check = self.mechanism.check_step(last, e)
+        unsafe = check is not None and not check.clear
+        crossing = [float(check.first)] if unsafe else []
+        if not e.certain:
+            return Verdict('reject_band', metric, (
+                f'det J cannot be told from 0 at this pose in floating '
+                f'point (|N| = {abs(e.polynomial):.3g} <= rounding bound '
+                f'{e.polynomial_error:.3g})'), e, crossing)
         if metric <= cfg.reject_band:
-            if cfg.allow_escape and self.last is not None and \
-                    metric > self.metric_of(self.last) and not crossing:
+            if cfg.allow_escape and last is not None and not unsafe and \
+                    metric > self.metric_of(last):
                 return Verdict('escape', metric, evaluation=e)
             return Verdict('reject_band', metric,
                            f'{cfg.metric} {metric:.6g} <= reject_band '
                            f'{cfg.reject_band:.6g}', e, crossing)
-        if crossing:
+        if unsafe:
             return Verdict('reject_crossing', metric,
-                           f'segment from the last accepted pose crosses '
-                           f'det J = 0 at s = {crossing[0]:.6g}', e, crossing)
+                           _STEP_REASONS[check.status].format(crossing[0]),
+                           e, crossing)
         limit = cfg.warn_band * (cfg.leave_factor if self.flagged else 1.0)
         if metric <= limit:
             return Verdict('flag', metric, evaluation=e)
@@ -232,7 +248,7 @@ class Guard:
 
 
 def _as_pose(position, orientation):
-    """The command as given, as tuples of floats (None where it is not)."""
+    """Return the command as given, as tuples of floats (None if not)."""
     try:
         return tuple(map(float, position)), tuple(map(float, orientation))
     except (TypeError, ValueError):

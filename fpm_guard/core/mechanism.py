@@ -19,6 +19,7 @@ from fpm_guard.core.jacobian import jacobian as _jacobian
 from fpm_guard.core.jacobian import minors as _minors
 from fpm_guard.core.jacobian import platform_points_in_base
 from fpm_guard.core.polynomial import build_coefficients
+from fpm_guard.core.polynomial import coefficient_bounds
 from fpm_guard.core.polynomial import SingularityPolynomial
 import numpy as np
 
@@ -28,6 +29,19 @@ COINCIDENCE_TOLERANCE = 1e-6
 #: A geometry whose ``|det J_n|`` stays below this at every one of the
 #: seeded probe poses is refused as architecture-singular.
 ARCHITECTURE_TOLERANCE = 1e-10
+
+#: Positions farther than this many mechanism sizes from the base frame's
+#: origin are refused: every figure of such a pose (the polynomial, its
+#: gradient, det J) then provably stays finite.
+POSITION_RANGE = 1e6
+
+# Rounding model of det J from plain-float columns and pivoted elimination
+# (see docs/safety.md): per leg, the column's error relative to its norm is
+# at most _GE_COLUMN + _POINT_ROUNDING |a_i|_1 + _LEG_ROUNDING (|t|_1 +
+# |a_i|_1 + |B_i|_1) (1 + |a_i|) / d_i.
+_GE_COLUMN = 1.1e-13
+_POINT_ROUNDING = 4e-15
+_LEG_ROUNDING = 1e-14
 
 _UNITS = {'m': 1.0, 'cm': 0.01, 'mm': 0.001}
 
@@ -140,6 +154,15 @@ class PoseEvaluation:
     det_j: float
     det_normalized: float
     lengths: tuple = field(repr=False)
+    #: Bound on ``|polynomial - N|`` from rounding (docs/safety.md): the
+    #: sign of ``N`` (and of ``det J``) is proved when ``|polynomial|``
+    #: exceeds it.
+    polynomial_error: float = 0.0
+
+    @property
+    def certain(self):
+        """Tell whether ``det J != 0`` here is proved despite rounding."""
+        return abs(self.polynomial) > self.polynomial_error
 
     @cached_property
     def position(self):
@@ -259,15 +282,25 @@ class SegmentCheck:
     crossings: np.ndarray
     on_locus: bool
     min_abs_det_normalized: float
+    #: :class:`fpm_guard.core.segment.SignCheck` status: ``clear`` is the
+    #: only safe answer.
+    status: str = 'clear'
+    touches: np.ndarray = field(default_factory=lambda: np.empty(0))
 
     @property
     def crosses(self):
-        """Tell whether the segment crosses or touches ``det J = 0``."""
-        return bool(self.on_locus or self.crossings.size)
+        """Tell whether the segment crosses or touches ``det J = 0``.
+
+        True for every status but ``clear``: a segment that cannot be
+        proved free of the locus counts as crossing it (fail closed).
+        """
+        return self.status != 'clear'
 
     def as_dict(self):
         """Plain JSON-ready dict."""
-        return {'crossings': self.crossings.tolist(),
+        return {'status': self.status,
+                'crossings': self.crossings.tolist(),
+                'touches': self.touches.tolist(),
                 'coefficients': self.coefficients.tolist(),
                 'on_locus': self.on_locus,
                 'min_abs_det_normalized': float(self.min_abs_det_normalized)}
@@ -368,10 +401,32 @@ class Mechanism:
                                map(tuple, self.base_points.tolist())))
         self._length_cubed = length ** 3
         self._box_pad = [0.002 * length] * 3 + [0.002] * 3
+        self.size = float(size)
+        self.position_limit = POSITION_RANGE * max(size, length)
+        self._short_leg = tol
+        # The rounding model of evaluate() (docs/safety.md), per leg.
+        a_norm = np.linalg.norm(self.platform_points, axis=1)
+        a_one = np.abs(self.platform_points).sum(axis=1)
+        b_one = np.abs(self.base_points).sum(axis=1)
+        self._error_base = float(np.sum(_GE_COLUMN
+                                        + _POINT_ROUNDING * a_one))
+        self._error_legs = tuple(zip((_LEG_ROUNDING * (1.0 + a_norm)).tolist(),
+                                     (a_one + b_one).tolist()))
+        #: ``prod_i ||(u_i; v_i)|| <= prod_i d_i * column_factor``.
+        self._column_factor = float(np.prod(np.sqrt(1.0 + a_norm ** 2))
+                                    * (1.0 + 1e-12))
         #: ``|N|`` of a pose with ``|det J_n| = 1`` and home leg lengths.
         self.polynomial_scale = float(np.prod(home_legs) * length ** 3)
-        self.polynomial = SingularityPolynomial(build_coefficients(
-            self.base_points, self.platform_points, self.home_rotation))
+        self.polynomial = SingularityPolynomial(
+            build_coefficients(self.base_points, self.platform_points,
+                               self.home_rotation),
+            coefficient_bounds(self.base_points, self.platform_points,
+                               self.home_rotation))
+        if not np.all(np.isfinite(self.polynomial.coefficients)) or \
+                not np.all(np.isfinite(self.polynomial.error)):
+            raise GeometryError('base_points, platform_points: the '
+                                'singularity polynomial overflows floating '
+                                'point (coordinates too large)')
         self._check_architecture()
 
     # -- construction -----------------------------------------------------
@@ -522,17 +577,46 @@ class Mechanism:
             The orientation is a half turn from home.
         """
         t = tuple(_floats(position, 3, 'position'))
+        t1, t2, t3 = t
+        limit = self.position_limit
+        if not (abs(t1) <= limit and abs(t2) <= limit and abs(t3) <= limit):
+            raise ValueError(f'position ({t1:.6g}, {t2:.6g}, {t3:.6g}) is out '
+                             f'of range (|t_k| <= {limit:.3g} m, '
+                             f'{POSITION_RANGE:g} mechanism sizes)')
         q, x, r = _rot.pose_terms(orientation, self._home)
         # N = (1 + x.x)^3 det J (Di Gregorio, section 3.3), det J by
         # pivoted elimination in plain floats: the polynomial's own value to
         # round-off (tested), at a fraction of numpy's per-call cost.  The
         # polynomial gives the gradient, on demand.
         columns, lengths = _columns_floats(t, r, self._legs)
+        short = min(lengths)
+        if not short > self._short_leg:
+            leg = lengths.index(short) + 1
+            raise ValueError(f'leg {leg} has zero length at the commanded '
+                             f'pose (|P_{leg} - B_{leg}| = {short:.3g} m): '
+                             'the leg forces are undefined there')
         det = _det_floats(columns)
         s = 1.0 + x[0] * x[0] + x[1] * x[1] + x[2] * x[2]
-        det_n = det / (math.prod(lengths) * self._length_cubed)
-        return PoseEvaluation(self, t, q, x, det * s * s * s, det, det_n,
-                              tuple(lengths))
+        s3 = s * s * s
+        prod = math.prod(lengths)
+        det_n = det / (prod * self._length_cubed)
+        # Rounding bound (docs/safety.md): columns relative error rho, and
+        # |det(A + E) - det A| <= prod ||a_i|| ((1 + rho_i) ... - 1).
+        size = abs(t1) + abs(t2) + abs(t3)
+        rho = self._error_base
+        for (k, c), d in zip(self._error_legs, lengths):
+            rho += k * (size + c) / d
+        error = (self._column_factor * prod * math.expm1(2.02 * rho)
+                 + 1e-15 * abs(det)) * s3 * (1.0 + 1e-14)
+        polynomial = det * s3
+        if not (math.isfinite(det_n) and math.isfinite(polynomial)
+                and math.isfinite(error)):
+            raise ValueError('the pose overflows floating point (det J = '
+                             f'{det:.3g}, N = {polynomial:.3g})')
+        if rho > 0.01:
+            error = math.inf            # rounding could be anything here
+        return PoseEvaluation(self, t, q, x, polynomial, det, det_n,
+                              tuple(lengths), error)
 
     def evaluate_batch(self, positions, orientations):
         """Evaluate many poses.
@@ -604,7 +688,8 @@ class Mechanism:
         """Exact check of the straight segment between two poses.
 
         The segment is linear in the position and in the Rodrigues
-        parameters (measured from home).
+        parameters (measured from home); the answer is the guard's
+        (:meth:`check_step`), every crossing and touch listed.
 
         Parameters
         ----------
@@ -618,47 +703,85 @@ class Mechanism:
         Returns
         -------
         SegmentCheck
+
+        Raises
+        ------
+        ValueError
+            An end that :meth:`evaluate` refuses.
         """
-        ta = _vector(start[0], 3, 'start position')
-        tb = _vector(end[0], 3, 'end position')
-        xa = self.rodrigues(start[1])
-        xb = self.rodrigues(end[1])
-        coeffs, roots, on_locus = self.crossings(ta, xa, tb, xb)
+        a = self.evaluate(*start)
+        b = self.evaluate(*end)
+        check = self.check_step(a, b, first_only=False)
+        coeffs, _ = self.polynomial.along(a.t, a.x, b.t, b.x)
+        roots = np.array(check.crossings, dtype=float)
+        touches = np.array(check.touches, dtype=float)
         s = np.unique(np.concatenate([np.linspace(0.0, 1.0, samples),
-                                      roots]))
-        det_n = self._det_normalized_line(coeffs, ta, tb, xa, xb, s)
-        return SegmentCheck(coeffs, roots, on_locus,
-                            float(np.min(np.abs(det_n))))
+                                      roots, touches]))
+        det_n = self._det_normalized_line(coeffs, a.position, b.position,
+                                          a.rodrigues, b.rodrigues, s)
+        return SegmentCheck(coeffs, roots, check.status == 'on_locus',
+                            float(np.min(np.abs(det_n))), check.status,
+                            touches)
 
-    def crossings(self, ta, xa, tb, xb):
-        """Exact crossings of the segment ``(ta, xa) -> (tb, xb)``.
+    def check_step(self, start, end, first_only=True):
+        """Prove the straight step between two evaluated poses safe, or not.
 
-        The lean path of :meth:`segment` for the guard: positions and
-        Rodrigues parameters (from home) as arrays of shape (3,).
+        The guard's check, the same for the node, ``segment`` and
+        ``trajectory``: the cheap box certificate (:meth:`step_certified`)
+        first, then the exact sign test of ``N(s)`` with rounding bounds
+        (:meth:`crossings`).
+
+        Parameters
+        ----------
+        start, end : PoseEvaluation
+        first_only : bool
+            Stop at the first unsafe place (the guard) or list them all.
 
         Returns
         -------
-        (ndarray (10,), ndarray, bool)
-            Coefficients of ``N(s)`` (low to high), the roots in [0, 1], and
-            whether the whole segment lies on the locus.
+        fpm_guard.core.segment.SignCheck
+            ``status == 'clear'`` exactly when ``det J`` provably keeps one
+            strict sign along the whole segment.
         """
-        nodes = _seg.segment_nodes()[:, None]
-        values = self.polynomial(ta + nodes * (tb - ta),
-                                 xa + nodes * (xb - xa))
-        coeffs = _seg.coefficients_from_samples(values)
-        roots, on_locus = _seg.roots_in_unit_interval(
-            coeffs, reference=self.polynomial_scale)
-        return coeffs, roots, on_locus
+        anchor = max(abs(start.polynomial) - start.polynomial_error,
+                     abs(end.polynomial) - end.polynomial_error)
+        if start.certain and end.certain and \
+                (start.polynomial > 0.0) == (end.polynomial > 0.0) and \
+                self.step_certified(start.t, start.x, end.t, end.x, anchor):
+            return _seg.SignCheck('clear', 1 if end.polynomial > 0 else -1)
+        return self.crossings(start.t, start.x, end.t, end.x, first_only)[1]
+
+    def crossings(self, ta, xa, tb, xb, first_only=False):
+        """Exact sign test of ``N`` along the segment ``(ta, xa) -> (tb, xb)``.
+
+        The coefficients of ``N(s)`` come from substituting the segment
+        into the polynomial (:meth:`SingularityPolynomial.along`), with
+        bounds on their rounding; :func:`fpm_guard.core.segment.
+        sign_on_unit_interval` decides the sign.
+
+        Parameters
+        ----------
+        ta, xa, tb, xb : sequences of 3 floats
+            Positions and Rodrigues parameters (from home) of the ends.
+
+        Returns
+        -------
+        (ndarray (10,), SignCheck)
+            Coefficients of ``N(s)`` (low to high) and the decision.
+        """
+        coeffs, bounds = self.polynomial.along(ta, xa, tb, xb)
+        return coeffs, _seg.sign_on_unit_interval(coeffs, bounds, first_only)
 
     def step_certified(self, ta, xa, tb, xb, anchor):
         """Prove cheaply that ``N`` has no zero on a short segment.
 
         With ``G_k`` bounding ``|dN/dv_k|`` over the box that holds the
-        segment (:meth:`SingularityPolynomial.box_bounds`), ``|N(s) - N(0)|
-        <= s sum_k |v_k(1) - v_k(0)| G_k``, so ``|N|`` at an end larger than
-        that sum rules out every crossing and touch.  Exact (with a margin
-        for round-off), and far cheaper than :meth:`crossings` for the small
-        steps of a command stream; when it fails, use :meth:`crossings`.
+        segment (:meth:`SingularityPolynomial.box_bounds`, coefficient
+        rounding included), ``|N(s) - N(e)| <= sum_k |v_k(1) - v_k(0)| G_k``
+        for either end ``e``, so ``|N(e)|`` larger than that sum rules out
+        every crossing and touch.  Far cheaper than :meth:`crossings` for
+        the small steps of a command stream; when it fails, use
+        :meth:`crossings`.
 
         Parameters
         ----------
@@ -666,7 +789,9 @@ class Mechanism:
             Ends of the segment (position, Rodrigues parameters); plain
             floats (:attr:`PoseEvaluation.t`, ``.x``) are fastest.
         anchor : float
-            ``max(|N(a)|, |N(b)|)``.
+            A lower bound of ``max(|N(a)|, |N(b)|)`` for the exact ``N``
+            (:attr:`PoseEvaluation.polynomial` less its
+            ``polynomial_error``).
 
         Returns
         -------
@@ -685,10 +810,13 @@ class Mechanism:
             outer = [1.05 * c + p for c, p in zip(corner, pad)]
             value, partials = self.polynomial.box_bounds(outer[:3],
                                                          outer[3:])
-            box = self._box = (outer, value, partials.tolist())
+            partials = partials.tolist()
+            if not all(map(math.isfinite, partials)):
+                return False        # never cache a useless box
+            box = self._box = (outer, value, partials)
         _, value, partials = box
         slope = sum(abs(v - u) * g for u, v, g in zip(a, b, partials))
-        return abs(anchor) > 1.001 * slope + 1e-9 * value
+        return anchor > 1.001 * slope
 
     def _det_normalized_line(self, coeffs, ta, tb, xa, xb, s):
         """``det J_n`` along the segment from ``N(s)`` (no factorization)."""

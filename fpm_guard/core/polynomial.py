@@ -180,6 +180,63 @@ def build_coefficients(base_points, platform_points, home_rotation=None):
     return mt.T @ (tensor.reshape(64, 1000) @ mx)
 
 
+#: Relative bound on the rounding of :func:`build_coefficients` (sums of at
+#: most ~1100 products: ``gamma_1100 ~ 1.2e-13``, with a margin), applied
+#: to the same construction in absolute values (:func:`coefficient_bounds`).
+COEFFICIENT_ROUNDING = 1e-12
+
+#: Relative bound on the rounding of :meth:`SingularityPolynomial.along`
+#: (each coefficient of ``N(s)`` is a sum of products through at most ~130
+#: rounded operations: ``gamma_130 ~ 1.5e-14``, with a margin; the rounding
+#: of ``t_b - t_a`` and ``x_b - x_a`` is covered too).
+ALONG_ROUNDING = 1e-13
+
+
+def coefficient_bounds(base_points, platform_points, home_rotation=None):
+    """Bounds on the rounding errors of :func:`build_coefficients`.
+
+    The construction is repeated in absolute values (every factor entry
+    padded by ``1e-13`` of the largest entry of its row, for the rounding
+    of the factors themselves) and scaled by :data:`COEFFICIENT_ROUNDING`:
+    ``|C_computed - C_exact| <= bounds`` entrywise, where ``C_exact`` is the
+    polynomial of the geometry as given in floats.  Checked against an
+    extended-precision construction in the tests.
+
+    Returns
+    -------
+    ndarray, shape (20, 84)
+    """
+    base = np.asarray(base_points, dtype=float)
+    plat = np.asarray(platform_points, dtype=float)
+    home = np.eye(3) if home_rotation is None else np.asarray(home_rotation)
+    _, _, mt, mx = _tables()
+    padded = []
+    for f in _factors(base, plat, home):
+        a = np.abs(f)
+        padded.append(a + 1e-13 * a.max(axis=(0, 2))[None, :, None])
+    tensor = np.einsum('nap,nbq,ncr->abcpqr', *padded, optimize=True)
+    return COEFFICIENT_ROUNDING * (mt.T @ (tensor.reshape(64, 1000)
+                                           @ np.abs(mx)))
+
+
+def _grow_linear(a, d, plan, size, width):
+    """Monomials of ``a + d s`` (per variable) as polynomials in ``s``.
+
+    Row ``i`` holds the coefficients (low to high, ``width`` of them) of
+    the ``i``-th monomial with every variable ``v_k`` replaced by
+    ``a_k + d_k s``; each degree multiplies a parent monomial by one linear
+    factor (a shift and add).
+    """
+    out = np.zeros((size, width))
+    out[0, 0] = 1.0
+    for cols, parents, var in plan:
+        par = out[parents]
+        new = par * a[var][:, None]
+        new[:, 1:] += par[:, :-1] * d[var][:, None]
+        out[cols] = new
+    return out
+
+
 class SingularityPolynomial:
     """``N(t, x) = (1 + x.x)^3 det J`` with its exact coefficients.
 
@@ -188,6 +245,10 @@ class SingularityPolynomial:
     coefficients : array-like, shape (20, 84)
         From :func:`build_coefficients`; ``C[i, j]`` multiplies
         ``t**t_exponents[i] * x**x_exponents[j]`` (graded order).
+    error : array-like, shape (20, 84), optional
+        Bounds on the coefficients' rounding errors
+        (:func:`coefficient_bounds`); zero by default.  They enter every
+        rigorous bound (:meth:`box_bounds`, :meth:`along`).
 
     Notes
     -----
@@ -204,13 +265,17 @@ class SingularityPolynomial:
 
     _CHUNK = 2048
 
-    def __init__(self, coefficients):
+    def __init__(self, coefficients, error=None):
         self.t_exponents, self.x_exponents, _, _ = _tables()
         c = np.asarray(coefficients, dtype=float)
         if c.shape != (20, 84):
             raise ValueError('Expected `coefficients` to have shape (20, 84), '
                              f'got {c.shape}.')
         self.coefficients = c
+        self.error = (np.zeros_like(c) if error is None
+                      else np.asarray(error, dtype=float).reshape(c.shape))
+        #: What :meth:`along` bounds its rounding with.
+        self._along_bound = ALONG_ROUNDING * np.abs(c) + 1.01 * self.error
         t_index = {tuple(e): i for i, e in enumerate(self.t_exponents)}
         x_index = {tuple(e): i for i, e in enumerate(self.x_exponents)}
         # d/dt_k: rows move to the degree <= 2 t-monomials (first 10).
@@ -268,11 +333,17 @@ class SingularityPolynomial:
         """Monomial vectors (20,) and (84,) of one pose (plain floats in)."""
         t1, t2, t3 = t
         x1, x2, x3 = x
+        # Products, not **: a float power raises OverflowError where a
+        # product gives inf (which the callers then refuse).
         tp = np.multiply.outer(np.multiply.outer(
-            [1.0, t1, t1 * t1, t1 * t1 * t1], [1.0, t2, t2 * t2, t2 ** 3]),
-            [1.0, t3, t3 * t3, t3 ** 3]).ravel().take(self._t_flat)
-        px = [[1.0, v, v * v, v ** 3, v ** 4, v ** 5, v ** 6]
-              for v in (x1, x2, x3)]
+            [1.0, t1, t1 * t1, t1 * t1 * t1],
+            [1.0, t2, t2 * t2, t2 * t2 * t2]),
+            [1.0, t3, t3 * t3, t3 * t3 * t3]).ravel().take(self._t_flat)
+        px = []
+        for v in (x1, x2, x3):
+            v2 = v * v
+            v4 = v2 * v2
+            px.append([1.0, v, v2, v2 * v, v4, v4 * v, v4 * v2])
         xp = np.multiply.outer(np.multiply.outer(px[0], px[1]),
                                px[2]).ravel().take(self._x_flat)
         return tp, xp
@@ -353,9 +424,48 @@ class SingularityPolynomial:
         (float, ndarray (6,))
         """
         if self._abs is None:
-            self._abs = (np.abs(self._cx), np.abs(self._ct))
+            # Bounds for the exact polynomial: |C| plus the coefficients'
+            # rounding bounds, through the same derivative tables.
+            bound = SingularityPolynomial(np.abs(self.coefficients)
+                                          + self.error)
+            self._abs = (bound._cx, bound._ct)
         value, gt, gx = self._single(list(t_abs), list(x_abs), *self._abs)
         return float(value), np.concatenate([gt, gx])
+
+    def along(self, ta, xa, tb, xb):
+        """``N(s)`` along a straight segment, exactly, with rounding bounds.
+
+        Substitutes ``t = t_a + s (t_b - t_a)``, ``x = x_a + s (x_b - x_a)``
+        into the polynomial (no sampling, no fit) and repeats the
+        computation in absolute values to bound its rounding.
+
+        Parameters
+        ----------
+        ta, xa, tb, xb : sequences of 3 floats
+            Ends of the segment: positions and Rodrigues parameters.
+
+        Returns
+        -------
+        (ndarray (10,), ndarray (10,))
+            The coefficients of ``N(s)``, low to high, and bounds on their
+            errors (against the exact polynomial of the geometry at the
+            given ends: :data:`ALONG_ROUNDING` and :attr:`error`).
+        """
+        a = np.array([*ta, *xa], dtype=float)
+        d = np.array([*tb, *xb], dtype=float) - a
+        ta, xa, dt, dx = a[:3], a[3:], d[:3], d[3:]
+        tm = _grow_linear(ta, dt, self._t_plan, 20, 4)
+        xm = _grow_linear(xa, dx, self._x_plan, 84, 7)
+        tm_abs = _grow_linear(np.abs(ta), np.abs(dt), self._t_plan, 20, 4)
+        xm_abs = _grow_linear(np.abs(xa), np.abs(dx), self._x_plan, 84, 7)
+        g = tm.T @ (self.coefficients @ xm)                  # (4, 7)
+        g_abs = tm_abs.T @ (self._along_bound @ xm_abs)
+        c = np.zeros(10)
+        e = np.zeros(10)
+        for i in range(4):
+            c[i:i + 7] += g[i]
+            e[i:i + 7] += g_abs[i]
+        return c, e * 1.01
 
     def __call__(self, position, rodrigues):
         """Evaluate ``N``; broadcasts ``(..., 3)`` inputs to ``(...)``."""
