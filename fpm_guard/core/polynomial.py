@@ -27,6 +27,7 @@ mechanisms, Eqs. (8), (14), (16)-(20).
 
 from functools import lru_cache
 from itertools import product
+from math import comb
 
 from fpm_guard.core.jacobian import SPLITS
 import numpy as np
@@ -219,22 +220,58 @@ def coefficient_bounds(base_points, platform_points, home_rotation=None):
                                            @ np.abs(mx)))
 
 
-def _grow_linear(a, d, plan, size, width):
+@lru_cache(maxsize=None)
+def _substitution(degree):
+    """Tables of :func:`_substitute` for monomials of degree <= ``degree``."""
+    n = degree + 1
+    p, j = np.meshgrid(np.arange(n), np.arange(n), indexing='ij')
+    binomial = np.where(j <= p, np.vectorize(comb)(p, np.minimum(j, p)),
+                        0.0)
+    shift = np.clip(p - j, 0, degree)
+    # (i, j) -> i + j: products of two polynomials, then of a third; terms
+    # above ``degree`` vanish for the monomials used (total degree).
+    two = np.zeros((n * n, 2 * n - 1))
+    two[np.arange(n * n), (p + j).ravel()] = 1.0
+    k, m = np.meshgrid(np.arange(2 * n - 1), np.arange(n), indexing='ij')
+    three = np.zeros(((2 * n - 1) * n, n))
+    keep = (k + m).ravel() <= degree
+    three[np.flatnonzero(keep), (k + m).ravel()[keep]] = 1.0
+    return binomial, shift, two, three
+
+
+def _substitute(a, d, exponents, degree):
     """Monomials of ``a + d s`` (per variable) as polynomials in ``s``.
 
-    Row ``i`` holds the coefficients (low to high, ``width`` of them) of
-    the ``i``-th monomial with every variable ``v_k`` replaced by
-    ``a_k + d_k s``; each degree multiplies a parent monomial by one linear
-    factor (a shift and add).
+    Parameters
+    ----------
+    a, d : ndarray, shape (k, 3)
+        ``k`` substitutions at once (the guard uses two: the values and
+        their absolute values).
+    exponents : ndarray, shape (m, 3)
+        Of total degree <= ``degree``.
+
+    Returns
+    -------
+    ndarray, shape (k, m, degree + 1)
+        ``[j, i]``: coefficients (low to high) of the ``i``-th monomial
+        with every variable ``v`` replaced by ``a[j, v] + d[j, v] s``.
     """
-    out = np.zeros((size, width))
-    out[0, 0] = 1.0
-    for cols, parents, var in plan:
-        par = out[parents]
-        new = par * a[var][:, None]
-        new[:, 1:] += par[:, :-1] * d[var][:, None]
-        out[cols] = new
-    return out
+    binomial, shift, two, three = _substitution(degree)
+    powers = np.arange(degree + 1)
+    with np.errstate(all='ignore'):       # overflow: refused by callers
+        ap = a[:, :, None] ** powers                    # (k, 3, n)
+        dp = d[:, :, None] ** powers
+        # (a + d s)^p = sum_j C(p, j) a^(p - j) d^j s^j: (k, 3, p, j)
+        one = binomial * ap[:, :, shift] * dp[:, :, None, :]
+        x = one[:, 0, exponents[:, 0]]
+        y = one[:, 1, exponents[:, 1]]
+        z = one[:, 2, exponents[:, 2]]
+        k, m, n = x.shape
+        x, y, z = (v.reshape(k * m, n) for v in (x, y, z))
+        # One 2-d product each (a stacked matmul would loop in numpy).
+        xy = (x[:, :, None] * y[:, None, :]).reshape(k * m, n * n) @ two
+        xyz = (xy[:, :, None] * z[:, None, :]).reshape(k * m, -1) @ three
+        return xyz.reshape(k, m, n)
 
 
 class SingularityPolynomial:
@@ -453,13 +490,13 @@ class SingularityPolynomial:
         """
         a = np.array([*ta, *xa], dtype=float)
         d = np.array([*tb, *xb], dtype=float) - a
-        ta, xa, dt, dx = a[:3], a[3:], d[:3], d[3:]
-        tm = _grow_linear(ta, dt, self._t_plan, 20, 4)
-        xm = _grow_linear(xa, dx, self._x_plan, 84, 7)
-        tm_abs = _grow_linear(np.abs(ta), np.abs(dt), self._t_plan, 20, 4)
-        xm_abs = _grow_linear(np.abs(xa), np.abs(dx), self._x_plan, 84, 7)
-        g = tm.T @ (self.coefficients @ xm)                  # (4, 7)
-        g_abs = tm_abs.T @ (self._along_bound @ xm_abs)
+        # The value and the same computation in absolute values, together.
+        a = np.stack([a, np.abs(a)])
+        d = np.stack([d, np.abs(d)])
+        tm = _substitute(a[:, :3], d[:, :3], self.t_exponents, 3)
+        xm = _substitute(a[:, 3:], d[:, 3:], self.x_exponents, 6)
+        g = tm[0].T @ (self.coefficients @ xm[0])            # (4, 7)
+        g_abs = tm[1].T @ (self._along_bound @ xm[1])
         c = np.zeros(10)
         e = np.zeros(10)
         for i in range(4):
