@@ -1,5 +1,7 @@
 """Exact segment checks against dense sampling and constructed crossings."""
 
+from math import comb
+
 from fpm_guard.core import Mechanism
 from fpm_guard.core import sign_on_unit_interval
 from helpers import random_mechanism
@@ -68,9 +70,10 @@ P = np.polynomial.polynomial
 
 
 def _padded(c):
-    """Ten coefficients (low to high), tiny honest error bounds."""
+    """Bernstein form of monomials (low to high), tiny honest bounds."""
+    from fpm_guard.core.segment import bernstein
     c = np.concatenate([c, np.zeros(10 - len(c))])
-    return c, 1e-15 * np.abs(c) + 1e-300
+    return bernstein(c, 1e-15 * np.abs(c) + 1e-300)
 
 
 def test_touch_is_found():
@@ -109,10 +112,10 @@ def test_no_roots_and_identically_zero():
 
 def test_undecidable_is_never_clear():
     """Bounds as large as the polynomial: no decision, no pass."""
-    c = P.polyfromroots([1.5, 2, -1, 3, 4, -2, 5, 6, 7])
-    check = sign_on_unit_interval(c, np.abs(c) * 2)
+    b, _ = _padded(P.polyfromroots([1.5, 2, -1, 3, 4, -2, 5, 6, 7]))
+    check = sign_on_unit_interval(b, np.abs(b) * 2)
     assert not check.clear
-    check = sign_on_unit_interval(c * np.inf, np.abs(c))
+    check = sign_on_unit_interval(b * np.inf, np.abs(b))
     assert check.status == 'overflow'
 
 
@@ -190,13 +193,17 @@ def test_along_matches_direct_evaluation_and_bounds_it():
     for _ in range(20):
         (ta, qa), (tb, qb) = random_pose(rng), random_pose(rng)
         xa, xb = mech.rodrigues(qa), mech.rodrigues(qb)
-        c, e = mech.polynomial.along(ta, xa, tb, xb)
+        b, e = mech.polynomial.along(ta, xa, tb, xb)
         s = np.linspace(0, 1, 11)
         direct = mech.polynomial(ta + s[:, None] * (tb - ta),
                                  xa + s[:, None] * (xb - xa))
-        mine = np.polyval(c[::-1], s)
-        assert np.all(np.abs(mine - direct)
-                      <= np.polyval(e[::-1], s) + 1e-12 * np.abs(direct))
+        basis = np.array([[comb(9, k) * v ** k * (1 - v) ** (9 - k)
+                           for k in range(10)] for v in s])
+        assert np.all(np.abs(basis @ b - direct)
+                      <= basis @ e + 1e-12 * np.abs(direct))
+        # the ends are the ends' values
+        assert b[0] == pytest.approx(direct[0], rel=1e-12)
+        assert b[-1] == pytest.approx(direct[-1], rel=1e-12)
 
 
 def test_pose_error_bound_covers_the_difference_to_lu():

@@ -187,9 +187,9 @@ def build_coefficients(base_points, platform_points, home_rotation=None):
 COEFFICIENT_ROUNDING = 1e-12
 
 #: Relative bound on the rounding of :meth:`SingularityPolynomial.along`
-#: (each coefficient of ``N(s)`` is a sum of products through at most ~130
-#: rounded operations: ``gamma_130 ~ 1.5e-14``, with a margin; the rounding
-#: of ``t_b - t_a`` and ``x_b - x_a`` is covered too).
+#: (each Bernstein coefficient of ``N(s)`` is a sum of products through at
+#: most ~150 rounded operations, no subtraction until the sums:
+#: ``gamma_150 ~ 1.7e-14``, with a margin).
 ALONG_ROUNDING = 1e-13
 
 
@@ -236,33 +236,47 @@ def _substitution(degree):
     three = np.zeros(((2 * n - 1) * n, n))
     keep = (k + m).ravel() <= degree
     three[np.flatnonzero(keep), (k + m).ravel()[keep]] = 1.0
-    return binomial, shift, two, three
+    # Degree elevation from m to ``degree``: times ((1 - s) + s)^(degree - m)
+    elevate = np.zeros((n, n, n))
+    for m in range(n):
+        for i in range(m + 1):
+            for r in range(degree - m + 1):
+                elevate[m, i, i + r] = comb(degree - m, r)
+    return binomial, shift, two, three, elevate
 
 
-def _substitute(a, d, exponents, degree):
-    """Monomials of ``a + d s`` (per variable) as polynomials in ``s``.
+def _substitute(v0, v1, exponents, degree):
+    """Monomials along a segment, in the scaled Bernstein basis.
+
+    Every variable ``v`` runs linearly, ``v(s) = v0 (1 - s) + v1 s``; a
+    monomial of total degree ``m`` is then a polynomial of degree ``m`` in
+    the basis ``s^j (1 - s)^(m - j)``, with coefficients that are products
+    of the ends' values and binomials (powers by the binomial theorem,
+    products by convolution), elevated to ``degree``.  No subtraction: the
+    same computation in absolute values bounds the rounding, and the value
+    at each end is the monomial of that end exactly.
 
     Parameters
     ----------
-    a, d : ndarray, shape (k, 3)
-        ``k`` substitutions at once (the guard uses two: the values and
-        their absolute values).
+    v0, v1 : ndarray, shape (k, 3)
+        The ends; ``k`` substitutions at once (the values and their
+        absolute values).
     exponents : ndarray, shape (m, 3)
         Of total degree <= ``degree``.
 
     Returns
     -------
     ndarray, shape (k, m, degree + 1)
-        ``[j, i]``: coefficients (low to high) of the ``i``-th monomial
-        with every variable ``v`` replaced by ``a[j, v] + d[j, v] s``.
+        ``[j, i, r]``: coefficient of ``s^r (1 - s)^(degree - r)`` of the
+        ``i``-th monomial, for substitution ``j``.
     """
-    binomial, shift, two, three = _substitution(degree)
+    binomial, shift, two, three, elevate = _substitution(degree)
     powers = np.arange(degree + 1)
     with np.errstate(all='ignore'):       # overflow: refused by callers
-        ap = a[:, :, None] ** powers                    # (k, 3, n)
-        dp = d[:, :, None] ** powers
-        # (a + d s)^p = sum_j C(p, j) a^(p - j) d^j s^j: (k, 3, p, j)
-        one = binomial * ap[:, :, shift] * dp[:, :, None, :]
+        p0 = v0[:, :, None] ** powers                   # (k, 3, n)
+        p1 = v1[:, :, None] ** powers
+        # (v0 (1-s) + v1 s)^p = sum_j C(p, j) v0^(p-j) v1^j s^j (1-s)^(p-j)
+        one = binomial * p0[:, :, shift] * p1[:, :, None, :]
         x = one[:, 0, exponents[:, 0]]
         y = one[:, 1, exponents[:, 1]]
         z = one[:, 2, exponents[:, 2]]
@@ -271,7 +285,13 @@ def _substitute(a, d, exponents, degree):
         # One 2-d product each (a stacked matmul would loop in numpy).
         xy = (x[:, :, None] * y[:, None, :]).reshape(k * m, n * n) @ two
         xyz = (xy[:, :, None] * z[:, None, :]).reshape(k * m, -1) @ three
-        return xyz.reshape(k, m, n)
+        return np.matmul(xyz.reshape(k, m, 1, n),
+                         elevate[exponents.sum(axis=1)]).reshape(k, m, n)
+
+
+@lru_cache(maxsize=None)
+def _bernstein_weights():
+    return np.array([1.0 / comb(9, k) for k in range(10)])
 
 
 class SingularityPolynomial:
@@ -472,9 +492,11 @@ class SingularityPolynomial:
     def along(self, ta, xa, tb, xb):
         """``N(s)`` along a straight segment, exactly, with rounding bounds.
 
-        Substitutes ``t = t_a + s (t_b - t_a)``, ``x = x_a + s (x_b - x_a)``
-        into the polynomial (no sampling, no fit) and repeats the
-        computation in absolute values to bound its rounding.
+        Substitutes ``t = t_a (1 - s) + t_b s``, ``x = x_a (1 - s) + x_b s``
+        into the polynomial (no sampling, no fit), in the Bernstein basis
+        of degree 9 on [0, 1], and repeats the computation in absolute
+        values to bound its rounding.  The first and last coefficients are
+        ``N`` at the two ends.
 
         Parameters
         ----------
@@ -484,25 +506,26 @@ class SingularityPolynomial:
         Returns
         -------
         (ndarray (10,), ndarray (10,))
-            The coefficients of ``N(s)``, low to high, and bounds on their
-            errors (against the exact polynomial of the geometry at the
-            given ends: :data:`ALONG_ROUNDING` and :attr:`error`).
+            The Bernstein coefficients of ``N(s)`` on [0, 1] and bounds on
+            their errors (against the exact polynomial of the geometry at
+            the given ends: :data:`ALONG_ROUNDING` and :attr:`error`).
         """
-        a = np.array([*ta, *xa], dtype=float)
-        d = np.array([*tb, *xb], dtype=float) - a
+        v0 = np.array([*ta, *xa], dtype=float)
+        v1 = np.array([*tb, *xb], dtype=float)
         # The value and the same computation in absolute values, together.
-        a = np.stack([a, np.abs(a)])
-        d = np.stack([d, np.abs(d)])
-        tm = _substitute(a[:, :3], d[:, :3], self.t_exponents, 3)
-        xm = _substitute(a[:, 3:], d[:, 3:], self.x_exponents, 6)
+        v0 = np.stack([v0, np.abs(v0)])
+        v1 = np.stack([v1, np.abs(v1)])
+        tm = _substitute(v0[:, :3], v1[:, :3], self.t_exponents, 3)
+        xm = _substitute(v0[:, 3:], v1[:, 3:], self.x_exponents, 6)
         g = tm[0].T @ (self.coefficients @ xm[0])            # (4, 7)
         g_abs = tm[1].T @ (self._along_bound @ xm[1])
-        c = np.zeros(10)
+        b = np.zeros(10)
         e = np.zeros(10)
-        for i in range(4):
-            c[i:i + 7] += g[i]
+        for i in range(4):          # products: convolutions, scaled basis
+            b[i:i + 7] += g[i]
             e[i:i + 7] += g_abs[i]
-        return c, e * 1.01
+        w = _bernstein_weights()
+        return b * w, e * w * 1.01
 
     def __call__(self, position, rodrigues):
         """Evaluate ``N``; broadcasts ``(..., 3)`` inputs to ``(...)``."""

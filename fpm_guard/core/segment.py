@@ -98,7 +98,11 @@ def _bernstein():
 
 
 def bernstein(coefficients, bounds):
-    """Bernstein coefficients on [0, 1] and their error bounds.
+    """Bernstein coefficients on [0, 1] of a polynomial given by monomials.
+
+    For polynomials known by their monomial coefficients (the tests' and
+    users' constructions); :meth:`SingularityPolynomial.along` gives
+    Bernstein coefficients directly.
 
     Parameters
     ----------
@@ -109,7 +113,8 @@ def bernstein(coefficients, bounds):
 
     Returns
     -------
-    (list of 10 floats, list of 10 floats)
+    (ndarray (10,), ndarray (10,))
+        Coefficients and bounds on their errors (conversion included).
     """
     m = _bernstein()
     c = np.asarray(coefficients, dtype=float)
@@ -117,7 +122,17 @@ def bernstein(coefficients, bounds):
     with np.errstate(all='ignore'):         # overflow: refused by callers
         b = m @ c
         eb = (m @ e + _CONVERSION * (m @ np.abs(c))) * (1.0 + 1e-12)
-    return b.tolist(), eb.tolist()
+    return b, eb
+
+
+def monomial(coefficients):
+    """Monomial coefficients (low to high) of Bernstein coefficients."""
+    return _monomial() @ np.asarray(coefficients, dtype=float)
+
+
+@lru_cache(maxsize=None)
+def _monomial():
+    return np.linalg.inv(_bernstein())
 
 
 def _sign(b, e):
@@ -187,7 +202,9 @@ def sign_on_unit_interval(coefficients, bounds, first_only=False):
     Parameters
     ----------
     coefficients, bounds : array-like, shape (10,)
-        Monomial coefficients (low to high) and bounds on their errors.
+        Bernstein coefficients on [0, 1] (:meth:`SingularityPolynomial.
+        along`, or :func:`bernstein` of monomial ones) and bounds on their
+        errors.
     first_only : bool
         Stop at the first place that is not provably safe (the guard's
         use); otherwise every crossing and touch is listed.
@@ -196,10 +213,11 @@ def sign_on_unit_interval(coefficients, bounds, first_only=False):
     -------
     SignCheck
     """
-    c = [float(v) for v in coefficients]
-    b, e = bernstein(c, bounds)
+    b = [float(v) for v in coefficients]
+    e = [float(v) for v in bounds]
     if not all(map(isfinite, b)) or not all(map(isfinite, e)):
         return SignCheck('overflow')
+    top = b
     if all(abs(v) <= w for v, w in zip(b, e)):
         return SignCheck('on_locus')
     start = _value_sign(b[0], e[0])
@@ -224,13 +242,13 @@ def sign_on_unit_interval(coefficients, bounds, first_only=False):
                 all(abs(v) > w for v, w in zip(b, e)):
             # Exactly one sign variation of certified coefficients: exactly
             # one simple root in the piece (Descartes' rule, Bernstein form).
-            crossings.append(_locate(c, lo, hi))
+            crossings.append(_locate(monomial(top).tolist(), lo, hi))
             if first_only:
                 break
             continue
         if depth >= MAX_DEPTH or pieces >= MAX_PIECES:
             if left and right and right != left:
-                crossings.append(_locate(c, lo, hi))
+                crossings.append(_locate(monomial(top).tolist(), lo, hi))
             else:
                 touches.append(0.5 * (lo + hi))
             if first_only or pieces >= MAX_PIECES:
@@ -241,7 +259,7 @@ def sign_on_unit_interval(coefficients, bounds, first_only=False):
         middle = _value_sign(lb[-1], le[-1])
         if first_only and left and middle and middle != left:
             # A proved sign change in [lo, mid]: locate it and stop.
-            crossings.append(_locate(c, lo, mid))
+            crossings.append(_locate(monomial(top).tolist(), lo, mid))
             break
         stack.append((mid, hi, rb, re, depth + 1, middle))
         stack.append((lo, mid, lb, le, depth + 1, left))
@@ -249,7 +267,7 @@ def sign_on_unit_interval(coefficients, bounds, first_only=False):
         status = 'crossing' if crossings else 'touch'
         return SignCheck(status, start, sorted(crossings), sorted(touches))
     if start != end:                      # cannot happen: decided pieces
-        return SignCheck('crossing', start, [_locate(c, 0.0, 1.0)])
+        return SignCheck('crossing', start, [_locate(monomial(top).tolist(), 0.0, 1.0)])
     return SignCheck('clear', start)
 
 
