@@ -1,0 +1,1381 @@
+"""Soundness of the guard: no forwarded step crosses or touches det J = 0.
+
+The guarantee under test (``mode: filter`` with ``check_segment: true``):
+for every step whose forwarded pose is the command itself (not a held
+pose) and that has a previous forwarded pose,
+
+1. the new pose is outside the reject band (``metric > reject_band``), or
+   the verdict is ``escape`` and its metric is larger than the previous
+   forwarded pose's metric;
+2. the straight segment from the previous forwarded pose to the new one,
+   linear in the position ``t`` and in the Rodrigues parameters ``x``
+   measured from home, neither crosses nor touches ``det J = 0``: ``det J``
+   keeps one strict sign along it;
+3. no forwarded pose is ever non-finite (or otherwise unevaluable) in
+   filter mode, and ``step()`` never raises;
+4. no false crossings: a ``reject_crossing`` whose segment keeps ``|det
+   J_n| > 1e-3`` with one sign all along is a failure.
+
+(1) is checked on every forwarded command in filter mode (the first pose
+has no previous pose, so it cannot be an escape), (2) where the guarantee
+applies.  The judge is independent of the core: ``det J`` is built here
+from its definition (Rodrigues rotation, legs, moments, ``np.linalg.det``)
+and sampled densely along every judged segment, with adaptive refinement
+where ``|det J_n|`` gets small compared with its local curvature, so that
+narrow double crossings and grazing touches are found.  Only the geometry
+(``base_points``, ``platform_points``, ``home_orientation``,
+``characteristic_length``, ``home_position``) is read from the mechanism.
+
+Round-off: ``det J_n`` is computed here to ~5e-15 (measured at bisected
+locus points), so a crossing is counted only where the samples show both
+signs beyond ``NOISE`` = 1e-13 (then ``det J`` vanishes in between, by
+continuity); a touch where an inner ``|det J_n|`` falls below ``TOUCH`` =
+1e-12 and below 1e-3 of both ends; a false crossing only where a second
+judge with 64 times the samples agrees that ``|det J_n|`` stays above
+1e-3.  The band is compared with a slack of 1e-8 relative.
+
+The "previous forwarded pose" is tracked here: the last forwarded command
+(not held) that is finite and evaluable (and, in ``flag_only`` mode, not
+``reject_invalid``).
+
+The walks are hostile seeded streams (big jumps, single and double
+crossings between safe ends, grazing segments, near-locus starts, band
+edges, near half turns, ``q`` and ``-q``, non-unit quaternions, invalid
+commands, settings changed mid-stream); at least 10,000 commands for each
+of three geometries.  Failures are reported with counts and reproducers.
+"""
+
+from collections import defaultdict
+import functools
+import math
+from pathlib import Path
+
+from fpm_guard.core import Guard
+from fpm_guard.core import GuardConfig
+from fpm_guard.core import Mechanism
+from hypothesis import assume
+from hypothesis import given
+from hypothesis import HealthCheck
+from hypothesis import Phase
+from hypothesis import settings
+from hypothesis import strategies as st
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+GEOMETRIES = {
+    'demo': None,
+    '6-4': str(ROOT / 'config' / 'geometry' / 'hexapod_6_4.yaml'),
+    'irregular': str(Path(__file__).resolve().parent / 'data'
+                     / 'irregular_hexapod.yaml'),
+}
+COMMANDS_PER_GEOMETRY = 10000
+
+#: Relative and absolute slack (in units of the metric's scale) when the
+#: independent metric is compared with the band: only round-off.
+BAND_REL = 1e-8
+BAND_ABS = 1e-14
+#: An interior ``|det J_n|`` below this, and far below both ends, is a
+#: touch of the locus (round-off of ``det J_n`` is ~1e-15).
+TOUCH = 1e-12
+#: A sign of ``det J_n`` is certain where ``|det J_n|`` exceeds this: a
+#: crossing is counted where both signs are seen beyond it.
+NOISE = 1e-13
+#: ``|det J_n|`` above this all along, with one sign: no crossing at all.
+FALSE_CROSSING_FLOOR = 1e-3
+#: Smallest ``w`` of the relative quaternion the guard accepts.
+W_MIN = 1e-6
+EXAMPLES = 3
+
+
+# -- the independent math ---------------------------------------------------
+
+def qmul(p, q):
+    """Return the Hamilton product ``p * q`` of ``(x, y, z, w)`` quaternions."""
+    pv, pw = p[..., :3], p[..., 3:]
+    qv, qw = q[..., :3], q[..., 3:]
+    v = pw * qv + qw * pv + np.cross(pv, qv)
+    w = pw * qw - np.sum(pv * qv, axis=-1, keepdims=True)
+    return np.concatenate([v, w], axis=-1)
+
+
+def conj(q):
+    """Return the conjugate quaternion."""
+    return np.concatenate([-q[..., :3], q[..., 3:]], axis=-1)
+
+
+def rodrigues_matrix(x):
+    """Return ``[2 (x x^T + [x]_x) + (1 - x.x) I] / (1 + x.x)`` (Eq. 20)."""
+    xx = np.sum(x * x, axis=-1)[..., None, None]
+    outer = x[..., :, None] * x[..., None, :]
+    skew = np.zeros(x.shape[:-1] + (3, 3), dtype=x.dtype)
+    skew[..., 0, 1] = -x[..., 2]
+    skew[..., 0, 2] = x[..., 1]
+    skew[..., 1, 0] = x[..., 2]
+    skew[..., 1, 2] = -x[..., 0]
+    skew[..., 2, 0] = -x[..., 1]
+    skew[..., 2, 1] = x[..., 0]
+    return (2.0 * (outer + skew) + (1.0 - xx) * np.eye(3)) / (1.0 + xx)
+
+
+def quaternion_matrix(q):
+    """Return the rotation matrix of a unit quaternion ``(x, y, z, w)``."""
+    x, y, z, w = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+class Judge:
+    """Independent ``det J`` of one geometry, and the segment judge."""
+
+    chunk = 8192
+
+    def __init__(self, mech):
+        self.B = np.array(mech.base_points, dtype=float)
+        self.A = np.array(mech.platform_points, dtype=float)
+        qh = np.array(mech.home_orientation, dtype=float)
+        self.qh = qh / np.linalg.norm(qh)
+        self.Rh = quaternion_matrix(self.qh)
+        self.L = float(mech.characteristic_length)
+        self.home_t = np.array(mech.home_position, dtype=float)
+        t0 = self.home_t[None]
+        x0 = np.zeros((1, 3))
+        #: Scales of the three metrics at home (to pick bands).
+        self.scale = {'det_normalized': 1.0,
+                      'det_raw': float(abs(self.det(t0, x0)[0][0])),
+                      'distance': float(self.distance(t0, x0)[0])}
+
+    # poses
+    def rodrigues(self, q):
+        """Return ``(x, w_rel)`` of raw quaternions (..., 4) from home."""
+        q = np.asarray(q, dtype=float)
+        with np.errstate(all='ignore'):
+            q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+            rel = qmul(conj(self.qh), q)
+            rel = rel * np.where(rel[..., 3:] < 0.0, -1.0, 1.0)
+            w = rel[..., 3]
+            return rel[..., :3] / w[..., None], w
+
+    def quaternion(self, x):
+        """Return the unit quaternion ``q_home * (x, 1) / |(x, 1)|``."""
+        x = np.asarray(x, dtype=float)
+        rel = np.concatenate([x, np.ones(x.shape[:-1] + (1,))], axis=-1)
+        rel /= np.linalg.norm(rel, axis=-1, keepdims=True)
+        return qmul(np.broadcast_to(self.qh, rel.shape), rel)
+
+    # det J from its definition
+    def det(self, t, x):
+        """Return ``(det J, leg lengths)`` at poses ``t``, ``x`` (..., 3)."""
+        shape = t.shape[:-1]
+        t = t.reshape(-1, 3)
+        x = x.reshape(-1, 3)
+        out = np.empty(len(t), dtype=np.result_type(t, x))
+        legs = np.empty((len(t), 6))
+        for i in range(0, len(t), self.chunk):
+            ti, xi = t[i:i + self.chunk], x[i:i + self.chunk]
+            r = self.Rh @ rodrigues_matrix(xi)
+            ra = np.einsum('npq,iq->nip', r, self.A)        # R a_i
+            jt = np.empty(ra.shape[:2] + (6,), dtype=ra.dtype)
+            u = jt[..., :3]
+            np.add(ti[:, None, :], ra, out=u)
+            u -= self.B                                     # u_i = P_i - B_i
+            # v_i = (P_i - t) x u_i; the rows of jt are the columns of J
+            jt[..., 3] = ra[..., 1] * u[..., 2] - ra[..., 2] * u[..., 1]
+            jt[..., 4] = ra[..., 2] * u[..., 0] - ra[..., 0] * u[..., 2]
+            jt[..., 5] = ra[..., 0] * u[..., 1] - ra[..., 1] * u[..., 0]
+            with np.errstate(all='ignore'):
+                out[i:i + self.chunk] = np.linalg.det(jt)
+                uu = u.real * u.real + u.imag * u.imag if np.iscomplexobj(
+                    u) else u * u
+                legs[i:i + self.chunk] = np.sqrt(np.sum(uu, axis=-1))
+        return out.reshape(shape), legs.reshape(shape + (6,))
+
+    def det_n(self, t, x):
+        """Return ``det J / (prod d_i L^3)``; NaN where unevaluable."""
+        d, legs = self.det(t, x)
+        with np.errstate(all='ignore'):
+            return d / (np.prod(legs, axis=-1) * self.L ** 3)
+
+    def polynomial(self, t, x):
+        """Return ``N = (1 + x.x)^3 det J`` (real or complex)."""
+        d, _ = self.det(t, x)
+        s = 1.0 + np.sum(x * x, axis=-1)
+        return s * s * s * d
+
+    def gradient(self, t, x):
+        """Return ``(N, grad N)`` over ``(t, x)`` by complex steps."""
+        h = 1e-20
+        n = self.polynomial(t, x).real
+        g = np.empty(t.shape[:-1] + (6,))
+        for k in range(6):
+            tc = t.astype(complex)
+            xc = x.astype(complex)
+            if k < 3:
+                tc[..., k] += 1j * h
+            else:
+                xc[..., k - 3] += 1j * h
+            g[..., k] = self.polynomial(tc, xc).imag / h
+        return n, g
+
+    def distance(self, t, x):
+        """Return ``|N| / sqrt(|dN/dt|^2 + |dN/dx|^2 / L^2)``."""
+        n, g = self.gradient(t, x)
+        norm = np.sqrt(np.sum(g[..., :3] ** 2, axis=-1)
+                       + np.sum(g[..., 3:] ** 2, axis=-1) / self.L ** 2)
+        with np.errstate(all='ignore'):
+            return np.abs(n) / norm
+
+    def metric(self, name, t, x):
+        """Return the named metric at poses ``t``, ``x``."""
+        if name == 'det_normalized':
+            return np.abs(self.det_n(t, x))
+        if name == 'det_raw':
+            return np.abs(self.det(t, x)[0])
+        return self.distance(t, x)
+
+    # the segment judge
+    @staticmethod
+    def _phi_samples(xa, xb, n):
+        """Return (m, n - 1) parameters uniform in the rotation angle.
+
+        ``x`` linear in ``s`` is a great-circle arc of unit quaternions
+        (``(x, 1)`` normalized): near a half turn almost all of the
+        rotation happens in a sliver of ``s``, so the segment is sampled
+        uniformly in the arc angle as well as in ``s``.
+        """
+        m = len(xa)
+        a = np.concatenate([xa, np.ones((m, 1))], axis=1)
+        b = np.concatenate([xb, np.ones((m, 1))], axis=1)
+        ah = a / np.linalg.norm(a, axis=1, keepdims=True)
+        bh = b / np.linalg.norm(b, axis=1, keepdims=True)
+        cos = np.clip(np.sum(ah * bh, axis=1), -1.0, 1.0)
+        phi = np.arccos(cos)
+        e = bh - cos[:, None] * ah
+        en = np.linalg.norm(e, axis=1)
+        ok = (en > 1e-14) & (phi > 1e-14)
+        e = e / np.where(ok, en, 1.0)[:, None]
+        k = np.arange(1, n) / n
+        ang = phi[:, None] * k[None, :]
+        c = (np.cos(ang)[:, :, None] * ah[:, None, :]
+             + np.sin(ang)[:, :, None] * e[:, None, :])
+        alpha = c[:, :, 3]
+        ba = b - a
+        bb = np.sum(ba * ba, axis=1)
+        with np.errstate(all='ignore'):
+            beta = np.einsum('mkj,mj->mk', c - alpha[:, :, None]
+                             * a[:, None, :], ba) / bb[:, None]
+            s = beta / alpha
+        s = np.where(ok[:, None] & np.isfinite(s), s,
+                     (np.arange(n - 1) + 0.5)[None, :] / (n - 1))
+        return np.clip(s, 0.0, 1.0)
+
+    def _line(self, seg, s, ta, xa, tb, xb):
+        t = ta[seg][:, None, :] + s[..., None] * (tb - ta)[seg][:, None, :]
+        x = xa[seg][:, None, :] + s[..., None] * (xb - xa)[seg][:, None, :]
+        v = self.det_n(t, x)
+        # 0/0 (a leg of zero length on the segment) is det J = 0 there.
+        return np.where(np.isnan(v), 0.0, v)
+
+    @staticmethod
+    def _scan(s, v, level):
+        """Return (change, refine) masks over the intervals of each row."""
+        sg = np.sign(v)
+        change = sg[:, :-1] * sg[:, 1:] <= 0.0
+        h = np.diff(s, axis=1)
+        with np.errstate(all='ignore'):
+            slope = np.where(h > 0.0, np.diff(v, axis=1) / h, 0.0)
+            curv = np.abs(2.0 * np.diff(slope, axis=1)
+                          / (h[:, :-1] + h[:, 1:]))
+        curv = np.where(np.isfinite(curv), curv, np.inf)
+        pad = np.zeros((len(v), 1))
+        left = np.concatenate([pad, curv], axis=1)
+        right = np.concatenate([curv, pad], axis=1)
+        c = np.maximum(left, right)
+        m = np.minimum(np.abs(v[:, :-1]), np.abs(v[:, 1:]))
+        # A dip below the chord of an interval is at most h^2 |f''| / 8.
+        refine = (m < 8.0 * h * h / 8.0 * c) & (h > 0.0)
+        if level < 2:
+            big = np.full((len(v), 1), np.inf)
+            lo = np.concatenate([big, m[:, :-1]], axis=1)
+            hi = np.concatenate([m[:, 1:], big], axis=1)
+            refine |= (m < FALSE_CROSSING_FLOOR) & (m <= lo) & (m <= hi) & (
+                h > 0.0)
+        return change, refine & ~change
+
+    def judge(self, ta, xa, tb, xb, n=64, depth=11, cap=60000, sub=8):
+        """Judge segments ``(ta, xa) -> (tb, xb)``, arrays (m, 3).
+
+        Returns
+        -------
+        dict of ndarray (m,)
+            ``cross`` (``det J_n`` takes both signs beyond ``NOISE``),
+            ``sign_change`` (any change of sign, or a zero, at the samples),
+            ``s_cross`` (the first change, bisected), ``min_abs`` (smallest
+            ``|det J_n|`` seen, ends included), ``min_inner`` (the same
+            inside), ``s_min``, ``d0``, ``d1`` (``det J_n`` at the ends),
+            ``touch`` (an inner ``|det J_n|`` below ``TOUCH`` and far below
+            both ends) and ``ambiguous`` (a change of sign lost in
+            round-off).
+        """
+        m = len(ta)
+        out = {'sign_change': np.zeros(m, bool),
+               's_cross': np.full(m, np.nan),
+               'max_pos': np.full(m, -np.inf), 'min_neg': np.full(m, np.inf),
+               'c_lo': np.zeros(m), 'c_hi': np.zeros(m), 'c_v': np.zeros(m),
+               'min_abs': np.full(m, np.inf),
+               'min_inner': np.full(m, np.inf), 's_min': np.full(m, np.nan),
+               'd0': np.zeros(m), 'd1': np.zeros(m), 'capped': 0}
+        if m == 0:
+            out['touch'] = out['cross'] = np.zeros(0, bool)
+            return out
+        ta, xa, tb, xb = (np.asarray(a, dtype=float) for a in (ta, xa, tb, xb))
+        block = max(1, 100000 // n)
+        cand = []
+        grid = np.linspace(0.0, 1.0, n + 1)
+        for i0 in range(0, m, block):
+            seg = np.arange(i0, min(m, i0 + block))
+            phi = self._phi_samples(xa[seg], xb[seg], n)
+            # where s and the rotation angle are far from proportional, the
+            # angle-uniform samples are added to the uniform ones
+            skew = np.max(np.abs(phi - grid[1:-1]), axis=1) > 2.0 / n
+            for group, extra in ((seg[~skew], None), (seg[skew], phi[skew])):
+                if len(group) == 0:
+                    continue
+                s = np.broadcast_to(grid, (len(group), n + 1))
+                if extra is not None:
+                    s = np.sort(np.concatenate([s, extra], axis=1), axis=1)
+                v = self._line(group, s, ta, xa, tb, xb)
+                out['d0'][group] = v[:, 0]
+                out['d1'][group] = v[:, -1]
+                self._record(out, group, s, v, inner_from=1, inner_to=-1)
+                change, refine = self._scan(s, v, 0)
+                self._crossings(out, group, s, v, change)
+                r, k = np.nonzero(refine & ~self._certain(out)[group][:, None])
+                cand.append((group[r], s[r, k], s[r, k + 1], v[r, k],
+                             v[r, k + 1]))
+        seg, lo, hi, vlo, vhi = (np.concatenate(c) for c in zip(*cand))
+        frac = np.arange(1, sub) / sub
+        for level in range(1, depth + 1):
+            keep = ~self._certain(out)[seg]
+            seg, lo, hi, vlo, vhi = (a[keep] for a in (seg, lo, hi, vlo, vhi))
+            if len(seg) == 0:
+                break
+            if len(seg) > cap:
+                # Keep the most suspicious (smallest |det| at the ends).
+                order = np.argsort(np.minimum(np.abs(vlo), np.abs(vhi)))
+                seg, lo, hi, vlo, vhi = (a[order[:cap]]
+                                         for a in (seg, lo, hi, vlo, vhi))
+                out['capped'] += 1
+            s_new = lo[:, None] + (hi - lo)[:, None] * frac[None, :]
+            v_new = self._line(seg, s_new, ta, xa, tb, xb)
+            s = np.concatenate([lo[:, None], s_new, hi[:, None]], axis=1)
+            v = np.concatenate([vlo[:, None], v_new, vhi[:, None]], axis=1)
+            self._record(out, seg, s, v, inner_from=1, inner_to=-1)
+            change, refine = self._scan(s, v, level)
+            self._crossings(out, seg, s, v, change)
+            r, k = np.nonzero(refine)
+            seg, lo, hi, vlo, vhi = (seg[r], s[r, k], s[r, k + 1], v[r, k],
+                                     v[r, k + 1])
+        ends = np.minimum(np.abs(out['d0']), np.abs(out['d1']))
+        out['cross'] = self._certain(out)
+        out['touch'] = ~out['cross'] & (out['min_inner'] < TOUCH) & (
+            out['min_inner'] < 1e-3 * ends)
+        out['ambiguous'] = out['sign_change'] & ~out['cross'] & ~out['touch']
+        self._locate(out, ta, xa, tb, xb)
+        return out
+
+    @staticmethod
+    def _certain(out):
+        """Tell where det J has taken both signs, clear of round-off."""
+        return (out['max_pos'] > NOISE) & (out['min_neg'] < -NOISE)
+
+    @staticmethod
+    def _record(out, seg, s, v, inner_from, inner_to):
+        a = np.abs(v)
+        k = np.argmin(a, axis=1)
+        rows = np.arange(len(seg))
+        best = a[rows, k]
+        better = best < out['min_abs'][seg]
+        np.minimum.at(out['min_abs'], seg, best)
+        # rows of one segment may repeat: the smallest is assigned last
+        order = np.argsort(-best)
+        order = order[better[order]]
+        out['s_min'][seg[order]] = s[rows[order], k[order]]
+        inner = a[:, inner_from:inner_to]
+        np.minimum.at(out['min_inner'], seg, np.min(inner, axis=1))
+        np.maximum.at(out['max_pos'], seg, np.max(v, axis=1))
+        np.minimum.at(out['min_neg'], seg, np.min(v, axis=1))
+
+    @staticmethod
+    def _crossings(out, seg, s, v, change):
+        r, k = np.nonzero(change)
+        if len(r) == 0:
+            return
+        hit = seg[r]
+        # keep the bracket of the first sign change (assigned last wins)
+        order = np.argsort(-s[r, k])
+        r, k, hit = r[order], k[order], hit[order]
+        better = ~out['sign_change'][hit] | (s[r, k] < out['c_lo'][hit])
+        r, k, hit = r[better], k[better], hit[better]
+        out['c_lo'][hit] = s[r, k]
+        out['c_hi'][hit] = s[r, k + 1]
+        out['c_v'][hit] = v[r, k]
+        out['sign_change'][hit] = True
+
+    def _locate(self, out, ta, xa, tb, xb):
+        """Bisect the first sign change of each crossing segment."""
+        seg = np.flatnonzero(out['sign_change'])
+        lo, hi, vlo = out['c_lo'][seg], out['c_hi'][seg], out['c_v'][seg]
+        for _ in range(60):
+            if len(seg) == 0:
+                break
+            mid = 0.5 * (lo + hi)
+            vm = self._line(seg, mid[:, None], ta, xa, tb, xb)[:, 0]
+            same = np.sign(vm) * np.sign(vlo) > 0.0
+            lo = np.where(same, mid, lo)
+            hi = np.where(same, hi, mid)
+        out['s_cross'][seg] = 0.5 * (lo + hi)
+
+
+@functools.lru_cache(maxsize=None)
+def geometry(name):
+    """Return the mechanism and its judge, by name (cached)."""
+    mech = Mechanism.from_file(GEOMETRIES[name])
+    return mech, Judge(mech)
+
+
+# -- reproducers --------------------------------------------------------------
+
+def fmt_pose(p, q):
+    """Format a pose with every digit (pasteable)."""
+    return '(%s), (%s)' % (', '.join(repr(float(a)) for a in p),
+                           ', '.join(repr(float(a)) for a in q))
+
+
+class Violations:
+    """Counts and a few examples of each kind of violation."""
+
+    def __init__(self, title):
+        self.title = title
+        self.count = defaultdict(int)
+        self.by_tag = defaultdict(lambda: defaultdict(int))
+        self.examples = defaultdict(list)
+
+    def add(self, kind, text, tag=''):
+        self.count[kind] += 1
+        self.by_tag[kind][tag.split(' ')[0]] += 1
+        if len(self.examples[kind]) < EXAMPLES:
+            self.examples[kind].append(text)
+
+    def report(self):
+        lines = [f'{self.title}: {sum(self.count.values())} violations']
+        for kind in sorted(self.count):
+            tags = ', '.join(f'{t or "-"} {n}' for t, n in sorted(
+                self.by_tag[kind].items(), key=lambda a: -a[1]))
+            lines.append(f'  {kind}: {self.count[kind]} (by stream: {tags})')
+            lines.extend(f'    - {e}' for e in self.examples[kind])
+        return '\n'.join(lines)
+
+    def __bool__(self):
+        return bool(self.count)
+
+
+# -- the walks ------------------------------------------------------------
+
+METRIC_NAMES = ('det_normalized', 'det_raw', 'distance')
+VERDICTS = ('pass', 'flag', 'escape', 'reject_band', 'reject_crossing',
+            'reject_invalid')
+BAND_LEVELS = (0.0, 1e-4, 0.005, 0.02, 0.05, 0.1)
+INVALID_KINDS = ('nan_p', 'nan_q', 'inf_p', 'ninf_q', 'big_p', 'big_px',
+                 'huge_p', 'zero_q', 'half_turn', 'zero_leg')
+
+
+class Walk:
+    """A seeded hostile command stream for one geometry.
+
+    ``events`` holds ``('cfg', changes)`` and ``('cmd', index)``; the
+    commands are rows of ``p`` (n, 3) and ``q`` (n, 4), with ``tags``.
+    """
+
+    def __init__(self, name, judge, seed, target):
+        self.name = name
+        self.j = judge
+        self.rng = np.random.default_rng(seed)
+        self.p, self.q, self.tags, self.events = [], [], [], []
+        self.expect_invalid = []
+        self.cfg = {}
+        self._x = {}              # command -> (x, factor): q made at the end
+        self._edge = []           # band-edge commands, bisected at the end
+        self._lines()
+        self._safe()
+        kinds = [('jumps', 4), ('walk', 8), ('single', 10), ('double', 10),
+                 ('graze', 12), ('near', 10), ('approach', 5), ('edge', 8),
+                 ('escape', 8), ('twist', 6), ('half', 4), ('invalid', 5),
+                 ('sign', 4), ('flag_only', 3)]
+        names = [k for k, _ in kinds]
+        w = np.array([v for _, v in kinds], dtype=float)
+        w /= w.sum()
+        while len(self.p) < target:
+            kind = names[self.rng.choice(len(names), p=w)]
+            self._episode_config()
+            getattr(self, 'ep_' + kind)()
+        self._finish()
+
+    # banks
+    def _lines(self):
+        """Lines in (t, x) and their roots of det J (bisection)."""
+        j, rng, L = self.j, self.rng, self.j.L
+        n = 500
+        t0 = j.home_t + rng.normal(scale=0.35 * L, size=(n, 3))
+        x0 = random_rotation_x(rng, n, 1.1)
+        dt = rng.normal(scale=0.6 * L, size=(n, 3))
+        dx = rng.normal(scale=0.5, size=(n, 3))
+        s = np.linspace(0.0, 2.0, 257)
+        t = t0[:, None] + s[None, :, None] * dt[:, None]
+        x = x0[:, None] + s[None, :, None] * dx[:, None]
+        v = j.det_n(t, x)
+        ok = np.all(np.isfinite(v), axis=1)
+        sg = np.sign(v)
+        r, k = np.nonzero((sg[:, :-1] * sg[:, 1:] < 0.0) & ok[:, None])
+        lo, hi = s[k].copy(), s[k + 1].copy()
+        vlo = v[r, k]
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            vm = j.det_n(t0[r] + mid[:, None] * dt[r],
+                         x0[r] + mid[:, None] * dx[r])
+            same = np.sign(vm) == np.sign(vlo)
+            lo = np.where(same, mid, lo)
+            hi = np.where(same, hi, mid)
+        roots = 0.5 * (lo + hi)
+        self.line = (t0, x0, dt, dx)
+        self.roots = defaultdict(list)
+        for li, sr in zip(r, roots):
+            self.roots[int(li)].append(float(sr))
+        self.root_list = []
+        for li, rs in self.roots.items():
+            rs = [0.0] + sorted(rs) + [2.0]
+            for i in range(1, len(rs) - 1):
+                self.root_list.append((li, rs[i - 1], rs[i], rs[i + 1]))
+        li = np.array([r[0] for r in self.root_list])
+        sr = np.array([r[2] for r in self.root_list])[:, None]
+        t, x = t0[li] + sr * dt[li], x0[li] + sr * dx[li]
+        self.root_pose = np.concatenate([t, x], axis=1)
+        self.root_grad = j.gradient(t, x)[1]
+        self.double_list = []
+        for li, rs in self.roots.items():
+            rs = [0.0] + sorted(rs) + [2.0]
+            for i in range(1, len(rs) - 2):
+                self.double_list.append((li, rs[i - 1], rs[i], rs[i + 1],
+                                         rs[i + 2]))
+        assert len(self.root_list) > 50, 'too few locus points found'
+        assert len(self.double_list) > 5, 'too few double crossings found'
+
+    def _safe(self):
+        j, rng, L = self.j, self.rng, self.j.L
+        n = 3000
+        t = j.home_t + rng.normal(scale=0.3 * L, size=(n, 3))
+        x = random_rotation_x(rng, n, 1.0)
+        v = j.det_n(t, x)
+        ok = np.abs(v) > 0.12
+        self.safe_t, self.safe_x = t[ok], x[ok]
+
+    def at(self, line, s):
+        """Return the pose ``(t, x)`` at ``s`` on a line (or lines)."""
+        t0, x0, dt, dx = self.line
+        return t0[line] + s * dt[line], x0[line] + s * dx[line]
+
+    def safe(self):
+        i = self.rng.integers(len(self.safe_t))
+        return self.safe_t[i], self.safe_x[i]
+
+    # commands and settings
+    def cmd(self, t, x=None, tag='', q=None, invalid=False, mangle=True):
+        """Queue a command from ``(t, x)`` (or a raw ``q``)."""
+        i = len(self.p)
+        if q is None:
+            factor = 1.0
+            if mangle:
+                r = self.rng.random()
+                if r < 0.12:
+                    factor = -1.0
+                elif r < 0.24:
+                    factor = 10.0 ** self.rng.uniform(-3.0, 3.0)
+            self._x[i] = (np.asarray(x, dtype=float), factor)
+            q = [math.nan] * 4
+        self.p.append([float(a) for a in t])
+        self.q.append([float(a) for a in q])
+        self.tags.append(tag)
+        self.expect_invalid.append(invalid)
+        self.events.append(('cmd', i))
+        return i
+
+    def edge_cmd(self, line, s_lo, s_hi, metric, target, tag):
+        """Queue a command where the metric is ``target`` on a line."""
+        i = self.cmd(*self.at(line, s_lo), tag=tag)
+        self._edge.append((i, line, s_lo, s_hi, metric, target))
+
+    def _finish(self):
+        """Bisect the band-edge commands, then make the quaternions."""
+        j = self.j
+        for metric in METRIC_NAMES:
+            rows = [e for e in self._edge if e[4] == metric]
+            if not rows:
+                continue
+            idx, line, lo, hi, _, target = (np.array(c) for c in zip(*rows))
+            lo = lo.astype(float)
+            hi = hi.astype(float)
+            f_lo = j.metric(metric, *self.at(line, lo[:, None]))
+            f_hi = j.metric(metric, *self.at(line, hi[:, None]))
+            ok = (f_lo > target) & (target > f_hi)
+            for _ in range(52):
+                mid = 0.5 * (lo + hi)
+                above = j.metric(metric, *self.at(line, mid[:, None])) > target
+                lo = np.where(above, mid, lo)
+                hi = np.where(above, hi, mid)
+            pick = self.rng.random(len(idx)) < 0.5
+            s = np.where(pick, lo, hi)
+            t, x = self.at(line, s[:, None])
+            for k in np.flatnonzero(ok):
+                self.p[idx[k]] = [float(a) for a in t[k]]
+                self._x[idx[k]] = (x[k], self._x[idx[k]][1])
+            for k in np.flatnonzero(~ok):
+                self.tags[idx[k]] += ' (no edge found: base pose)'
+        if self._x:
+            idx = np.array(list(self._x))
+            x = np.array([self._x[i][0] for i in idx])
+            f = np.array([self._x[i][1] for i in idx])
+            q = j.quaternion(x) * f[:, None]
+            for i, qi in zip(idx, q):
+                self.q[i] = [float(a) for a in qi]
+
+    def setting(self, **changes):
+        self.cfg.update(changes)
+        self.events.append(('cfg', dict(changes)))
+
+    def _band(self, metric, level=None):
+        if level is None:
+            level = BAND_LEVELS[self.rng.integers(len(BAND_LEVELS))]
+        return level * self.j.scale[metric] * (
+            1.0 if metric == 'det_normalized' else 0.5)
+
+    def _episode_config(self, metric=None, band=None):
+        rng = self.rng
+        if metric is None:
+            metric = METRIC_NAMES[rng.choice(3, p=[0.6, 0.2, 0.2])]
+        if band is None:
+            band = self._band(metric)
+        warn = band * float(rng.choice([1.0, 2.0, 5.0, 12.5]))
+        if warn == 0.0:
+            warn = float(rng.choice([0.0, 0.01, 0.25])) * self.j.scale[metric]
+        self.setting(metric=metric, reject_band=float(band),
+                     warn_band=float(max(warn, band)),
+                     leave_factor=float(rng.choice([1.0, 1.2, 2.0])),
+                     mode='filter' if rng.random() < 0.93 else 'flag_only',
+                     on_reject='drop' if rng.random() < 0.6 else 'hold',
+                     check_segment=bool(rng.random() < 0.92),
+                     allow_escape=bool(rng.random() < 0.85))
+
+    def teleport(self, t, x, tag='teleport'):
+        """Make ``(t, x)`` the last forwarded pose (through flag_only)."""
+        mode = self.cfg.get('mode', 'filter')
+        check = self.cfg.get('check_segment', True)
+        self.setting(mode='flag_only', check_segment=False)
+        self.cmd(t, x, tag)
+        self.setting(mode=mode, check_segment=check)
+
+    def strict(self):
+        """Filter mode with the segment check, for the judged step."""
+        if self.rng.random() < 0.9:
+            self.setting(mode='filter', check_segment=True)
+
+    # episodes
+    def ep_jumps(self):
+        rng, j = self.rng, self.j
+        for _ in range(rng.integers(5, 20)):
+            t = j.home_t + rng.normal(scale=0.6 * j.L, size=3) * [1, 1, 0.7]
+            x = random_rotation_x(rng, 1, 2.7)[0]
+            self.cmd(t, x, 'jump')
+
+    def ep_walk(self):
+        rng, j = self.rng, self.j
+        t, x = self.safe()
+        self.teleport(t, x)
+        step = 10.0 ** rng.uniform(-3.0, -1.3)
+        for _ in range(rng.integers(20, 60)):
+            t = t + rng.normal(scale=step * j.L, size=3)
+            x = x + rng.normal(scale=step, size=3)
+            self.cmd(t, x, 'walk')
+
+    def ep_single(self):
+        rng = self.rng
+        li, r0, r, r1 = self.root_list[rng.integers(len(self.root_list))]
+        a = self.at(li, r - rng.uniform(0.05, 0.95) * (r - r0))
+        b = self.at(li, r + rng.uniform(0.05, 0.95) * (r1 - r))
+        if rng.random() < 0.5:
+            a, b = b, a
+        self.teleport(*a)
+        self.strict()
+        self.cmd(*b, tag='single')
+        self.cmd(*a, tag='single_back')
+
+    def ep_double(self):
+        rng = self.rng
+        li, r0, ra, rb, r1 = self.double_list[
+            rng.integers(len(self.double_list))]
+        a = self.at(li, ra - rng.uniform(0.02, 0.95) * (ra - r0))
+        b = self.at(li, rb + rng.uniform(0.02, 0.95) * (r1 - rb))
+        if rng.random() < 0.5:
+            a, b = b, a
+        self.teleport(*a)
+        self.strict()
+        self.cmd(*b, tag='double')
+
+    def ep_graze(self):
+        """Step along a tangent of the locus, shifted off it by +-eps."""
+        rng, j = self.rng, self.j
+        k = rng.integers(len(self.root_list))
+        g = self.root_grad[k]
+        scale = np.r_[np.full(3, j.L), np.ones(3)]
+        d = rng.normal(size=6) * scale
+        gn = g / np.linalg.norm(g)
+        d -= (d @ gn) * gn
+        d *= rng.choice([0.05, 0.15, 0.4]) / np.linalg.norm(d / scale)
+        eps = float(rng.choice([0.0, 1e-13, 1e-10, 1e-7, 1e-5, 1e-3]))
+        eps *= float(rng.choice([-1.0, 1.0]))
+        c = self.root_pose[k] + eps * gn * scale
+        off = float(rng.uniform(-0.5, 0.5))
+        a, b = c - (1.0 + off) * d, c + (1.0 - off) * d
+        if rng.random() < 0.5:
+            self.setting(reject_band=0.0, warn_band=0.0, metric='det_normalized')
+        self.teleport(a[:3], a[3:])
+        self.strict()
+        self.cmd(b[:3], b[3:], tag=f'graze eps={eps:g}')
+
+    def ep_near(self):
+        """Start next to the locus, then step across or away."""
+        rng = self.rng
+        li, r0, r, r1 = self.root_list[rng.integers(len(self.root_list))]
+        delta = 10.0 ** rng.uniform(-12.0, -2.0) * (r - r0)
+        if rng.random() < 0.5:
+            self.setting(reject_band=0.0, warn_band=0.0)
+        self.teleport(*self.at(li, r - delta), tag='near_start')
+        self.strict()
+        across = self.at(li, r + rng.uniform(0.02, 0.9) * (r1 - r))
+        away = self.at(li, r - rng.uniform(0.1, 0.9) * (r - r0))
+        if rng.random() < 0.5:
+            self.cmd(*away, tag='near_away')
+            self.teleport(*self.at(li, r - delta), tag='near_start')
+        self.cmd(*across, tag='near_across')
+        # a pose just outside the band, committed in filter mode
+        self.teleport(*away, tag='near_base')
+        band = self.cfg['reject_band']
+        metric = self.cfg['metric']
+        if band > 0.0:
+            self.edge_cmd(li, r - 0.5 * (r - r0), r, metric,
+                          band * (1.0 + 10.0 ** rng.uniform(-7, -1)),
+                          'near_band')
+            self.cmd(*across, tag='near_band_across')
+
+    def ep_approach(self):
+        """Band 0: creep up to the locus in steps, then jump across."""
+        rng = self.rng
+        li, r0, r, r1 = self.root_list[rng.integers(len(self.root_list))]
+        self.setting(reject_band=0.0, warn_band=0.0, mode='filter',
+                     check_segment=True, metric='det_normalized')
+        self.teleport(*self.at(li, r - 0.5 * (r - r0)))
+        for k in range(1, 12):
+            self.cmd(*self.at(li, r - 10.0 ** -k * (r - r0)), tag='approach',
+                     mangle=False)
+        across = self.at(li, r + rng.uniform(0.05, 0.9) * (r1 - r))
+        if rng.random() < 0.5:
+            # a band tightened at run time: the pose is inside it now
+            self.setting(reject_band=0.02, warn_band=0.25)
+        self.cmd(*across, tag='approach_across')
+
+    def ep_edge(self):
+        """Commands at the band edge (just in, just out)."""
+        rng = self.rng
+        metric = self.cfg['metric']
+        band = self._band(metric, float(rng.choice([1e-4, 0.005, 0.02,
+                                                    0.05])))
+        self.setting(reject_band=band, warn_band=band * 2.0)
+        li, r0, r, r1 = self.root_list[rng.integers(len(self.root_list))]
+        base = r - 0.6 * (r - r0)
+        self.teleport(*self.at(li, base))
+        self.strict()
+        for _ in range(3):
+            delta = float(rng.choice([-1.0, 1.0])) * 10.0 ** rng.uniform(-7, -1)
+            self.edge_cmd(li, base, r, metric, band * (1.0 + delta),
+                          f'edge {delta:+.1e}')
+
+    def ep_escape(self):
+        """Inside a band tightened at run time: back out, or cross."""
+        rng = self.rng
+        if rng.random() < 0.5 and self.double_list:
+            li, r0, ra, rb, r1 = self.double_list[
+                rng.integers(len(self.double_list))]
+            start = ra - 10.0 ** rng.uniform(-9, -2) * (ra - r0)
+            end = rb + rng.uniform(0.01, 0.5) * (r1 - rb)
+            tag = 'escape_double'
+        else:
+            li, r0, ra, r1 = self.root_list[rng.integers(len(self.root_list))]
+            start = ra - 10.0 ** rng.uniform(-9, -2) * (ra - r0)
+            end = ra + rng.uniform(0.01, 0.5) * (r1 - ra)
+            tag = 'escape_single'
+        self.setting(metric='det_normalized', reject_band=0.0, warn_band=0.0,
+                     allow_escape=True)
+        self.teleport(*self.at(li, start))
+        self.setting(reject_band=0.12, warn_band=0.25, mode='filter',
+                     check_segment=True)
+        self.cmd(*self.at(li, end), tag=tag)
+        back = start - rng.uniform(0.01, 0.3) * (start - r0)
+        self.cmd(*self.at(li, back), tag='escape_back')
+        self.cmd(*self.at(li, end), tag=tag + '_again')
+
+    def ep_twist(self):
+        """Twists about the home z axis (Fichter's +-90 deg on the demo)."""
+        rng, j = self.rng, self.j
+        h = j.home_t + rng.normal(scale=0.1 * j.L, size=3) * [0.3, 0.3, 1.0]
+        pairs = [(80, 100), (-100, 100), (85, 95), (89.9, 90.1), (-95, 95),
+                 (60, 120), (0, 120), (100, -100), (89.999999999, 120),
+                 (-89.9999, -90.0001), (170, -170), (91, 179)]
+        a, b = pairs[rng.integers(len(pairs))]
+        if rng.random() < 0.3:
+            a, b = rng.uniform(-175.0, 175.0, size=2)
+        if rng.random() < 0.5:
+            self.setting(reject_band=0.0, warn_band=0.0)
+        self.teleport(h, twist_x(a))
+        self.strict()
+        for c in np.linspace(a, b, int(rng.integers(1, 4)) + 1)[1:]:
+            self.cmd(h, twist_x(c), tag=f'twist {a:.9g}->{c:.9g}')
+
+    def ep_half(self):
+        """Near half turns: w_rel 1e-5..1e-2 (valid) and below 1e-6."""
+        rng, j = self.rng, self.j
+        for _ in range(rng.integers(2, 6)):
+            t = j.home_t + rng.normal(scale=0.2 * j.L, size=3)
+            axis = rng.normal(size=3)
+            axis /= np.linalg.norm(axis)
+            invalid = rng.random() < 0.25
+            w = 10.0 ** rng.uniform(-9.0, -6.5) if invalid else \
+                10.0 ** rng.uniform(-5.0, -2.0)
+            rel = np.r_[axis * math.sqrt(1.0 - w * w), w]
+            if rng.random() < 0.5:
+                rel = -rel
+            q = qmul(j.qh, rel) * 10.0 ** rng.uniform(-3.0, 3.0)
+            self.cmd(t, q=q, tag=f'half_turn w={w:.1e}', invalid=invalid)
+
+    def ep_invalid(self):
+        rng, j = self.rng, self.j
+        for _ in range(rng.integers(1, 4)):
+            kind = INVALID_KINDS[rng.integers(len(INVALID_KINDS))]
+            t, x = self.safe()
+            t = t.copy()
+            q = j.quaternion(x)
+            if kind == 'nan_p':
+                t[rng.integers(3)] = math.nan
+            elif kind == 'nan_q':
+                q[rng.integers(4)] = math.nan
+            elif kind == 'inf_p':
+                t[rng.integers(3)] = math.inf * rng.choice([-1, 1])
+            elif kind == 'ninf_q':
+                q[rng.integers(4)] = -math.inf
+            elif kind == 'big_p':
+                t[2] = 1e155
+            elif kind == 'big_px':
+                t[rng.integers(3)] = -1e155
+            elif kind == 'huge_p':
+                t = np.array([1e100, -1e100, 1e100])
+            elif kind == 'zero_q':
+                q = np.zeros(4)
+            elif kind == 'half_turn':
+                axis = rng.normal(size=3)
+                axis /= np.linalg.norm(axis)
+                q = qmul(j.qh, np.r_[axis, 0.0])
+            elif kind == 'zero_leg':
+                i = rng.integers(6)
+                r = j.Rh @ rodrigues_matrix(x)
+                t = j.B[i] - r @ j.A[i]
+            # 1e100 is finite but det J overflows: never forwarded in filter
+            # mode (checked by validity), whatever the verdict
+            self.cmd(t, q=q, tag=f'invalid {kind}', invalid=kind != 'huge_p')
+        if rng.random() < 0.5:
+            self.cmd(*self.safe(), tag='after_invalid')
+
+    def ep_sign(self):
+        """Command one rotation as q, -q and scaled q; then move with -q."""
+        rng = self.rng
+        t, x = self.safe()
+        q = self.j.quaternion(x)
+        self.cmd(t, q=q, tag='sign q')
+        for f in (-1.0, 1e-3, -1e3, 10.0 ** rng.uniform(-3, 3)):
+            self.cmd(t, q=q * f, tag=f'sign q*{f:.3g}')
+        t2 = t + rng.normal(scale=0.05 * self.j.L, size=3)
+        self.cmd(t2, q=-q, tag='sign move -q')
+
+    def ep_flag_only(self):
+        """Run a stretch in flag_only mode, then go back to filter."""
+        rng = self.rng
+        self.setting(mode='flag_only')
+        for _ in range(rng.integers(3, 10)):
+            if rng.random() < 0.5:
+                li, r0, r, r1 = self.root_list[
+                    rng.integers(len(self.root_list))]
+                s = r + float(rng.choice([-1, 1])) * 10.0 ** rng.uniform(
+                    -10, -1) * (r1 - r0)
+                self.cmd(*self.at(li, s), tag='flag_only near')
+            else:
+                self.cmd(*self.safe(), tag='flag_only safe')
+        self.setting(mode='filter', check_segment=True)
+        for _ in range(rng.integers(1, 4)):
+            t = self.j.home_t + rng.normal(scale=0.4 * self.j.L, size=3)
+            self.cmd(t, random_rotation_x(rng, 1, 1.5)[0], tag='after_flag')
+
+
+def random_rotation_x(rng, n, max_angle):
+    """Return Rodrigues parameters of random rotations up to max_angle."""
+    axis = rng.normal(size=(n, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    ang = rng.uniform(0.0, max_angle, size=(n, 1))
+    return axis * np.tan(ang / 2.0)
+
+
+def twist_x(deg):
+    """Return the Rodrigues parameters of a twist about z (from home)."""
+    return np.array([0.0, 0.0, math.tan(math.radians(deg) / 2.0)])
+
+
+# -- driving the guard and judging ------------------------------------------
+
+def same_pose(a, b):
+    """Tell whether two poses are equal (NaN equal to NaN)."""
+    if a is None or b is None:
+        return a is b
+    fa = [float(v) for v in (*a[0], *a[1])]
+    fb = [float(v) for v in (*b[0], *b[1])]
+    return len(fa) == len(fb) and all(
+        u == v or (u != u and v != v) for u, v in zip(fa, fb))
+
+
+def same_rotation_pose(a, p, q):
+    """Tell whether a (held) pose is the pose ``(p, q)`` (q up to scale)."""
+    try:
+        ta = np.array(a[0], dtype=float)
+        qa = np.array(a[1], dtype=float)
+    except (TypeError, ValueError, IndexError):
+        return False
+    qb = np.array(q, dtype=float)
+    if ta.shape != (3,) or qa.shape != (4,):
+        return False
+    qa = qa / np.linalg.norm(qa)
+    qb = qb / np.linalg.norm(qb)
+    return bool(np.allclose(ta, p, rtol=1e-12, atol=1e-15)
+                and abs(abs(qa @ qb) - 1.0) < 1e-12)
+
+
+def validity(judge, p, q):
+    """Return (valid, x, det_n) of commands: finite and evaluable here."""
+    p = np.array(p, dtype=float)
+    q = np.array(q, dtype=float)
+    with np.errstate(all='ignore'):
+        finite = np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(q),
+                                                         axis=1)
+        qn = np.linalg.norm(q, axis=1)
+        x, w = judge.rodrigues(np.where(finite[:, None], q, 1.0))
+        ok = finite & (qn > 1e-12) & (w >= W_MIN)
+        x = np.where(ok[:, None], x, 0.0)
+        pp = np.where(ok[:, None], p, 0.0)
+        d, legs = judge.det(pp, x)
+        dn = d / (np.prod(legs, axis=1) * judge.L ** 3)
+        ok &= np.isfinite(d) & np.isfinite(dn) & np.all(
+            legs > 1e-9 * judge.L, axis=1)
+    return ok, x, np.where(ok, dn, np.nan)
+
+
+def drive(mech, walk):
+    """Run the walk through a Guard; return per-step records."""
+    guard = Guard(mech, GuardConfig())
+    j = walk.j
+    valid, x, dn = validity(j, walk.p, walk.q)
+    recs = []
+    prev = -1
+    cfg = guard.config
+    raised = []
+    for ev in walk.events:
+        if ev[0] == 'cfg':
+            guard.config = guard.config.updated(**ev[1])
+            cfg = guard.config
+            continue
+        i = ev[1]
+        p, q = walk.p[i], walk.q[i]
+        try:
+            v = guard.step(p, q)
+        except Exception as exc:  # noqa: BLE001 - a violation, reported
+            raised.append((i, prev, cfg, f'{type(exc).__name__}: {exc}'))
+            continue
+        fwd = 0
+        if v.forwarded is not None:
+            fwd = 2 if v.held else 1
+        recs.append((i, prev, cfg, v.verdict, v.metric, fwd, v.forwarded,
+                     v.reason))
+        if fwd == 1 and valid[i] and (cfg.mode == 'filter'
+                                      or v.verdict != 'reject_invalid'):
+            prev = i
+    return recs, raised, valid, x, dn
+
+
+def judge_walk(name, mech, walk):
+    """Drive a walk and return (Violations, statistics)."""
+    j = walk.j
+    recs, raised, valid, xs, dn = drive(mech, walk)
+    P = np.array(walk.p, dtype=float)
+    out = Violations(f'{name} ({len(walk.p)} commands)')
+    stats = defaultdict(int)
+
+    def where(i, prev, cfg, verdict, extra=''):
+        c = (f'metric={cfg.metric} reject_band={cfg.reject_band:.6g} '
+             f'warn_band={cfg.warn_band:.6g} mode={cfg.mode} '
+             f'on_reject={cfg.on_reject} check_segment={cfg.check_segment} '
+             f'allow_escape={cfg.allow_escape}')
+        pv = 'none' if prev < 0 else fmt_pose(walk.p[prev], walk.q[prev])
+        return (f'[{walk.tags[i]}] {c}; prev={pv}; '
+                f'cmd={fmt_pose(walk.p[i], walk.q[i])}; verdict={verdict}'
+                f'{extra}')
+
+    def add(kind, i, prev, cfg, verdict, extra=''):
+        out.add(kind, where(i, prev, cfg, verdict, extra), walk.tags[i])
+
+    for i, prev, cfg, msg in raised:
+        add('step_raised', i, prev, cfg, 'raised', f'; {msg}')
+    judged, false_cand, band_cand = [], [], []
+    for rec in recs:
+        i, prev, cfg, verdict, metric, fwd, fwded, reason = rec
+        stats['verdict ' + verdict] += 1
+        if verdict not in VERDICTS:
+            add('unknown_verdict', i, prev, cfg, verdict)
+        if fwd == 1 and not same_pose(fwded, (walk.p[i], walk.q[i])):
+            add('forwarded_not_the_command', i, prev, cfg, verdict, f'; forwarded={fwded!r}')
+        if fwd == 2:
+            if cfg.mode != 'filter' or prev < 0 or not same_rotation_pose(
+                    fwded, walk.p[prev], walk.q[prev]):
+                add('held_pose_wrong', i, prev, cfg, verdict, f'; forwarded={fwded!r}')
+        if walk.expect_invalid[i] and verdict != 'reject_invalid':
+            add('invalid_not_rejected', i, prev, cfg, verdict)
+        if cfg.mode != 'filter' or fwd != 1:
+            if verdict == 'reject_crossing' and cfg.check_segment and \
+                    prev >= 0 and valid[i]:
+                false_cand.append(rec)
+            continue
+        if not valid[i]:
+            add('invalid_forwarded', i, prev, cfg, verdict)
+            continue
+        band_cand.append(rec)
+        if cfg.check_segment and prev >= 0:
+            judged.append(rec)
+    stats['judged'] = len(judged)
+
+    # (1) the band, with the metric computed here
+    if band_cand:
+        idx = np.array([r[0] for r in band_cand])
+        prv = np.array([r[1] for r in band_cand])
+        mine = np.empty(len(band_cand))
+        mprev = np.full(len(band_cand), np.nan)
+        for name_m in METRIC_NAMES:
+            sel = np.array([r[2].metric == name_m for r in band_cand])
+            if sel.any():
+                mine[sel] = j.metric(name_m, P[idx[sel]], xs[idx[sel]])
+                has = sel & (prv >= 0)
+                if has.any():
+                    mprev[has] = j.metric(name_m, P[prv[has]], xs[prv[has]])
+        for k, rec in enumerate(band_cand):
+            i, prev, cfg, verdict, metric = rec[:5]
+            tol = BAND_REL * cfg.reject_band + BAND_ABS * j.scale[cfg.metric]
+            extra = (f'; guard metric={metric!r}, independent '
+                     f'{cfg.metric}={mine[k]!r}')
+            if verdict == 'escape':
+                if prev < 0 or not (mine[k] > mprev[k] * (1.0 - BAND_REL)
+                                    - BAND_ABS * j.scale[cfg.metric]):
+                    add('escape_not_increasing', i, prev, cfg, verdict,
+                        extra + f', previous pose {mprev[k]!r}')
+            elif not mine[k] > cfg.reject_band - tol:
+                add('inside_band_forwarded', i, prev, cfg, verdict, extra)
+
+    # (2) the segment keeps one strict sign of det J
+    if judged:
+        a = np.array([r[1] for r in judged])
+        b = np.array([r[0] for r in judged])
+        res = j.judge(P[a], xs[a], P[b], xs[b])
+        stats['refinement_capped'] += res['capped']
+        for k, rec in enumerate(judged):
+            i, prev, cfg, verdict, metric = rec[:5]
+            if res['cross'][k]:
+                add('crossing_forwarded', i, prev, cfg, verdict,
+                    f'; det J changes sign near s={res["s_cross"][k]:.6g} '
+                    f'(det_n {res["d0"][k]:.3g} at s=0, '
+                    f'{res["d1"][k]:.3g} at s=1)')
+            elif res['touch'][k]:
+                add('touch_forwarded', i, prev, cfg, verdict,
+                    f'; |det_n| = {res["min_inner"][k]:.3g} at '
+                    f's={res["s_min"][k]:.6g} (ends {res["d0"][k]:.3g}, '
+                    f'{res["d1"][k]:.3g})')
+        stats['judged_min_below_1e-6'] = int(np.sum(res['min_abs'] < 1e-6))
+        stats['judged_ambiguous'] = int(np.sum(res['ambiguous']))
+
+    # (4) no false crossings (any mode)
+    # ends of opposite signs: a crossing for sure, nothing to check
+    false_cand = [r for r in false_cand if dn[r[0]] * dn[r[1]] > 0.0]
+    stats['reject_crossing_checked'] = len(false_cand)
+    if false_cand:
+        a = np.array([r[1] for r in false_cand])
+        b = np.array([r[0] for r in false_cand])
+        res = j.judge(P[a], xs[a], P[b], xs[b])
+        clear = ~res['sign_change'] & (res['min_abs'] > FALSE_CROSSING_FLOOR)
+        if clear.any():
+            # confirm with 64 times the samples before calling it false
+            dense = j.judge(P[a[clear]], xs[a[clear]], P[b[clear]],
+                            xs[b[clear]], n=4096, depth=4)
+            clear[clear] = ~dense['sign_change'] & (
+                dense['min_abs'] > FALSE_CROSSING_FLOOR)
+        for k, rec in enumerate(false_cand):
+            if clear[k]:
+                i, prev, cfg, verdict = rec[:4]
+                add('false_crossing', i, prev, cfg, verdict,
+                    f'; {rec[7]}; independent |det_n| >= '
+                    f'{res["min_abs"][k]:.3g} with one sign all along')
+    return out, stats
+
+
+# -- the property tests -----------------------------------------------------
+
+@pytest.mark.parametrize('name', list(GEOMETRIES))
+def test_walks_never_forward_a_crossing(name):
+    """Drive 10,000+ hostile commands; judge every forwarded step."""
+    mech, judge = geometry(name)
+    seed = {'demo': 20240611, '6-4': 7, 'irregular': 99}[name]
+    walk = Walk(name, judge, seed, COMMANDS_PER_GEOMETRY)
+    assert len(walk.p) >= COMMANDS_PER_GEOMETRY
+    violations, stats = judge_walk(name, mech, walk)
+    summary = ', '.join(f'{k}={v}' for k, v in sorted(stats.items()))
+    assert stats['judged'] > 1000, f'too few judged steps: {summary}'
+    assert not violations, violations.report() + '\nstats: ' + summary
+
+
+coord = st.floats(-1.0, 1.0, allow_nan=False, allow_subnormal=False)
+
+
+# No shrinking (it takes half a minute here): the first failing example is
+# reported as found, with its poses in full.
+@settings(max_examples=60, deadline=None, derandomize=True, database=None,
+          phases=(Phase.explicit, Phase.generate),
+          suppress_health_check=[HealthCheck.filter_too_much,
+                                 HealthCheck.too_slow])
+@given(name=st.sampled_from(list(GEOMETRIES)),
+       start=st.tuples(*[coord] * 6), direction=st.tuples(*[coord] * 6),
+       near=st.floats(0.0, 12.0), fb=st.floats(0.02, 0.98),
+       double=st.booleans(), band=st.sampled_from([0.0, 1e-4, 0.02]),
+       hold=st.booleans())
+def test_step_across_a_locus_point_is_never_forwarded(
+        name, start, direction, near, fb, double, band, hold):
+    """Commit a pose up to 1e-12 from the locus; a step across never goes."""
+    mech, j = geometry(name)
+    t0 = j.home_t + 0.3 * j.L * np.array(start[:3])
+    x0 = 0.5 * np.array(start[3:])
+    dt = 0.6 * j.L * np.array(direction[:3])
+    dx = 0.6 * np.array(direction[3:])
+    s = np.linspace(0.0, 2.0, 513)
+    v = j.det_n(t0 + s[:, None] * dt, x0 + s[:, None] * dx)
+    assume(np.all(np.isfinite(v)))
+    ks = np.flatnonzero(np.sign(v[:-1]) * np.sign(v[1:]) < 0)
+    assume(len(ks) > (1 if double else 0))
+
+    def root(k):
+        lo, hi = s[k], s[k + 1]
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            vm = j.det_n((t0 + mid * dt)[None], (x0 + mid * dx)[None])[0]
+            lo, hi = (mid, hi) if vm * v[k] > 0 else (lo, mid)
+        return lo                # on the side of s[k]
+
+    r1 = root(ks[0])
+    s_a = r1 - 10.0 ** -near * r1
+    last = 1 if double else 0
+    r2 = root(ks[last]) if double else r1
+    end = s[ks[last + 1]] if len(ks) > last + 1 else 2.0
+    s_b = r2 + fb * (end - r2)
+    ta, xa = t0 + s_a * dt, x0 + s_a * dx
+    tb, xb = t0 + s_b * dt, x0 + s_b * dx
+    res = j.judge(ta[None], xa[None], tb[None], xb[None])
+    assume(res['cross'][0])
+    guard = Guard(mech, GuardConfig(mode='flag_only', reject_band=band,
+                                    warn_band=max(band, 0.25),
+                                    on_reject='hold' if hold else 'drop'))
+    qa = [float(c) for c in j.quaternion(xa)]
+    qb = [float(c) for c in j.quaternion(xb)]
+    guard.step([float(c) for c in ta], qa)
+    guard.config = guard.config.updated(mode='filter')
+    out = guard.step([float(c) for c in tb], qb)
+    assert out.held or out.forwarded is None, (
+        f'{name}: forwarded a step across det J = 0 (first sign change at '
+        f's={res["s_cross"][0]:.6g}, det_n {res["d0"][0]:.3g} at s=0, '
+        f'{res["d1"][0]:.3g} at s=1): prev={fmt_pose(ta, qa)} '
+        f'cmd={fmt_pose(tb, qb)} verdict={out.verdict} '
+        f'metric={out.metric!r}')
+
+
+# -- the independent det J itself -----------------------------------------
+
+def test_independent_det_is_the_definition():
+    """The judge's det J: the Fichter twist, 6-4 identity, a fitted N."""
+    mech, j = geometry('demo')
+    h = np.array([0.0, 0.0, 0.3])
+    for deg in (90.0, -90.0):
+        assert abs(j.det_n(h[None], twist_x(deg)[None])[0]) < 1e-12
+    assert abs(j.det_n(h[None], twist_x(0.0)[None])[0]) > 0.1
+    # J from the quaternion matrix directly (no Rodrigues formula)
+    rng = np.random.default_rng(3)
+    t = j.home_t + rng.normal(scale=0.03, size=(20, 3))
+    x = random_rotation_x(rng, 20, 1.5)
+    for ti, xi, d in zip(t, x, j.det(t, x)[0]):
+        r = quaternion_matrix(j.quaternion(xi))
+        cols = []
+        for a, b in zip(j.A, j.B):
+            u = ti + r @ a - b
+            cols.append(np.r_[u, np.cross(r @ a, u)])
+        assert np.linalg.det(np.array(cols).T) == pytest.approx(d, rel=1e-9)
+    # (1 + x.x)^3 det J is a degree-9 polynomial along a line
+    s = np.cos(np.pi * (np.arange(40) + 0.5) / 40) * 0.5 + 0.5
+    n = j.polynomial(t[0] + s[:, None] * (t[1] - t[0]),
+                     x[0] + s[:, None] * (x[1] - x[0]))
+    fit = np.polynomial.chebyshev.Chebyshev.fit(s, n, 12)
+    assert np.max(np.abs(fit.coef[10:])) < 1e-9 * np.max(np.abs(n))
+    # the 6-4 (P_1 = P_2 = P_3): det J = det[u_1 u_2 u_3] det[v_4 v_5 v_6]
+    # with moments about P_1 (Wohlhart); det J does not depend on the point
+    _, j64 = geometry('6-4')
+    t = j64.home_t + rng.normal(scale=0.03, size=(10, 3))
+    x = random_rotation_x(rng, 10, 1.0)
+    for ti, xi, d in zip(t, x, j64.det(t, x)[0]):
+        r = j64.Rh @ rodrigues_matrix(xi)
+        p = ti + j64.A @ r.T
+        u = p - j64.B
+        v = np.cross(p - p[0], u)
+        assert np.linalg.det(u[:3]) * np.linalg.det(v[3:]) == pytest.approx(
+            d, rel=1e-9)
+        assert abs(d) > 0.0
+
+
+def test_judge_finds_double_and_narrow_crossings():
+    """The sampler sees two crossings in one step, and grazing dips."""
+    _, j = geometry('demo')
+    h = np.array([[0.0, 0.0, 0.3]])
+    res = j.judge(h, twist_x(-100)[None], h, twist_x(100)[None])
+    assert res['cross'][0]
+    res = j.judge(h, twist_x(80)[None], h, twist_x(85)[None])
+    assert not res['cross'][0] and not res['touch'][0]
+    # a segment tangent to the locus at the 90 deg twist, shifted by +-eps
+    # along the gradient: on one side it dips through the locus for a
+    # sliver of s ~ sqrt(eps) wide, on the other it misses
+    p0 = np.r_[h[0], twist_x(90.0)]
+    _, g = j.gradient(p0[None, :3], p0[None, 3:])
+    g = g[0] / np.linalg.norm(g[0])
+    rng = np.random.default_rng(5)
+    for eps in (1e-4, 1e-7, 1e-10, 1e-13):
+        for _ in range(3):
+            d = rng.normal(size=6) * [0.15, 0.15, 0.15, 1.0, 1.0, 1.0]
+            d -= (d @ g) * g
+            d *= 0.2 / np.linalg.norm(d)
+            hits = []
+            for sign in (1.0, -1.0):
+                c = p0 + sign * eps * g
+                a, b = c - d, c + d
+                r = j.judge(a[None, :3], a[None, 3:], b[None, :3],
+                            b[None, 3:])
+                hits.append(bool(r['cross'][0] or r['touch'][0]))
+            assert any(hits), (eps, d)
+
+
+# -- regression tests from the bug report -----------------------------------
+
+def test_regression_sign_change_early_in_segment():
+    """Flag then a pose whose segment changes sign at s = 0.0079."""
+    mech, j = geometry('demo')
+    guard = Guard(mech, GuardConfig())
+    pa = (0.04699102446299196, 0.022777818424164487, 0.28075250828214676)
+    qa = (0.47097126522871724, -0.13371491153970866, 0.4715700968805832,
+          0.733435773254091)
+    qb = (-0.20025441273853012, 0.025364945561869127, 0.979101989082484,
+          0.024780732235210677)
+    va = guard.step(pa, qa)
+    assert va.verdict == 'flag' and va.forwarded is not None
+    xa = j.rodrigues(np.array(qa))[0]
+    xb = j.rodrigues(np.array(qb))[0]
+    res = j.judge(np.array([pa]), xa[None], np.array([pa]), xb[None])
+    assert res['cross'][0] and res['s_cross'][0] < 0.02
+    vb = guard.step(pa, qb)
+    assert vb.forwarded is None and vb.verdict not in ('pass', 'flag',
+                                                       'escape'), (
+        f'forwarded across det J = 0 (s ~ {res["s_cross"][0]:.4f}): '
+        f'verdict {vb.verdict}, metric {vb.metric!r}')
+
+
+def _twist(deg):
+    h = math.radians(deg) / 2
+    return (0.0, 0.0, 0.3), (0.0, 0.0, math.sin(h), math.cos(h))
+
+
+def test_regression_band_zero_creep_to_fichter_then_jump():
+    """Band 0: creep to 89.999999999 deg, then command 120 deg."""
+    mech, _ = geometry('demo')
+    guard = Guard(mech, GuardConfig(reject_band=0.0, warn_band=0.0))
+    # the guard may refuse the last creeping steps (det J too close to 0 to
+    # be told from it); whatever it forwarded last, 120 deg is across
+    last = None
+    for deg in (0, 45, 80, 89, 89.9, 89.99, 89.999, 89.9999, 89.99999,
+                89.999999, 89.9999999, 89.99999999, 89.999999999):
+        if guard.step(*_twist(deg)).forwarded is not None:
+            last = deg
+    assert last is not None and last >= 89.0
+    v = guard.step(*_twist(120))
+    assert v.verdict != 'pass' and v.forwarded is None, (
+        f'{last} -> 120 deg crosses Fichter: {v.verdict}, {v.reason}')
+
+
+def test_regression_flag_only_near_locus_then_filter_across():
+    """flag_only forwards 89.9999 deg; back in filter, 100 deg must not go."""
+    mech, _ = geometry('demo')
+    guard = Guard(mech, GuardConfig(mode='flag_only'))
+    guard.step(*_twist(60))
+    v = guard.step(*_twist(89.9999))
+    assert v.forwarded is not None
+    guard.config = guard.config.updated(mode='filter')
+    v = guard.step(*_twist(100))
+    assert v.forwarded is None, (v.verdict, v.reason)
+
+
+def test_regression_huge_position():
+    """Refuse z = 1e155 as the first pose, and after a valid pose."""
+    mech, _ = geometry('demo')
+    guard = Guard(mech, GuardConfig())
+    v = guard.step((0.0, 0.0, 1e155), (0.0, 0.0, 0.0, 1.0))
+    assert v.verdict == 'reject_invalid' and v.forwarded is None, (
+        v.verdict, v.forwarded)
+    guard = Guard(mech, GuardConfig())
+    assert guard.step(*_twist(10)).forwarded is not None
+    v = guard.step((0.0, 0.0, 1e155), (0.0, 0.0, 0.0, 1.0))
+    assert v.verdict == 'reject_invalid' and v.forwarded is None, (
+        v.verdict, v.forwarded)
+
+
+def test_regression_zero_length_leg():
+    """A pose where leg 4 has zero length: reject_invalid, no exception."""
+    mech, _ = geometry('demo')
+    pose = ((-0.01297600000000002, 0.16546399999999997, 0.0),
+            (0.0, 0.0, 0.0, 1.0))
+    for first in (True, False):
+        guard = Guard(mech, GuardConfig())
+        if not first:
+            guard.step(*_twist(5))
+        v = guard.step(*pose)
+        assert v.verdict == 'reject_invalid' and v.forwarded is None, (
+            v.verdict, v.reason)
