@@ -84,9 +84,39 @@ def run(repeat=7, batch=100_000):
     ends = [tuple(v.tolist()) for v in (ta, xa, tc, xc)]
     res['step_certificate_us'] = _per_call(
         lambda: mech.step_certified(*ends, anchor), repeat) * 1e6
+    res['guard_stream_us'] = _guard_stream(mech, rng, repeat)
     res['batch_size'] = batch
     res['repeat'] = repeat
     return res
+
+
+def _guard_stream(mech, rng, repeat, n=2000):
+    """Microseconds per command of the guard on a smooth stream.
+
+    Steps of about 0.03 mm and 0.003 deg about the home pose, the node's
+    usual load: the evaluation, the step certificate and the verdict.
+    ``Guard.step`` where there is one (else ``assess`` and ``commit``, so
+    this file also runs against older trees for a before/after figure).
+    """
+    from fpm_guard.core.guard import Guard
+    pos = (np.cumsum(rng.normal(scale=3e-5, size=(n, 3)), axis=0)
+           + mech.home_position)
+    ang = np.cumsum(rng.normal(scale=6e-5, size=(n, 3)), axis=0)
+    half = np.linalg.norm(ang, axis=1, keepdims=True) / 2
+    quat = np.concatenate([ang / 2, np.cos(half)], axis=1)
+    poses = list(zip(map(tuple, pos.tolist()), map(tuple, quat.tolist())))
+
+    def stream():
+        guard = Guard(mech)
+        step = getattr(guard, 'step', None)
+        for p, q in poses:
+            if step is not None:
+                step(p, q)
+            else:
+                v = guard.assess(p, q)
+                if v.accepted:
+                    guard.commit(v)
+    return _per_call(stream, repeat, 0.2) / n * 1e6
 
 
 TARGETS = {

@@ -222,47 +222,60 @@ def coefficient_bounds(base_points, platform_points, home_rotation=None):
 
 @lru_cache(maxsize=None)
 def _substitution(degree):
-    """Tables of :func:`_substitute` for monomials of degree <= ``degree``."""
+    """Tables of :func:`_substitute`: the monomials of degree <= ``degree``.
+
+    The exponent table is the polynomial's (:func:`_exponents`, graded).
+    """
+    exponents = _exponents(degree)
     n = degree + 1
     p, j = np.meshgrid(np.arange(n), np.arange(n), indexing='ij')
     binomial = np.where(j <= p, np.vectorize(comb)(p, np.minimum(j, p)),
                         0.0)
     shift = np.clip(p - j, 0, degree)
-    # (i, j) -> i + j: products of two polynomials, then of a third; terms
-    # above ``degree`` vanish for the monomials used (total degree).
-    two = np.zeros((n * n, 2 * n - 1))
-    two[np.arange(n * n), (p + j).ravel()] = 1.0
-    k, m = np.meshgrid(np.arange(2 * n - 1), np.arange(n), indexing='ij')
-    three = np.zeros(((2 * n - 1) * n, n))
-    keep = (k + m).ravel() <= degree
-    three[np.flatnonzero(keep), (k + m).ravel()[keep]] = 1.0
-    # Degree elevation from m to ``degree``: times ((1 - s) + s)^(degree - m)
-    elevate = np.zeros((n, n, n))
-    for m in range(n):
-        for i in range(m + 1):
-            for r in range(degree - m + 1):
-                elevate[m, i, i + r] = comb(degree - m, r)
-    return binomial, shift, two, three, elevate
+    # (i, j) -> i + j, the product of two polynomials in the scaled basis,
+    # kept up to ``degree`` (every product here is of degree <= degree).
+    conv = np.zeros((n * n, n))
+    keep = (p + j).ravel() <= degree
+    conv[np.flatnonzero(keep), (p + j).ravel()[keep]] = 1.0
+    e = np.array(exponents).reshape(-1, 3)
+    # Homogenize: a fourth factor w = (1 - s) + s to the power degree - m.
+    e = np.concatenate([e, degree - e.sum(axis=1, keepdims=True)], axis=1)
+    first = sorted({(a, b) for a, b in e[:, :2].tolist()})
+    second = sorted({(a, b) for a, b in e[:, 2:].tolist()})
+    index1 = {k: i for i, k in enumerate(first)}
+    index2 = {k: i for i, k in enumerate(second)}
+    pick1 = np.array([index1[tuple(r)] for r in e[:, :2].tolist()])
+    pick2 = np.array([index2[tuple(r)] for r in e[:, 2:].tolist()])
+    return (binomial, shift, conv, np.array(first), np.array(second), pick1,
+            pick2)
 
 
-def _substitute(v0, v1, exponents, degree):
+def _convolve(x, y, conv):
+    """Products of rows of scaled-Bernstein coefficients, (r, n) each."""
+    r, n = x.shape
+    return (x[:, :, None] * y[:, None, :]).reshape(r, n * n) @ conv
+
+
+def _substitute(v0, v1, degree):
     """Monomials along a segment, in the scaled Bernstein basis.
 
-    Every variable ``v`` runs linearly, ``v(s) = v0 (1 - s) + v1 s``; a
-    monomial of total degree ``m`` is then a polynomial of degree ``m`` in
-    the basis ``s^j (1 - s)^(m - j)``, with coefficients that are products
-    of the ends' values and binomials (powers by the binomial theorem,
-    products by convolution), elevated to ``degree``.  No subtraction: the
-    same computation in absolute values bounds the rounding, and the value
-    at each end is the monomial of that end exactly.
+    Every variable ``v`` runs linearly, ``v(s) = v0 (1 - s) + v1 s``, and
+    ``1 = (1 - s) + s``; a monomial homogenized to ``degree`` is then a
+    polynomial in the basis ``s^r (1 - s)^(degree - r)`` whose
+    coefficients are products of the ends' values and binomials (powers by
+    the binomial theorem, products by convolution: two variables, the
+    third with the homogenizing one, then the two pairs).  No subtraction:
+    the same computation in absolute values bounds the rounding, and the
+    first and last coefficients are the monomial at each end exactly.
 
     Parameters
     ----------
     v0, v1 : ndarray, shape (k, 3)
         The ends; ``k`` substitutions at once (the values and their
         absolute values).
-    exponents : ndarray, shape (m, 3)
-        Of total degree <= ``degree``.
+    degree : int
+        3 or 6: the monomials of :func:`_exponents` of that degree (the
+        polynomial's position and rotation tables).
 
     Returns
     -------
@@ -270,23 +283,24 @@ def _substitute(v0, v1, exponents, degree):
         ``[j, i, r]``: coefficient of ``s^r (1 - s)^(degree - r)`` of the
         ``i``-th monomial, for substitution ``j``.
     """
-    binomial, shift, two, three, elevate = _substitution(degree)
+    binomial, shift, conv, first, second, pick1, pick2 = _substitution(
+        degree)
     powers = np.arange(degree + 1)
+    k = v0.shape[0]
+    n = degree + 1
     with np.errstate(all='ignore'):       # overflow: refused by callers
         p0 = v0[:, :, None] ** powers                   # (k, 3, n)
         p1 = v1[:, :, None] ** powers
         # (v0 (1-s) + v1 s)^p = sum_j C(p, j) v0^(p-j) v1^j s^j (1-s)^(p-j)
         one = binomial * p0[:, :, shift] * p1[:, :, None, :]
-        x = one[:, 0, exponents[:, 0]]
-        y = one[:, 1, exponents[:, 1]]
-        z = one[:, 2, exponents[:, 2]]
-        k, m, n = x.shape
-        x, y, z = (v.reshape(k * m, n) for v in (x, y, z))
-        # One 2-d product each (a stacked matmul would loop in numpy).
-        xy = (x[:, :, None] * y[:, None, :]).reshape(k * m, n * n) @ two
-        xyz = (xy[:, :, None] * z[:, None, :]).reshape(k * m, -1) @ three
-        return np.matmul(xyz.reshape(k, m, 1, n),
-                         elevate[exponents.sum(axis=1)]).reshape(k, m, n)
+        a = _convolve(one[:, 0, first[:, 0]].reshape(-1, n),
+                      one[:, 1, first[:, 1]].reshape(-1, n), conv)
+        w = np.broadcast_to(binomial[second[:, 1]], (k,) + (len(second), n))
+        b = _convolve(one[:, 2, second[:, 0]].reshape(-1, n),
+                      w.reshape(-1, n), conv)
+        a = a.reshape(k, -1, n)[:, pick1].reshape(-1, n)
+        b = b.reshape(k, -1, n)[:, pick2].reshape(-1, n)
+        return _convolve(a, b, conv).reshape(k, -1, n)
 
 
 @lru_cache(maxsize=None)
@@ -515,8 +529,8 @@ class SingularityPolynomial:
         # The value and the same computation in absolute values, together.
         v0 = np.stack([v0, np.abs(v0)])
         v1 = np.stack([v1, np.abs(v1)])
-        tm = _substitute(v0[:, :3], v1[:, :3], self.t_exponents, 3)
-        xm = _substitute(v0[:, 3:], v1[:, 3:], self.x_exponents, 6)
+        tm = _substitute(v0[:, :3], v1[:, :3], 3)
+        xm = _substitute(v0[:, 3:], v1[:, 3:], 6)
         g = tm[0].T @ (self.coefficients @ xm[0])            # (4, 7)
         g_abs = tm[1].T @ (self._along_bound @ xm[1])
         b = np.zeros(10)
