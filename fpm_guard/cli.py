@@ -2,32 +2,82 @@
 
 Every command takes ``--geometry FILE`` (default: the bundled demo hexapod)
 and ``--json``.  Errors print one line ``fpm-guard: error: ...`` on stderr
-and exit with status 2; there is never a traceback for bad input.
+and exit with status 2; there is never a traceback, whatever the input
+(:func:`main` turns anything unforeseen into one line naming its type).
+What a user can ask for is bounded (:data:`LIMITS`, shown by ``--help``).
 """
 
 import argparse
 from collections import Counter
 import csv
-import io
 import json
 import math
+import os
 import sys
 
 from fpm_guard.core.guard import GuardConfig
+from fpm_guard.core.guard import METRICS
+from fpm_guard.core.guard import MODES
+from fpm_guard.core.guard import ON_REJECT
+from fpm_guard.core.locus import RESOLUTION_LIMIT
+from fpm_guard.core.mechanism import GEOMETRY_FILE_LIMIT
 import numpy as np
 
 POSE_HELP = 'x y z qx qy qz qw (metres; quaternion in geometry_msgs order)'
+
+#: Longest line of a pose file, bytes (newline included); files are read
+#: line by line, so ``check`` holds one pose at a time.
+POSE_LINE_LIMIT = 1 << 16
+
+#: Deepest nesting of brackets in a JSON line (a pose nests 2 deep).
+JSON_DEPTH_LIMIT = 16
+
+#: Most poses ``trajectory`` holds (about 2 kB each).
+TRAJECTORY_LIMIT = 100_000
+
+LIMITS = f"""limits:
+  geometry files   UTF-8 YAML, at most {GEOMETRY_FILE_LIMIT:,} bytes;
+                   |coordinate| <= 1e6 m, joint centres spread over at
+                   least 1e-6 m, characteristic_length 1e-6 to 1e6 times
+                   the mechanism's size
+  pose files       UTF-8 JSON lines or CSV, read line by line; lines at
+                   most {POSE_LINE_LIMIT:,} bytes, JSON nested at most \
+{JSON_DEPTH_LIMIT} deep;
+                   trajectory holds at most {TRAJECTORY_LIMIT:,} poses
+  positions        within 1e6 mechanism sizes of the base (the core's
+                   range)
+  locus            --resolution 2 to {RESOLUTION_LIMIT}, |--z| and --extent \
+at most 1e6 m"""
 
 
 class InputError(Exception):
     """Bad user input: printed as one line, exit status 2."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (exit status 2)."""
+
+    def error(self, message):
+        raise InputError(f'{self.prog}: {message} (see {self.prog} --help)')
+
+
 def _float(text):
+    text = text.strip()          # see _protect_negative_numbers
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f'expected a number, got {text!r}')
+        raise argparse.ArgumentTypeError(
+            f'expected a number, got {_brief(text)}') from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(
+            f'expected a finite number, got {_brief(text)}')
+    return value
+
+
+def _brief(text, limit=40):
+    """``repr(text)``, cut to ``limit`` characters (for messages)."""
+    text = str(text)
+    return repr(text) if len(text) <= limit else repr(text[:limit]) + '...'
 
 
 def _protect_negative_numbers(argv):
@@ -59,54 +109,142 @@ def _json(obj):
 
 
 def _pose(values):
-    return np.array(values[:3]), np.array(values[3:])
+    return tuple(values[:3]), tuple(values[3:])
+
+
+def _json_depth(text):
+    """Deepest nesting of ``[`` and ``{`` outside strings in a JSON text."""
+    depth = deepest = 0
+    in_string = escaped = False
+    for c in text:
+        if in_string:
+            if escaped:
+                escaped = False
+            elif c == '\\':
+                escaped = True
+            elif c == '"':
+                in_string = False
+        elif c == '"':
+            in_string = True
+        elif c in '[{':
+            depth += 1
+            deepest = max(deepest, depth)
+        elif c in ']}':
+            depth -= 1
+    return deepest
+
+
+def _json_numbers(value, size, name):
+    """``size`` JSON numbers as floats (not booleans, not strings)."""
+    if not isinstance(value, list) or len(value) != size or any(
+            isinstance(v, bool) or not isinstance(v, (int, float))
+            for v in value):
+        raise ValueError(f'{name}: expected a list of {size} numbers')
+    try:
+        return tuple(map(float, value))
+    except OverflowError:
+        raise ValueError(f'{name}: number too large for a float') from None
+
+
+def _pose_from_json(text, where):
+    """``(position, orientation)`` from one JSON line."""
+    if (text.count('[') + text.count('{') > JSON_DEPTH_LIMIT
+            and _json_depth(text) > JSON_DEPTH_LIMIT):
+        raise InputError(f'{where}: JSON nested deeper than '
+                         f'{JSON_DEPTH_LIMIT} levels')
+    try:
+        obj = json.loads(text)
+    except RecursionError:
+        raise InputError(f'{where}: JSON nested too deeply') from None
+    except ValueError as e:          # JSONDecodeError, over 4300 digits
+        raise InputError(f'{where}: invalid JSON: '
+                         f'{getattr(e, "msg", None) or e}') from None
+    try:
+        if not isinstance(obj, dict):
+            raise ValueError(f'a JSON {type(obj).__name__}')
+        return (_json_numbers(obj.get('position'), 3, 'position'),
+                _json_numbers(obj.get('orientation'), 4, 'orientation'))
+    except ValueError as e:
+        raise InputError(f'{where}: expected {{"position": [x, y, z], '
+                         f'"orientation": [qx, qy, qz, qw]}}, got {e}') \
+            from None
+
+
+def _pose_from_csv(text, where, header_allowed):
+    """``(position, orientation)`` from one CSV line, or None: a header."""
+    try:
+        row = next(csv.reader([text]))
+    except csv.Error as e:
+        raise InputError(f'{where}: invalid CSV: {e}') from None
+    cells = [c.strip() for c in row]
+    if not any(cells):
+        return None
+    values = []
+    for c in cells:
+        try:
+            values.append(float(c))
+        except ValueError:
+            values.append(None)
+    if None in values:
+        if header_allowed and all(v is None for v in values):
+            return None                  # a header line
+        raise InputError(f'{where}: expected 7 numbers (x,y,z,qx,qy,qz,qw), '
+                         f'got {_brief(text, 80)}')
+    if len(values) != 7:
+        raise InputError(f'{where}: expected 7 numbers (x,y,z,qx,qy,qz,qw), '
+                         f'got {len(values)}')
+    return _pose(values)
 
 
 def _read_poses(path):
-    """Yield ``(line number, position, orientation)`` from JSON lines or CSV."""
+    """Yield ``(line number, position, orientation)`` from JSON lines or CSV.
+
+    The format is that of the first line that is neither blank nor a
+    ``#`` comment: JSON when it starts with ``{``.  A CSV file may start
+    with a header line (no numbers in it).  Read line by line, each at
+    most :data:`POSE_LINE_LIMIT` bytes of UTF-8.
+    """
     try:
-        text = open(path, encoding='utf-8').read()
+        f = open(path, 'rb')
     except OSError as e:
         raise InputError(f'{path}: cannot read: {e.strerror or e}') from None
-    lines = text.splitlines()
-    first = next((ln.strip() for ln in lines if ln.strip()), '')
-    if first.startswith('{'):
-        for number, line in enumerate(lines, 1):
-            if not line.strip() or line.lstrip().startswith('#'):
-                continue
+    except ValueError as e:              # e.g. a NUL in the name
+        raise InputError(f'{_brief(path)}: cannot read: {e}') from None
+    with f:
+        fmt = None
+        number = 0
+        while True:
             try:
-                obj = json.loads(line)
-                pos = [float(v) for v in obj['position']]
-                ori = [float(v) for v in obj['orientation']]
-            except json.JSONDecodeError as e:
-                raise InputError(f'{path}:{number}: invalid JSON: '
-                                 f'{e.msg}') from None
-            except (KeyError, TypeError, ValueError) as e:
-                raise InputError(
-                    f'{path}:{number}: expected {{"position": [x, y, z], '
-                    f'"orientation": [qx, qy, qz, qw]}} ({e!r})') from None
-            if len(pos) != 3 or len(ori) != 4:
-                raise InputError(f'{path}:{number}: expected 3 position and '
-                                 f'4 orientation values, got {len(pos)} and '
-                                 f'{len(ori)}')
-            yield number, np.array(pos), np.array(ori)
-        return
-    reader = csv.reader(io.StringIO(text))
-    for number, row in enumerate(reader, 1):
-        cells = [c.strip() for c in row]
-        if not cells or not any(cells) or cells[0].startswith('#'):
-            continue
-        try:
-            values = [float(c) for c in cells]
-        except ValueError:
-            if number == 1:          # a header line
+                raw = f.readline(POSE_LINE_LIMIT + 1)
+            except OSError as e:
+                raise InputError(f'{path}: cannot read: '
+                                 f'{e.strerror or e}') from None
+            if not raw:
+                return
+            number += 1
+            where = f'{path}:{number}'
+            if len(raw) > POSE_LINE_LIMIT:
+                raise InputError(f'{where}: line longer than '
+                                 f'{POSE_LINE_LIMIT} bytes')
+            try:
+                text = raw.decode('utf-8-sig' if number == 1 else 'utf-8')
+            except UnicodeDecodeError as e:
+                raise InputError(f'{where}: not UTF-8 text (byte '
+                                 f'0x{raw[e.start]:02x} at column '
+                                 f'{e.start + 1})') from None
+            text = text.strip()
+            if not text or text.startswith('#'):
                 continue
-            raise InputError(f'{path}:{number}: expected 7 numbers '
-                             f'(x,y,z,qx,qy,qz,qw), got {row!r}') from None
-        if len(values) != 7:
-            raise InputError(f'{path}:{number}: expected 7 numbers '
-                             f'(x,y,z,qx,qy,qz,qw), got {len(values)}')
-        yield number, np.array(values[:3]), np.array(values[3:])
+            if fmt is None:
+                fmt = 'json' if text.startswith('{') else 'csv'
+                first = True
+            if fmt == 'json':
+                pose = _pose_from_json(text, where)
+            else:
+                pose = _pose_from_csv(text, where, first)
+            first = False
+            if pose is not None:
+                yield number, *pose
 
 
 def _load(args):
@@ -116,16 +254,26 @@ def _load(args):
         return Mechanism.from_file(args.geometry)
     except GeometryError as e:
         raise InputError(str(e)) from None
+    except (ValueError, ArithmeticError) as e:
+        raise InputError(f'{args.geometry or "the bundled geometry"}: cannot '
+                         f'use this geometry ({type(e).__name__}: {e})') \
+            from None
 
 
 def _fmt(v):
     return f'{v: .6g}'
 
 
-def _evaluate(mech, position, orientation, where):
+def _evaluate(mech, position, orientation, where, fields=False):
+    """Evaluate one pose; bad poses become one line naming ``where``.
+
+    With ``fields``, returns the :meth:`PoseEvaluation.as_dict` fields
+    (computed here, so that their errors name the pose too).
+    """
     try:
-        return mech.evaluate(position, orientation)
-    except ValueError as e:
+        e = mech.evaluate(position, orientation)
+        return e.as_dict() if fields else e
+    except (ValueError, ArithmeticError) as e:
         raise InputError(f'{where}: {e}') from None
 
 
@@ -137,8 +285,10 @@ def cmd_check(args, out):
     else:
         items = ((f'{args.poses}:{n}', p, q) for n, p, q in
                  _read_poses(args.poses))
+    count = 0
     for where, position, orientation in items:
-        result = _evaluate(mech, position, orientation, where).as_dict()
+        count += 1
+        result = _evaluate(mech, position, orientation, where, fields=True)
         if args.json:
             out.write(_json(result))
             continue
@@ -156,17 +306,21 @@ def cmd_check(args, out):
         if result['twist'] is not None:
             out.write(f'  {"twist":<16}'
                       + ' '.join(_fmt(v) for v in result['twist']) + '\n')
+    if not count:
+        raise InputError(f'{args.poses}: no poses')
     return 0
 
 
 def cmd_segment(args, out):
     """Exact check of the straight segment between two poses."""
     mech = _load(args)
+    _evaluate(mech, *_pose(args.start), '--from')       # errors name the end
+    _evaluate(mech, *_pose(args.end), '--to')
     try:
         check = mech.segment(_pose(args.start), _pose(args.end))
-    except ValueError as e:
-        raise InputError(str(e)) from None
-    result = check.as_dict()
+        result = check.as_dict()
+    except (ValueError, ArithmeticError) as e:
+        raise InputError(f'segment: {e}') from None
     if args.json:
         out.write(_json(result))
         return 0
@@ -190,8 +344,18 @@ def cmd_trajectory(args, out):
     """
     mech = _load(args)
     poses = []
+    singular = 0
     for n, p, q in _read_poses(args.poses):
-        e = _evaluate(mech, p, q, f'{args.poses}:{n}')
+        if len(poses) >= TRAJECTORY_LIMIT:
+            raise InputError(f'{args.poses}:{n}: more than '
+                             f'{TRAJECTORY_LIMIT} poses (split the '
+                             'trajectory)')
+        where = f'{args.poses}:{n}'
+        e = _evaluate(mech, p, q, where)
+        try:
+            singular += abs(e.det_normalized) == 0.0 or e.rank < 6
+        except (ValueError, ArithmeticError) as exc:
+            raise InputError(f'{where}: {exc}') from None
         poses.append((n, p, q, e))
     if not poses:
         raise InputError(f'{args.poses}: no poses')
@@ -201,7 +365,11 @@ def cmd_trajectory(args, out):
         out.write(f'{"segment":>8} {"lines":>13}  {"min |det J_n|":>14}'
                   '  crossings (s)\n')
     for k, (a, b) in enumerate(zip(poses, poses[1:])):
-        check = mech.segment((a[1], a[2]), (b[1], b[2]))
+        try:
+            check = mech.segment((a[1], a[2]), (b[1], b[2]))
+        except (ValueError, ArithmeticError) as e:
+            raise InputError(f'{args.poses}:{a[0]}-{b[0]}: segment: {e}') \
+                from None
         worst = min(worst, check.min_abs_det_normalized)
         crossing += check.crosses
         if args.json:
@@ -212,8 +380,6 @@ def cmd_trajectory(args, out):
                       f'{check.min_abs_det_normalized:>14.6g}  '
                       + (' '.join(f'{s:.6f}' for s in check.crossings)
                          or '-') + '\n')
-    singular = sum(abs(e.det_normalized) == 0.0 or e.rank < 6
-                   for *_, e in poses)
     summary = {'poses': len(poses), 'segments': len(poses) - 1,
                'crossing_segments': int(crossing),
                'singular_poses': int(singular),
@@ -227,6 +393,11 @@ def cmd_trajectory(args, out):
     return 1 if crossing or singular else 0
 
 
+#: ``|N|`` below this fraction of :attr:`Mechanism.polynomial_scale`
+#: counts as zero in a locus slice (round-off, ``|det J_n|`` about 1e-12).
+LOCUS_ZERO = 1e-12
+
+
 def cmd_locus(args, out):
     """Slice of the singularity locus at one orientation and height."""
     from fpm_guard.core.locus import slice_grid, slice_segments, svg
@@ -234,23 +405,35 @@ def cmd_locus(args, out):
     try:
         axis, values = slice_grid(mech, args.orientation, args.z,
                                   args.extent, args.resolution)
-    except ValueError as e:
+    except (ValueError, ArithmeticError) as e:
         raise InputError(str(e)) from None
-    segments = slice_segments(axis, values)
+    zero = LOCUS_ZERO * mech.polynomial_scale
+    segments = slice_segments(axis, values, zero)
+    on_locus = bool(np.all(np.abs(values) <= zero))
     if args.svg:
         title = (f'{mech.name}: det J = 0 at z = {args.z:g} m, q = '
-                 + ' '.join(f'{v:g}' for v in args.orientation))
+                 + ' '.join(f'{v:g}' for v in args.orientation)
+                 + (' (the whole slice)' if on_locus else ''))
         try:
-            with open(args.svg, 'w', encoding='utf-8') as f:
+            with open(args.svg, 'w', encoding='utf-8',
+                      errors='backslashreplace') as f:
                 f.write(svg(segments, args.extent, title, mech.base_points))
         except OSError as e:
             raise InputError(f'{args.svg}: cannot write: '
                              f'{e.strerror or e}') from None
+        except ValueError as e:          # e.g. a NUL in the name
+            raise InputError(f'{_brief(args.svg)}: cannot write: {e}') \
+                from None
     result = {'z': args.z, 'orientation': list(args.orientation),
               'extent': args.extent, 'resolution': args.resolution,
+              'on_locus': on_locus,
               'count': int(len(segments)), 'segments': segments.tolist()}
     if args.json:
         out.write(_json(result))
+    elif on_locus:
+        out.write(f'the whole slice z = {args.z:g} m, |x|, |y| <= '
+                  f'{args.extent:g} m lies on det J = 0 (|N| <= {zero:.3g})'
+                  + (f'; drawn in {args.svg}' if args.svg else '') + '\n')
     else:
         out.write(f'{len(segments)} segments of det J = 0 in the slice '
                   f'z = {args.z:g} m, |x|, |y| <= {args.extent:g} m'
@@ -303,8 +486,11 @@ def _read_bag(path, topic):
 def cmd_bag(args, out):
     """Replay a recorded pose stream through the guard's decision logic.
 
-    Exit status 1 when the guard would have rejected a command, 0 when it
-    would have accepted them all, 2 for bad input.
+    Each message goes through :meth:`Guard.step`, the node's own policy
+    (``--mode``, ``--on-reject``): the verdicts and what goes out are the
+    node's.  Exit status 1 when the guard would have rejected a command
+    (in either mode), 0 when it would have accepted them all, 2 for bad
+    input.
     """
     from fpm_guard.core.guard import Guard
     mech = _load(args)
@@ -312,46 +498,61 @@ def cmd_bag(args, out):
         config = GuardConfig(
             metric=args.metric, reject_band=args.reject_band,
             warn_band=args.warn_band, leave_factor=args.leave_factor,
+            mode=args.mode, on_reject=args.on_reject,
             check_segment=not args.no_segment, allow_escape=not args.no_escape,
             expected_frame_id=args.expected_frame_id).validated()
     except ValueError as e:
         raise InputError(str(e)) from None
     guard = Guard(mech, config)
     counts = Counter()
+    actions = Counter()
     worst = math.inf
     for k, (stamp, frame, p, q) in enumerate(_read_bag(args.bag,
                                                        args.topic)):
-        v = guard.assess(p, q, frame)
-        if v.accepted:
-            guard.commit(v)
+        v = guard.step(p, q, frame)
+        action = ('drop' if v.forwarded is None else
+                  'hold' if v.held else 'forward')
         counts[v.verdict] += 1
+        actions[action] += 1
         if v.metric < worst:
             worst = v.metric
         if args.json:
+            sent = None if v.forwarded is None else {
+                'position': list(v.forwarded[0]),
+                'orientation': list(v.forwarded[1])}
             out.write(_json({'index': k, 'time_ns': int(stamp),
                              'verdict': v.verdict, 'metric': v.metric,
-                             'reason': v.reason, 'crossing_s': v.crossing_s}))
+                             'reason': v.reason, 'crossing_s': v.crossing_s,
+                             'action': action, 'forwarded': sent}))
         elif not v.verdict == 'pass' or args.verbose:
-            out.write(f'{k:>7} {stamp:>20} {v.verdict:<16} '
+            out.write(f'{k:>7} {stamp:>20} {v.verdict:<16} {action:<8}'
                       f'{v.metric:>12.6g}  {v.reason}\n')
     total = sum(counts.values())
     rejected = sum(n for name, n in counts.items()
                    if name.startswith('reject'))
     summary = {'messages': total, 'counts': dict(counts),
                'rejected': rejected, 'min_metric': worst,
-               'metric': config.metric}
+               'metric': config.metric, 'mode': config.mode,
+               'on_reject': config.on_reject,
+               'forwarded': actions['forward'], 'held': actions['hold'],
+               'dropped': actions['drop']}
     if args.json:
         out.write(_json({'summary': summary}))
     else:
         out.write(f'{total} messages on {args.topic}: '
                   + ', '.join(f'{name} {n}' for name, n in
                               sorted(counts.items()))
-                  + f'; smallest {config.metric} {worst:.6g}\n')
+                  + f'; smallest {config.metric} {worst:.6g}; '
+                  f'{config.mode}: forwarded {actions["forward"]}, held '
+                  f'{actions["hold"]}, dropped {actions["drop"]}\n')
     return 1 if rejected else 0
 
 
 def cmd_polynomial(args, out):
     """Export the singularity polynomial's terms."""
+    if not 0.0 <= args.tolerance < 1.0:
+        raise InputError(f'--tolerance must be in [0, 1), got '
+                         f'{args.tolerance:g}')
     mech = _load(args)
     terms = mech.polynomial.terms(args.tolerance)
     result = {'variables': ['t1', 't2', 't3', 'x1', 'x2', 'x3'],
@@ -385,92 +586,179 @@ def cmd_info(args, out):
     return 0
 
 
+def _resolution(text):
+    text = text.strip()
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f'expected an integer, got {_brief(text)}') from None
+    if not 2 <= value <= RESOLUTION_LIMIT:
+        raise argparse.ArgumentTypeError(
+            f'resolution must be >= 2 and <= {RESOLUTION_LIMIT}, got '
+            f'{_brief(text)}')
+    return value
+
+
 def build_parser():
     """Build the argument parser (exposed for documentation and tests)."""
-    common = argparse.ArgumentParser(add_help=False)
+    common = _Parser(add_help=False)
     common.add_argument('--geometry', metavar='FILE', default=None,
-                        help='geometry YAML (default: bundled demo hexapod)')
+                        help='geometry YAML, at most '
+                        f'{GEOMETRY_FILE_LIMIT:,} bytes (default: bundled '
+                        'demo hexapod)')
     common.add_argument('--json', action='store_true',
                         help='print JSON only on stdout')
-    parser = argparse.ArgumentParser(
+    poses_help = (f'JSON lines or CSV of poses, read line by line (lines at '
+                  f'most {POSE_LINE_LIMIT:,} bytes)')
+    parser = _Parser(
         prog='fpm-guard', description='Singularity checks for Gough-Stewart '
-        'platforms and their m-n variants.')
-    sub = parser.add_subparsers(dest='command', metavar='COMMAND')
+        'platforms and their m-n variants.', epilog=LIMITS,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND',
+                                parser_class=_Parser)
     sub.required = True
-    p = sub.add_parser('check', parents=[common], help='evaluate poses')
+
+    def command(name, summary):
+        return sub.add_parser(
+            name, parents=[common], help=summary, description=summary,
+            epilog=LIMITS,
+            formatter_class=argparse.RawDescriptionHelpFormatter)
+
+    p = command('check', 'evaluate poses')
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument('--pose', nargs=7, type=_float, metavar='V', help=POSE_HELP)
-    g.add_argument('--poses', metavar='FILE', help='JSON lines or CSV of '
-                   'poses')
+    g.add_argument('--poses', metavar='FILE', help=poses_help)
     p.set_defaults(func=cmd_check)
-    p = sub.add_parser('segment', parents=[common],
-                       help='exact check of a straight segment')
+    p = command('segment', 'exact check of a straight segment')
     p.add_argument('--from', dest='start', nargs=7, type=_float, required=True,
                    metavar='V', help=POSE_HELP)
     p.add_argument('--to', dest='end', nargs=7, type=_float, required=True,
                    metavar='V', help=POSE_HELP)
     p.set_defaults(func=cmd_segment)
-    p = sub.add_parser('trajectory', parents=[common],
-                       help='check a trajectory, segments included')
+    p = command('trajectory', 'check a trajectory, segments included')
     p.add_argument('--poses', metavar='FILE', required=True,
-                   help='JSON lines or CSV of poses, in order')
+                   help=f'{poses_help}, in order; at most '
+                   f'{TRAJECTORY_LIMIT:,} poses')
     p.set_defaults(func=cmd_trajectory)
-    p = sub.add_parser('locus', parents=[common],
-                       help='slice of the singularity locus (SVG, JSON)')
+    p = command('locus', 'slice of the singularity locus (SVG, JSON)')
     p.add_argument('--orientation', nargs=4, type=_float,
                    default=[0.0, 0.0, 0.0, 1.0], metavar='Q',
                    help='qx qy qz qw of the slice (default: identity)')
     p.add_argument('--z', type=_float, default=0.3,
-                   help='height of the slice, metres (default 0.3)')
+                   help='height of the slice, metres, |z| <= 1e6 (default '
+                   '0.3)')
     p.add_argument('--extent', type=_float, default=0.3,
-                   help='half-width of the square slice, metres')
-    p.add_argument('--resolution', type=int, default=201,
-                   help='grid points per side (default 201)')
+                   help='half-width of the square slice, metres, 0 to 1e6 '
+                   '(default 0.3)')
+    p.add_argument('--resolution', type=_resolution, default=201,
+                   metavar='N', help=f'grid points per side, 2 to '
+                   f'{RESOLUTION_LIMIT} (default 201)')
     p.add_argument('--svg', metavar='FILE', help='write a drawing')
     p.set_defaults(func=cmd_locus)
-    p = sub.add_parser('bag', parents=[common],
-                       help='replay a recorded pose stream through the guard')
+    p = command('bag', 'replay a recorded pose stream through the guard')
     p.add_argument('bag', help='rosbag2 folder (sqlite3 or mcap) or file')
     p.add_argument('--topic', default='/pose_cmd',
                    help='PoseStamped or Pose topic (default /pose_cmd)')
     defaults = GuardConfig()
-    p.add_argument('--metric', default=defaults.metric,
-                   help='det_normalized, det_raw or distance')
-    p.add_argument('--reject-band', type=_float, default=defaults.reject_band)
-    p.add_argument('--warn-band', type=_float, default=defaults.warn_band)
+    p.add_argument('--metric', default=defaults.metric, choices=METRICS,
+                   help=f'(default {defaults.metric})')
+    p.add_argument('--mode', default=defaults.mode, choices=MODES,
+                   help="the node's mode: filter forwards accepted commands "
+                   'only, flag_only forwards every command (default '
+                   f'{defaults.mode})')
+    p.add_argument('--on-reject', default=defaults.on_reject,
+                   choices=ON_REJECT, help='in filter mode, what goes out '
+                   'for a rejected command: nothing, or the last forwarded '
+                   f'pose again (default {defaults.on_reject})')
+    p.add_argument('--reject-band', type=_float, default=defaults.reject_band,
+                   help=f'(default {defaults.reject_band})')
+    p.add_argument('--warn-band', type=_float, default=defaults.warn_band,
+                   help=f'(default {defaults.warn_band})')
     p.add_argument('--leave-factor', type=_float,
-                   default=defaults.leave_factor)
+                   default=defaults.leave_factor,
+                   help=f'(default {defaults.leave_factor})')
     p.add_argument('--no-segment', action='store_true',
                    help='skip the exact segment check between commands')
     p.add_argument('--no-escape', action='store_true',
                    help='never accept escapes from the reject band')
-    p.add_argument('--expected-frame-id', default='')
+    p.add_argument('--expected-frame-id', default='',
+                   help='reject poses in another frame (default: any)')
     p.add_argument('--verbose', action='store_true',
                    help='list passes too (text output)')
     p.set_defaults(func=cmd_bag)
-    p = sub.add_parser('polynomial', parents=[common],
-                       help='export the singularity polynomial')
+    p = command('polynomial', 'export the singularity polynomial')
     p.add_argument('--tolerance', type=_float, default=1e-12,
                    help='drop terms below this fraction of the largest '
-                   'coefficient (default 1e-12: round-off)')
+                   'coefficient, 0 to 1 (default 1e-12: round-off)')
     p.set_defaults(func=cmd_polynomial)
-    p = sub.add_parser('info', parents=[common], help='geometry summary')
+    p = command('info', 'geometry summary')
     p.set_defaults(func=cmd_info)
     return parser
 
 
-def main(argv=None, out=None):
-    """Entry point; returns the exit status."""
-    out = sys.stdout if out is None else out
-    argv = sys.argv[1:] if argv is None else list(argv)
-    args = build_parser().parse_args(_protect_negative_numbers(argv))
+def _one_line(message, limit=2000):
+    """``message`` as one printable line: control characters escaped."""
+    text = ''.join(c if c.isprintable() else
+                   c.encode('unicode_escape').decode('ascii')
+                   for c in str(message))
+    return text if len(text) <= limit else text[:limit] + '...'
+
+
+class _Output:
+    """``out`` that never fails on text it cannot encode (paths, names)."""
+
+    def __init__(self, out):
+        self.out = out
+
+    def write(self, text):
+        if not text.isascii():
+            text = text.encode('utf-8', 'backslashreplace').decode('utf-8')
+        return self.out.write(text)
+
+
+def _fail(message):
+    sys.stderr.write(f'fpm-guard: error: {_one_line(message)}\n')
+    return 2
+
+
+def _quiet_stdout():
+    """After a broken pipe: point stdout at /dev/null (no second error)."""
     try:
-        return args.func(args, out)
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass
+
+
+def main(argv=None, out=None):
+    """Entry point; returns the exit status.
+
+    Bad input is one line ``fpm-guard: error: ...`` on stderr and status 2,
+    and so is anything unforeseen (with the exception's type): never a
+    traceback.
+    """
+    out = sys.stdout if out is None else out
+    try:
+        argv = sys.argv[1:] if argv is None else list(argv)
+        args = build_parser().parse_args(_protect_negative_numbers(argv))
+        return args.func(args, _Output(out))
     except InputError as e:
-        sys.stderr.write(f'fpm-guard: error: {e}\n')
-        return 2
+        return _fail(e)
     except BrokenPipeError:
+        if out is sys.stdout:
+            _quiet_stdout()
         return 0
+    except KeyboardInterrupt:
+        sys.stderr.write('fpm-guard: interrupted\n')
+        return 130
+    except RecursionError:
+        return _fail('input nested too deeply (RecursionError)')
+    except MemoryError:
+        return _fail('out of memory (MemoryError): the input asks for more '
+                     'than this machine has')
+    except Exception as e:  # noqa: BLE001 - last resort: one line, no trace
+        return _fail(f'internal error ({type(e).__name__}): {e}')
 
 
 if __name__ == '__main__':

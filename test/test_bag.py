@@ -7,6 +7,7 @@ deserializer: two implementations of the wire format.
 
 import json
 import math
+import re
 
 from fpm_guard.cli import main
 from fpm_guard.client import pose_msg
@@ -75,7 +76,6 @@ def test_bag_errors(tmp_path, capsys, argv, match):
     bag = tmp_path / 'b'
     _write_bag(bag, [_twist(0)])
     assert main(['bag', str(bag), *argv]) == 2
-    import re
     assert re.search(match, capsys.readouterr().err)
 
 
@@ -83,3 +83,59 @@ def test_missing_bag(tmp_path, capsys):
     assert main(['bag', str(tmp_path / 'none')]) == 2
     err = capsys.readouterr().err
     assert err.startswith('fpm-guard: error:') and 'cannot read' in err
+
+
+STREAM = [0, 60, 85, 90, 95, 80, 40, 100, 30]
+
+
+@pytest.mark.parametrize('mode,on_reject', [('filter', 'drop'),
+                                            ('filter', 'hold'),
+                                            ('flag_only', 'drop'),
+                                            ('flag_only', 'hold')])
+def test_bag_replay_is_the_node_policy(tmp_path, capsys, mode, on_reject):
+    """Each message's verdict and what goes out: a Guard stepped by hand."""
+    from fpm_guard.core import Guard, GuardConfig, Mechanism
+    poses = [_twist(a) for a in STREAM]
+    poses.insert(3, ((0.0, math.nan, 0.3), (0.0, 0.0, 0.0, 1.0)))
+    bag = tmp_path / 'run'
+    _write_bag(bag, poses)
+    code = main(['bag', str(bag), '--json', '--mode', mode,
+                 '--on-reject', on_reject])
+    lines = [json.loads(ln) for ln in capsys.readouterr().out.splitlines()]
+    guard = Guard(Mechanism.from_file(),
+                  GuardConfig(mode=mode, on_reject=on_reject))
+    expected = [guard.step(p, q, 'base') for p, q in poses]
+    assert len(lines) == len(poses) + 1
+    for line, v in zip(lines, expected):
+        assert line['verdict'] == v.verdict
+        assert line['action'] == ('drop' if v.forwarded is None else
+                                  'hold' if v.held else 'forward')
+        sent = line['forwarded']
+        if v.forwarded is None:
+            assert sent is None
+        else:
+            assert sent['orientation'] == list(v.forwarded[1])
+            assert [x if x is not None else math.nan
+                    for x in sent['position']] == pytest.approx(
+                list(v.forwarded[0]), nan_ok=True)
+    summary = lines[-1]['summary']
+    assert summary['mode'] == mode and summary['on_reject'] == on_reject
+    assert summary['rejected'] == sum(not v.accepted for v in expected) > 0
+    assert code == 1                       # rejections, in either mode
+    actions = [ln['action'] for ln in lines[:-1]]
+    if mode == 'flag_only':
+        assert set(actions) == {'forward'}   # every command goes out
+    elif on_reject == 'hold':
+        assert 'hold' in actions and 'drop' not in actions
+    else:
+        assert 'drop' in actions and 'hold' not in actions
+    assert lines[3]['verdict'] == 'reject_invalid'     # the NaN position
+
+
+def test_bag_text_output_names_the_action(tmp_path, capsys):
+    bag = tmp_path / 'run'
+    _write_bag(bag, [_twist(a) for a in (0, 90, 10)])
+    assert main(['bag', str(bag), '--on-reject', 'hold']) == 1
+    out = capsys.readouterr().out
+    assert re.search(r'reject_\w+ +hold', out)
+    assert 'filter: forwarded 2, held 1, dropped 0' in out

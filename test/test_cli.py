@@ -142,9 +142,12 @@ def test_bad_command_line_pose(capsys):
     code, _, err = run(capsys, 'check', '--pose', '0', '0', '0.3', '0', '0',
                        '0', '0')
     assert code == 2 and 'non-zero' in err
-    with pytest.raises(SystemExit) as exc:
-        main(['check', '--pose', '0', 'x', '0.3', '0', '0', '0', '1'])
-    assert exc.value.code == 2
+    # argparse's errors too are one line and status 2 (no usage block)
+    code, _, err = run(capsys, 'check', '--pose', '0', 'x', '0.3', '0', '0',
+                       '0', '1')
+    assert code == 2 and len(err.splitlines()) == 1
+    assert err.startswith('fpm-guard: error: fpm-guard check: argument '
+                          "--pose: expected a number, got 'x'")
 
 
 def _env():
@@ -197,3 +200,38 @@ def test_trajectory_command(tmp_path, capsys):
     f.write_text(rows[0] + '\n0,0,0.3,0,0,0,1\n0,0,0.3,0,0,0,0\n')
     code, _, err = run(capsys, 'trajectory', '--poses', str(f))
     assert code == 2 and 'traj.csv:3' in err
+
+
+def test_locus_slice_on_the_locus_and_svg_escaping(tmp_path, capsys):
+    # Fichter's singularity: a quarter turn about z is singular everywhere
+    h = str(np.sin(np.radians(45)))
+    code, out, _ = run(capsys, 'locus', '--orientation', '0', '0', h, h,
+                       '--resolution', '21', '--json')
+    obj = json.loads(out)
+    assert code == 0 and obj['on_locus'] and obj['count'] == 0
+    geometry = tmp_path / 'g.yaml'
+    geometry.write_text((geometry_dir() / 'demo_hexapod.yaml').read_text()
+                        .replace('name: demo-hexapod',
+                                 'name: "</text><script>x</script>"'))
+    drawing = tmp_path / 's.svg'
+    code, out, _ = run(capsys, 'locus', '--geometry', str(geometry), '--svg',
+                       str(drawing), '--resolution', '11')
+    assert code == 0 and '<script>' not in drawing.read_text()
+    assert '&lt;/text&gt;&lt;script&gt;' in drawing.read_text()
+
+
+class _ClosedPipe:
+    def write(self, text):
+        raise BrokenPipeError(32, 'Broken pipe')
+
+
+def test_broken_pipe_is_quiet(tmp_path, capsys):
+    assert main(['info'], _ClosedPipe()) == 0
+    assert capsys.readouterr().err == ''
+    # through a real pipe: 100 kB of JSON into `head -c 10`
+    proc = subprocess.run(
+        f'"{sys.executable}" -m fpm_guard locus --resolution 801 '
+        '--orientation 0.342 0 0 0.94 --z 0 --json | head -c 10',
+        shell=True, capture_output=True, text=True, cwd=tmp_path,
+        env=_env(), timeout=60)
+    assert proc.stdout == '{"z": 0.0,' and proc.stderr == ''
