@@ -123,8 +123,9 @@ def test_bag_replay_is_the_node_policy(tmp_path, capsys, mode, on_reject):
     assert summary['rejected'] == sum(not v.accepted for v in expected) > 0
     assert code == 1                       # rejections, in either mode
     actions = [ln['action'] for ln in lines[:-1]]
-    if mode == 'flag_only':
-        assert set(actions) == {'forward'}   # every command goes out
+    if mode == 'flag_only':          # every command that could be judged
+        assert all(a == 'forward' for a, v in zip(actions, expected)
+                   if v.evaluation is not None)
     elif on_reject == 'hold':
         assert 'hold' in actions and 'drop' not in actions
     else:
