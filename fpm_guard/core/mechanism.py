@@ -310,11 +310,9 @@ class PoseEvaluation:
     #: sign of ``N`` (and of ``det J``) is proved when ``|polynomial|``
     #: exceeds it.
     polynomial_error: float = 0.0
-
-    @property
-    def certain(self):
-        """Tell whether ``det J != 0`` here is proved despite rounding."""
-        return abs(self.polynomial) > self.polynomial_error
+    #: ``|polynomial| > polynomial_error``: ``det J != 0`` here is proved
+    #: despite rounding.
+    certain: bool = True
 
     @cached_property
     def position(self):
@@ -562,8 +560,9 @@ class Mechanism:
         b_one = np.abs(self.base_points).sum(axis=1)
         self._error_base = float(np.sum(_GE_COLUMN
                                         + _POINT_ROUNDING * a_one))
-        self._error_legs = tuple(zip((_LEG_ROUNDING * (1.0 + a_norm)).tolist(),
-                                     (a_one + b_one).tolist()))
+        k = _LEG_ROUNDING * (1.0 + a_norm)
+        self._error_per_metre = float(np.sum(k))
+        self._error_per_leg = float(np.sum(k * (a_one + b_one)))
         #: ``prod_i ||(u_i; v_i)|| <= prod_i d_i * column_factor``.
         self._column_factor = float(np.prod(np.sqrt(1.0 + a_norm ** 2))
                                     * (1.0 + 1e-12))
@@ -790,10 +789,11 @@ class Mechanism:
         """
         t = tuple(_floats(position, 3, 'position'))
         t1, t2, t3 = t
-        limit = self.position_limit
-        if not (abs(t1) <= limit and abs(t2) <= limit and abs(t3) <= limit):
+        reach = abs(t1) + abs(t2) + abs(t3)
+        if not reach <= self.position_limit:
             raise ValueError(f'position ({t1:.6g}, {t2:.6g}, {t3:.6g}) is out '
-                             f'of range (|t_k| <= {limit:.3g} m, '
+                             f'of range (|t_1| + |t_2| + |t_3| <= '
+                             f'{self.position_limit:.3g} m, '
                              f'{POSITION_RANGE:g} mechanism sizes)')
         q, x, r = _rot.pose_terms(orientation, self._home)
         # N = (1 + x.x)^3 det J (Di Gregorio, section 3.3), det J by
@@ -812,23 +812,21 @@ class Mechanism:
         s3 = s * s * s
         prod = math.prod(lengths)
         det_n = det / (prod * self._length_cubed)
-        # Rounding bound (docs/safety.md): columns relative error rho, and
-        # |det(A + E) - det A| <= prod ||a_i|| ((1 + rho_i) ... - 1).
-        size = abs(t1) + abs(t2) + abs(t3)
-        rho = self._error_base
-        for (k, c), d in zip(self._error_legs, lengths):
-            rho += k * (size + c) / d
+        # Rounding bound (docs/safety.md): the columns' relative errors sum
+        # to at most rho (the shortest leg for every leg's 1/d_i), and
+        # |det(A + E) - det A| <= prod ||a_i|| (prod (1 + rho_i) - 1).
+        rho = self._error_base + (self._error_per_metre * reach
+                                  + self._error_per_leg) / short
         error = (self._column_factor * prod * math.expm1(2.02 * rho)
                  + 1e-15 * abs(det)) * s3 * (1.0 + 1e-14)
         polynomial = det * s3
-        if not (math.isfinite(det_n) and math.isfinite(polynomial)
-                and math.isfinite(error)):
+        if not abs(det_n) + abs(polynomial) + error < math.inf:  # NaN too
             raise ValueError('the pose overflows floating point (det J = '
                              f'{det:.3g}, N = {polynomial:.3g})')
         if rho > 0.01:
             error = math.inf            # rounding could be anything here
         return PoseEvaluation(self, t, q, x, polynomial, det, det_n,
-                              tuple(lengths), error)
+                              tuple(lengths), error, abs(polynomial) > error)
 
     def evaluate_batch(self, positions, orientations):
         """Evaluate many poses.
@@ -924,7 +922,7 @@ class Mechanism:
         a = self.evaluate(*start)
         b = self.evaluate(*end)
         check = self.check_step(a, b, first_only=False)
-        coeffs, _ = self.polynomial.along(a.t, a.x, b.t, b.x)
+        coeffs = _seg.monomial(self.polynomial.along(a.t, a.x, b.t, b.x)[0])
         roots = np.array(check.crossings, dtype=float)
         touches = np.array(check.touches, dtype=float)
         s = np.unique(np.concatenate([np.linspace(0.0, 1.0, samples),
@@ -979,7 +977,7 @@ class Mechanism:
         Returns
         -------
         (ndarray (10,), SignCheck)
-            Coefficients of ``N(s)`` (low to high) and the decision.
+            Bernstein coefficients of ``N(s)`` on [0, 1] and the decision.
         """
         coeffs, bounds = self.polynomial.along(ta, xa, tb, xb)
         return coeffs, _seg.sign_on_unit_interval(coeffs, bounds, first_only)
