@@ -42,7 +42,18 @@ def read_pose_stamped(data):
         ``(sec, nanosec, frame_id, (px, py, pz, qx, qy, qz, qw))``, or None
         when ``data`` is not one of the four encodings of
         :data:`ENCAPSULATIONS` or does not hold a well-formed message.
+
+    Notes
+    -----
+    Never raises for bytes-like input.  Well-formed means: the whole
+    message and no more than 7 bytes of padding after it, and a
+    ``frame_id`` that is UTF-8 with a single NUL, the terminating one.
+    rclpy (Fast CDR) reads a ``frame_id`` with a NUL inside as the text
+    before it, one without its NUL as if it had one, and invalid UTF-8
+    with replacement characters: here all three are malformed, so that
+    the guard never judges a frame other than the one its readers see.
     """
+    data = bytes(data)
     encoding = ENCAPSULATIONS.get(data[:2])
     if encoding is None or len(data) < _BODY + 12:
         return None
@@ -52,10 +63,13 @@ def read_pose_stamped(data):
     body = 12 + size
     start = _BODY + body + (-body % align)
     extra = len(data) - start - 56
-    if size < 1 or extra < 0 or extra >= 8 or data[text_end - 1] != 0:
+    if size < 1 or extra < 0 or extra >= 8:
+        return None
+    text = data[_BODY + 12:text_end]
+    if text.find(0) != size - 1:        # one NUL, the terminating one
         return None
     try:
-        frame_id = data[_BODY + 12:text_end - 1].decode('utf-8')
+        frame_id = text[:-1].decode('utf-8')
     except UnicodeDecodeError:
         return None
     return sec, nanosec, frame_id, _POSE[order].unpack_from(data, start)

@@ -85,6 +85,26 @@ def test_malformed_variants_of_a_good_message():
     assert wire.read_pose_stamped(bytes(bad_text)) is None
 
 
+def test_frame_ids_that_rclpy_would_misread_are_malformed():
+    # Fast CDR reads these without complaint, as a frame other than the
+    # bytes say: the guard would judge one frame and its readers see
+    # another, so the reader refuses them (and the node does not fall
+    # back to rclpy for the encodings it knows)
+    values = (0.0,) * 7
+    nul = wire.write_pose_stamped(1, 2, 'ba\x00se', values)
+    assert deserialize_message(nul, PoseStamped).header.frame_id == 'ba'
+    assert wire.read_pose_stamped(nul) is None
+    good = wire.write_pose_stamped(1, 2, 'base', values)
+    no_nul = good[:20] + b'x' + good[21:]
+    assert deserialize_message(no_nul, PoseStamped).header.frame_id == \
+        'basex'
+    assert wire.read_pose_stamped(no_nul) is None
+    not_utf8 = good[:16] + b'\xff' + good[17:]
+    assert deserialize_message(not_utf8, PoseStamped).header.frame_id == \
+        '\ufffdase'
+    assert wire.read_pose_stamped(not_utf8) is None
+
+
 def test_restamp_keeps_everything_but_the_stamp():
     held = serialize_message(message(1, 2, 'held_frame', (0.5,) * 7))
     new = serialize_message(message(30, 40, 'b', (0.25,) * 7))
