@@ -160,7 +160,8 @@ class GuardClient:
         A reader that sees the node's writer does not prove that the writer
         has matched the reader yet (discovery runs on both sides, and the
         guard skips ``~/status`` while it has no subscriber), so a short
-        ``settle`` time follows.
+        ``settle`` time follows.  After a node was killed, use
+        :meth:`wait_serving`.
         """
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -178,6 +179,41 @@ class GuardClient:
                 return
             time.sleep(0.05)
         raise RuntimeError('guard node did not match within '
+                           f'{timeout:.0f} s')
+
+    def wait_serving(self, timeout=30.0, proc=None, period=0.25):
+        """Wait until the node answers; raises RuntimeError on timeout.
+
+        A node killed with SIGKILL stays matched until its lease runs out
+        (20 s with Fast DDS's defaults), so after a restart
+        :meth:`wait_matched` cannot tell the new node from the dead one.
+        This publishes a probe (the demo's home pose, stamp ``(-1, k)``)
+        every ``period`` until the ``~/status`` of the latest one comes
+        back: by then every earlier probe that reached the node has been
+        answered (one writer, in order), and :meth:`clear` forgets them.
+        The probes are commands like any other: the last one is the
+        guard's last accepted pose.
+        """
+        deadline = time.monotonic() + timeout
+        k = 0
+        while time.monotonic() < deadline:
+            if proc is not None and proc.poll() is not None:
+                raise RuntimeError('guard node exited: '
+                                   + proc.stderr.read())
+            k += 1
+            self.send((0.0, 0.0, 0.3), (0.0, 0.0, 0.0, 1.0),
+                      stamp_ns=k - 1_000_000_000)
+            until = min(deadline, time.monotonic() + period)
+            while time.monotonic() < until:
+                with self.lock:
+                    done = any(m.header.stamp.sec == -1
+                               and m.header.stamp.nanosec == k
+                               for _, m in self.status)
+                if done:
+                    self.clear()
+                    return
+                time.sleep(0.01)
+        raise RuntimeError('guard node did not answer within '
                            f'{timeout:.0f} s')
 
     def send(self, position, orientation, frame_id='base', stamp_ns=None):

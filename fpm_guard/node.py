@@ -14,6 +14,7 @@ Run: ``ros2 run fpm_guard guard --ros-args --params-file guard.yaml`` or
 from collections import Counter
 import gc
 import math
+import re
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -24,6 +25,7 @@ from fpm_guard.core.guard import Guard
 from fpm_guard.core.guard import GuardConfig
 from fpm_guard.core.guard import Verdict
 from fpm_guard.core.guard import VERDICTS
+from fpm_guard.wire import ENCAPSULATIONS
 from fpm_guard.wire import read_pose_stamped
 from fpm_guard.wire import restamp
 from geometry_msgs.msg import PoseStamped
@@ -33,6 +35,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
+from rclpy._rclpy_pybind11 import UnknownROSArgsError
 from rclpy.executors import ExternalShutdownException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -48,6 +51,11 @@ LEVEL = {'pass': DiagnosticStatus.OK, 'flag': DiagnosticStatus.WARN,
 BIG = 1e12
 #: Commands taken per executor wake-up beyond the first (see _on_pose).
 DRAIN = 50
+#: Throttled warnings remembered at most (see GuardNode._warn).
+WARNED = 256
+#: The part of a reason that names its kind: up to the first quote,
+#: parenthesis, digit or colon, so that no quoted input is in it.
+REASON_KIND = re.compile(r"[^'(\d:]{0,40}")
 STATUS_KEYS = ('verdict', 'metric', 'det_j', 'det_normalized', 'distance',
                'polynomial', 'gradient', 'crossing_s', 'reason')
 
@@ -100,8 +108,17 @@ def waiting(subscription, limit=DRAIN):
         yield taken[0]
 
 
-def _deserialized_fields(data):
-    """Return :func:`read_pose_stamped`'s fields through rclpy, or None."""
+def _fields(data):
+    """Return :func:`read_pose_stamped`'s fields, or None if undecodable.
+
+    rclpy's deserializer reads the encodings that :mod:`fpm_guard.wire`
+    does not know; bytes in one that it knows and rejects are malformed
+    (rclpy would read some of them, e.g. a ``frame_id`` with a NUL inside,
+    as another message than the one the guard would judge).
+    """
+    fields = read_pose_stamped(data)
+    if fields is not None or data[:2] in ENCAPSULATIONS or len(data) < 4:
+        return fields
     try:
         msg = deserialize_message(data, PoseStamped)
     except Exception:  # noqa: BLE001 - any failure is an undecodable input
@@ -208,13 +225,15 @@ class GuardNode(Node):
         """
         self._handle(data)
         for queued in waiting(self.sub):
+            if not self.context.ok():
+                return      # SIGINT or SIGTERM: no verdict can go out now
             self._handle(queued)
 
     def _handle(self, data):
         """One input, one verdict on ``~/status``; never raises."""
         stamp, frame_id = (0, 0), ''
         try:
-            fields = read_pose_stamped(data) or _deserialized_fields(data)
+            fields = _fields(data)
             if fields is None:
                 verdict = Verdict('reject_invalid', reason=(
                     f'undecodable message: {len(data)} bytes that are not '
@@ -298,9 +317,22 @@ class GuardNode(Node):
         self.status_pub.publish(array)
 
     def _warn(self, kind, reason):
+        """Log ``reason`` at most once a second per kind of reason.
+
+        An invalid input's kind is the start of its reason
+        (:data:`REASON_KIND`), without the part that quotes the input (a
+        frame id, a position), so that a stream of distinct bad inputs is
+        still throttled; the table is bounded (:data:`WARNED`) all the same.
+        """
+        if not self.context.ok():
+            return          # shutting down: rosout is gone
         now = self.get_clock().now().nanoseconds
-        key = kind if kind != 'reject_invalid' else reason.split(':')[0][:40]
+        key = kind if kind != 'reject_invalid' else REASON_KIND.match(
+            reason).group().strip()
         if now - self._warned.get(key, -10**19) >= 1_000_000_000:
+            if len(self._warned) >= WARNED:
+                self._warned = {k: t for k, t in self._warned.items()
+                                if now - t < 1_000_000_000}
             self._warned[key] = now
             self.get_logger().warn(f'{kind}: {reason}')
 
@@ -366,7 +398,16 @@ def spin(node, executor=None):
 
 def main(args=None):
     """Entry point of ``ros2 run fpm_guard guard``; returns the exit code."""
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except KeyboardInterrupt:
+        return 0
+    except UnknownROSArgsError as e:
+        sys.stderr.write(f'fpm_guard: error: unknown ROS arguments: {e}\n')
+        return 1
+    except RCLError as e:     # e.g. a params file that is missing or bad
+        sys.stderr.write(f'fpm_guard: error: {e}\n')
+        return 1
     executor = SingleThreadedExecutor()
     try:
         node = GuardNode()

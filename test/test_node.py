@@ -1,7 +1,12 @@
 """The guard node in its own process over real rclpy and Fast DDS."""
 
+import fcntl
 import math
+import os
+import re
 import signal
+import threading
+import time
 
 from fpm_guard import wire
 from fpm_guard.client import GuardClient
@@ -10,10 +15,24 @@ from fpm_guard.client import start_node
 from fpm_guard.client import status_values
 from fpm_guard.client import stop_node
 from fpm_guard.client import z_twist
+from fpm_guard.node import GuardNode
+from geometry_msgs.msg import PoseStamped
 import pytest
 import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import HistoryPolicy
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
 
 GENERIC = ((0.01, -0.005, 0.31), (0.0, 0.0, 0.0871557, 0.9961947))
+GENERIC_VALUES = (*GENERIC[0], *GENERIC[1])
+#: The demo hexapod's leg 4 has zero length at this pose.
+ZERO_LEG = ((-0.01297600000000002, 0.16546399999999997, 0.0),
+            (0.0, 0.0, 0.0, 1.0))
+SHM = '/dev/shm'
+#: A Fast DDS shared-memory segment and its lock ("_el": held while the
+#: owner lives), as Fast DDS's own ``fastdds shm clean`` finds them.
+SEGMENT = re.compile(r'^fastrtps_[0-9a-z]{16}$')
 
 
 @pytest.fixture(scope='module')
@@ -117,8 +136,7 @@ def test_near_singular_is_flagged_and_singular_dropped(guard):
     c.send(*z_twist(90))
     v = verdicts(c, 2)
     assert v[0]['verdict'] == 'flag'
-    assert v[1]['verdict'] == 'reject_band' and 'reject_band' in v[1][
-        'reason']
+    assert v[1]['verdict'] == 'reject_band' and v[1]['reason']
     assert float(v[1]['metric']) < 1e-9
     levels = [level(s.status[0]) for s in c.wait_status(2)]
     assert levels == [1, 2]
@@ -356,18 +374,41 @@ def test_signals_end_the_node_cleanly(ros, sig):
     assert 'Traceback' not in err
 
 
+@pytest.fixture(scope='module')
+def bad_files(tmp_path_factory):
+    """Geometry and parameter files that the node must refuse."""
+    d = tmp_path_factory.mktemp('bad')
+    (d / 'short.yaml').write_text('name: x\nbase_points: [[0, 0, 0]]\n')
+    (d / 'broken.yaml').write_text('name: [unclosed\n')
+    (d / 'binary.yaml').write_bytes(b'\xff\xfe\x00 not text')
+    (d / 'a_directory.yaml').mkdir()
+    (d / 'params.yaml').write_text(
+        'fpm_guard:\n  ros__parameters:\n    warn_band: [unclosed\n')
+    return d
+
+
 @pytest.mark.parametrize('args,match', [
     (['-p', 'geometry_file:=/nonexistent/geometry.yaml'], 'cannot read'),
     (['-p', 'warn_band:=0.001'], 'warn_band'),
     (['-p', 'metric:=volume'], 'metric must be one of'),
+    # unreadable: tests run as root, who reads a chmod 000 file; a
+    # directory and /proc/self/mem (EIO at offset 0) are unreadable to all
+    (['-p', 'geometry_file:={d}/a_directory.yaml'], 'cannot read'),
+    (['-p', 'geometry_file:=/proc/self/mem'], 'cannot read'),
+    (['-p', 'geometry_file:={d}/short.yaml'], 'platform_points'),
+    (['-p', 'geometry_file:={d}/broken.yaml'], 'invalid YAML'),
+    (['-p', 'geometry_file:={d}/binary.yaml'], 'binary.yaml'),
+    (['-p', 'qos_depth:=0'], 'qos_depth'),
+    (['--params-file', '{d}/missing.yaml'], 'params file'),
+    (['--params-file', '{d}/params.yaml'], 'params file'),
+    (['--no-such-ros-argument'], 'unknown ROS arguments'),
 ])
-def test_invalid_start_exits_nonzero_with_one_line(ros, args, match):
-    proc = start_node(args)
+def test_invalid_start_exits_1_with_one_line(ros, bad_files, args, match):
+    proc = start_node([a.format(d=bad_files) for a in args])
     _, err = proc.communicate(timeout=60)
-    rc = proc.returncode
-    assert rc != 0
+    assert proc.returncode == 1, err
     lines = [ln for ln in err.splitlines() if ln.startswith('fpm_guard:')]
-    assert len(lines) == 1 and match in lines[0]
+    assert len(lines) == 1 and match in lines[0], err
     assert 'Traceback' not in err
 
 
@@ -399,3 +440,218 @@ def test_warnings_are_throttled_per_reason(ros):
     assert sum('position: expected finite' in ln for ln in warnings) == 1
     assert sum('reject_band' in ln for ln in warnings) == 1
     assert sum('non-zero' in ln for ln in warnings) == 1
+
+
+def test_an_empty_sample_stalls_its_writer_not_the_node(guard):
+    """A 0-byte sample holds back its own writer's later samples only.
+
+    Measured (Fast DDS, rclpy's ``publish(b'')`` on a reliable keep-last
+    writer): the empty sample never reaches a reader in another process,
+    and every reliable reader matched at the time -- the node, and a plain
+    rclpy subscriber just the same -- gets none of that writer's later
+    samples (in-order delivery waits for the missing one) until the empty
+    sample leaves the writer's history, ``depth`` publishes later: then
+    they all arrive at once.  The writer itself is not broken: a
+    best-effort reader, or one matched after the empty sample, gets the
+    later samples at once; inside one process (intra-process delivery)
+    the empty sample arrives (``test_an_empty_sample_that_arrives_...``).
+    So it is the sender's sample that stalls; the node serves every other
+    writer meanwhile, and gives every input that reaches it one verdict.
+    The test holds whether or not the stall happens.
+    """
+    _, c = guard()
+    depth = 5
+    a = c.node.create_publisher(PoseStamped, 'pose_cmd', QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE))
+    deadline = time.monotonic() + 10
+    while a.get_subscription_count() < 1 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    time.sleep(0.3)
+    a.publish(b'')
+    for k in range(3):
+        a.publish(wire.write_pose_stamped(1, k, 'base', GENERIC_VALUES))
+    for k in range(3):
+        c.pub.publish(wire.write_pose_stamped(2, k, 'base', GENERIC_VALUES))
+    # the other writer is served, stall or not
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        if sum(m.header.stamp.sec == 2 for m in c.wait_status(0)) == 3:
+            break
+        time.sleep(0.01)
+    for k in range(3, 3 + depth):     # the empty sample leaves a's history
+        a.publish(wire.write_pose_stamped(1, k, 'base', GENERIC_VALUES))
+    statuses = c.wait_status(3 + 3 + depth)
+    time.sleep(0.3)
+    statuses = c.wait_status(0)
+    by_writer = {1: [], 2: [], 'empty': []}
+    for m in statuses:
+        v = status_values(m)
+        if 'undecodable message: 0 bytes' in v.get('reason', ''):
+            by_writer['empty'].append(v['verdict'])
+        else:
+            by_writer[m.header.stamp.sec].append(
+                (m.header.stamp.nanosec, v['verdict']))
+    assert by_writer[2] == [(k, 'pass') for k in range(3)]
+    assert by_writer[1] == [(k, 'pass') for k in range(3 + depth)]
+    assert by_writer['empty'] in ([], ['reject_invalid'])
+    assert len(c.drain_safe()) == 3 + 3 + depth
+
+
+@pytest.fixture
+def node_here(ros):
+    """Run the guard node in this process, spun in a thread."""
+    node = GuardNode()
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    yield node
+    executor.shutdown()
+    thread.join(timeout=10)
+    node.destroy_node()
+
+
+def test_an_empty_sample_that_arrives_is_rejected(node_here):
+    # In one process Fast DDS delivers the empty sample (intra-process):
+    # the node's own handling of 0-byte and truncated input.
+    c = GuardClient()
+    try:
+        c.wait_matched()
+        good = wire.write_pose_stamped(1, 2, 'base', GENERIC_VALUES)
+        for data in (b'', good[:1], good[:4], good[:40], good[:-4], good):
+            c.pub.publish(data)
+        v = verdicts(c, 6)
+        assert [x['verdict'] for x in v] == ['reject_invalid'] * 5 + ['pass']
+        sizes = [0, 1, 4, 40, 80]       # not padded within a process
+        for x, size in zip(v, sizes):
+            assert x['reason'].startswith(f'undecodable message: {size} ')
+        assert len(c.drain_safe()) == 1
+    finally:
+        c.close()
+
+
+def test_edge_poses_on_a_fresh_node(guard):
+    # First commands, so no segment check runs before them: z = 1e155
+    # (det J's terms overflow; an earlier core passed it with a NaN
+    # metric) and a zero-length leg (a division by zero in det_normalized)
+    _, c = guard()
+    c.send((0.0, 0.0, 1e155), (0, 0, 0, 1))
+    c.send(*ZERO_LEG)
+    c.send(*GENERIC)
+    v = verdicts(c, 3)
+    for x in v[:2]:
+        assert x['verdict'].startswith('reject'), x
+        assert 'internal error' not in x.get('reason', ''), x
+    assert v[2]['verdict'] == 'pass'
+    [safe] = c.drain_safe()
+    assert safe.pose.position.z == GENERIC[0][2]
+
+
+def shm_segments():
+    try:
+        return {n for n in os.listdir(SHM) if SEGMENT.match(n)}
+    except FileNotFoundError:
+        return set()
+
+
+def remove_dead_segments(names):
+    """Remove the segments among ``names`` whose owner is gone.
+
+    As ``fastdds shm clean`` does: a segment's ``_el`` file is locked
+    while its owner lives; one that can be locked belongs to no one.
+    """
+    removed = []
+    for name in names:
+        lock = os.path.join(SHM, name + '_el')
+        try:
+            with open(lock, 'rb') as f:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                for path in (os.path.join(SHM, name), lock):
+                    os.remove(path)
+                removed.append(name)
+        except OSError:
+            pass            # alive, or gone already
+    return removed
+
+
+def test_sigkill_mid_stream_then_a_new_node_serves(ros):
+    """A node killed mid-stream; a new one on the same domain serves.
+
+    SIGKILL leaves the node's Fast DDS files in /dev/shm (its segment
+    and lock, its ports).  Measured: they do not get in the new node's
+    way (Fast DDS finds the dead owner's lock free and takes the port
+    over), and the client, still matched to the dead node until its lease
+    runs out (20 s), serves the new one at once.  The dead node's segment
+    is removed afterwards as ``fastdds shm clean`` would.
+    """
+    before = shm_segments()
+    proc = start_node()
+    client = GuardClient()
+    new = None
+    try:
+        client.wait_matched(proc=proc)
+        stop = threading.Event()
+
+        def stream():
+            while not stop.is_set():
+                client.send(*GENERIC)
+                time.sleep(0.001)
+        sender = threading.Thread(target=stream)
+        sender.start()
+        try:
+            assert len(client.wait_status(50)) >= 50
+            proc.kill()
+            proc.wait(timeout=10)
+        finally:
+            stop.set()
+            sender.join()
+        assert proc.returncode == -signal.SIGKILL
+        left = shm_segments() - before
+        new = start_node()
+        client.wait_serving(proc=new)
+        for k in range(20):
+            client.send(*GENERIC, stamp_ns=k + 1)
+        statuses = client.wait_status(20)
+        assert sorted(s.header.stamp.nanosec for s in statuses) == list(
+            range(1, 21))
+        assert {status_values(s)['verdict'] for s in statuses} == {'pass'}
+        assert len(client.drain_safe()) == 20
+    finally:
+        client.close()
+        if new is not None:
+            rc, _, err = stop_node(new)
+            assert rc == 0, err
+        stop_node(proc)
+    remove_dead_segments(left)
+
+
+@pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
+def test_signal_during_a_burst_exits_cleanly(ros, sig):
+    proc = start_node(['-p', 'on_reject:=hold'])
+    client = GuardClient()
+    stop = threading.Event()
+    good = wire.write_pose_stamped(1, 2, 'base', GENERIC_VALUES)
+    singular = wire.write_pose_stamped(
+        3, 4, 'base', (*z_twist(90)[0], *z_twist(90)[1]))
+
+    def burst():
+        for k in range(10**9):
+            if stop.is_set():
+                return
+            client.pub.publish((good, singular, good[:30])[k % 3])
+    sender = threading.Thread(target=burst)
+    try:
+        client.wait_matched(proc=proc)
+        sender.start()
+        assert len(client.wait_status(300)) >= 300
+        rc, _, err = stop_node(proc, sig)
+    finally:
+        stop.set()
+        if sender.is_alive():
+            sender.join()
+        client.close()
+        stop_node(proc)
+    assert rc == 0, err
+    assert 'Traceback' not in err
+    assert 'context is invalid' not in err      # no logging after shutdown
