@@ -279,7 +279,7 @@ POSE_CASES = [
      r'p\.txt:1: leg 1 has zero length at the commanded pose'),
     ('0,0,0.3,0,0,0,1\n0,0,0.3,0,0,0,1\x00\n',
      r'p\.txt:2: expected 7 numbers .*\\x00'),
-    ('0,0,0.3,0,0,0,1\n0,0,0.3,0,0,1e308,1e308\n',
+    ('0,0,0.3,0,0,0,1\n0,0,0.3,0,0,1e309,1\n',
      r'p\.txt:2: Expected a finite orientation'),
     ('0,0,0.3,0,0,0,1\n0,0,0.3,0,0,0,1e-320\n', r'p\.txt:2: .*non-zero'),
     ('0,0,0.3,0,0,0,1\n"0,0\n', r'p\.txt:2: expected 7 numbers'),

@@ -535,6 +535,11 @@ class Mechanism:
         if not np.isfinite(length) or length <= 0.0:
             raise GeometryError('characteristic_length: expected a positive '
                                 f'number, got {characteristic_length}')
+        low, high = LENGTH_FACTORS
+        if not low * size <= length <= high * size:
+            raise GeometryError(f'characteristic_length: expected {low:g} to '
+                                f'{high:g} times the size of the mechanism '
+                                f'({size:g} m), got {length:g} m')
         self.characteristic_length = length
         home_legs = np.linalg.norm(
             platform_points_in_base(self.home_position,

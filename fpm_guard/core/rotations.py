@@ -43,11 +43,15 @@ def normalize_quaternions(quaternions):
     if not np.all(np.isfinite(q)):
         raise ValueError('Expected a finite orientation quaternion, got a '
                          'NaN or infinite component.')
-    norm = np.sqrt(np.sum(q * q, axis=-1, keepdims=True))
-    if np.any(norm < 1e-12):
+    # Scaled by the largest component first, so that no finite quaternion
+    # overflows (pose_terms does the same).
+    big = np.max(np.abs(q), axis=-1, keepdims=True)
+    scaled = q / np.where(big > 0.0, big, 1.0)
+    norm = np.sqrt(np.sum(scaled * scaled, axis=-1, keepdims=True))
+    if np.any(norm * big < 1e-12):
         raise ValueError('Expected a non-zero orientation quaternion, got '
                          'a zero one.')
-    return q / norm
+    return scaled / norm
 
 
 def quaternion_multiply(p, q):
@@ -189,9 +193,15 @@ def pose_terms(quaternion, home=(0.0, 0.0, 0.0, 1.0),
         raise ValueError('Expected `orientation` to have shape (4,), got '
                          f'{np.shape(quaternion)}.') from None
     norm = math.sqrt(x * x + y * y + z * z + w * w)
-    if not math.isfinite(norm):
-        raise ValueError('Expected a finite orientation quaternion, got a '
-                         'NaN or infinite component.')
+    if not norm < 1e150:
+        # Overflow, or not finite: rescale by the largest component first
+        # (a quaternion of any finite size is a rotation).
+        if not all(map(math.isfinite, (x, y, z, w))):
+            raise ValueError('Expected a finite orientation quaternion, got '
+                             'a NaN or infinite component.')
+        big = max(abs(x), abs(y), abs(z), abs(w))
+        x, y, z, w = x / big, y / big, z / big, w / big
+        norm = math.sqrt(x * x + y * y + z * z + w * w)
     if norm < 1e-12:
         raise ValueError('Expected a non-zero orientation quaternion, got '
                          'a zero one.')
