@@ -311,6 +311,19 @@ def cmd_check(args, out):
     return 0
 
 
+#: What each status of the segment check means (the guard's words).
+SEGMENT_STATUS = {
+    'clear': 'det J keeps one strict sign along the whole segment',
+    'crossing': 'det J changes sign',
+    'touch': 'det J touches 0, or comes within rounding error of it',
+    'start': 'det J at the start cannot be told from 0',
+    'end': 'det J at the end cannot be told from 0',
+    'on_locus': 'the whole segment lies on det J = 0 as far as floating '
+                'point can tell',
+    'overflow': 'the check overflows floating point',
+}
+
+
 def cmd_segment(args, out):
     """Exact check of the straight segment between two poses."""
     mech = _load(args)
@@ -325,11 +338,13 @@ def cmd_segment(args, out):
         out.write(_json(result))
         return 0
     out.write('crosses det J = 0: '
-              + ('yes' if check.crosses else 'no') + '\n')
-    if check.on_locus:
-        out.write('  the whole segment lies on the locus\n')
+              + ('yes' if check.crosses else 'no') + '\n'
+              + f'  status          {check.status} '
+              f'({SEGMENT_STATUS[check.status]})\n')
     out.write('  crossings (s)   '
               + (' '.join(f'{s:.9f}' for s in check.crossings) or 'none')
+              + '\n  touches (s)     '
+              + (' '.join(f'{s:.9f}' for s in check.touches) or 'none')
               + '\n  min |det J_n|   ' + _fmt(check.min_abs_det_normalized)
               + '\n  N(s) coefficients (low to high):\n    '
               + ' '.join(_fmt(c) for c in check.coefficients) + '\n')
@@ -353,7 +368,7 @@ def cmd_trajectory(args, out):
         where = f'{args.poses}:{n}'
         e = _evaluate(mech, p, q, where)
         try:
-            singular += abs(e.det_normalized) == 0.0 or e.rank < 6
+            singular += not e.certain or e.rank < 6
         except (ValueError, ArithmeticError) as exc:
             raise InputError(f'{where}: {exc}') from None
         poses.append((n, p, q, e))
