@@ -284,10 +284,36 @@ class GuardNode(Node):
             self.margin_pub.publish(self._margin)
         if not self.status_pub.get_subscription_count():
             return          # nobody listens: skip formatting (~25 us)
+        level = LEVEL.get(v, DiagnosticStatus.ERROR)
+        try:
+            values = self._values(verdict)
+        except Exception as exc:  # noqa: BLE001 - the verdict goes out
+            # figures that cannot be formatted: the verdict (and so the
+            # count of one ~/status per input) still goes out, as an error
+            reason = (f'cannot report the figures ({type(exc).__name__}): '
+                      f'{exc}')
+            self._warn('report', reason)
+            level = DiagnosticStatus.ERROR
+            values = [KeyValue(key='verdict', value=v),
+                      KeyValue(key='metric', value=repr(metric)),
+                      KeyValue(key='reason', value='; '.join(
+                          filter(None, (verdict.reason, reason))))]
+        array = self._status
+        status = array.status[0]
+        status.level = level
+        status.message = v
+        status.values = values
+        header = array.header
+        header.stamp.sec, header.stamp.nanosec = stamp
+        header.frame_id = frame_id
+        self.status_pub.publish(array)
+
+    def _values(self, verdict):
+        """Return the key/values of a verdict's ``~/status``."""
         # One preallocated message each: publish() serializes at once.
         kv = self._kv
-        kv['verdict'].value = v
-        kv['metric'].value = _num(metric)
+        kv['verdict'].value = verdict.verdict
+        kv['metric'].value = _num(verdict.metric)
         values = [kv['verdict'], kv['metric']]
         e = verdict.evaluation
         if e is not None:
@@ -306,15 +332,7 @@ class GuardNode(Node):
         if verdict.reason:
             kv['reason'].value = verdict.reason
             values.append(kv['reason'])
-        array = self._status
-        status = array.status[0]
-        status.level = LEVEL.get(v, DiagnosticStatus.ERROR)
-        status.message = v
-        status.values = values
-        header = array.header
-        header.stamp.sec, header.stamp.nanosec = stamp
-        header.frame_id = frame_id
-        self.status_pub.publish(array)
+        return values
 
     def _warn(self, kind, reason):
         """Log ``reason`` at most once a second per kind of reason.

@@ -15,6 +15,7 @@ from fpm_guard.client import start_node
 from fpm_guard.client import status_values
 from fpm_guard.client import stop_node
 from fpm_guard.client import z_twist
+from fpm_guard.core.guard import Verdict
 from fpm_guard.node import GuardNode
 from geometry_msgs.msg import PoseStamped
 import pytest
@@ -526,6 +527,32 @@ def test_an_empty_sample_that_arrives_is_rejected(node_here):
         sizes = [0, 1, 4, 40, 80]       # not padded within a process
         for x, size in zip(v, sizes):
             assert x['reason'].startswith(f'undecodable message: {size} ')
+        assert len(c.drain_safe()) == 1
+    finally:
+        c.close()
+
+
+def test_figures_that_cannot_be_formatted_still_give_one_status(node_here):
+    # An earlier core passed z = 1e155 with an evaluation whose figures
+    # raised OverflowError when read: the status went missing.  Whatever
+    # the core hands over, each input gets its one ~/status.
+    class Broken:
+        @property
+        def det_j(self):
+            raise OverflowError('det_j out of range')
+
+    def step(position, orientation, frame_id=None):
+        return Verdict('pass', math.nan, evaluation=Broken(),
+                       forwarded=(tuple(position), tuple(orientation)))
+    node_here.guard.step = step
+    c = GuardClient()
+    try:
+        c.wait_matched()
+        c.send(*GENERIC)
+        [v] = verdicts(c, 1)
+        assert v['verdict'] == 'pass' and v['metric'] == 'nan'
+        assert 'cannot report the figures (OverflowError)' in v['reason']
+        assert level(c.wait_status(1)[0].status[0]) == 2
         assert len(c.drain_safe()) == 1
     finally:
         c.close()
