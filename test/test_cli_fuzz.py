@@ -239,10 +239,18 @@ def test_bad_geometry_files_every_command(scratch, poses_ok, content,
 def test_geometry_that_is_not_a_file(scratch):
     for path, match in [(scratch, 'cannot read: Is a directory'),
                         (scratch / 'none.yaml', 'cannot read: No such file'),
-                        ('/dev/zero', 'larger than 1000000 bytes'),
+                        ('/dev/zero', 'not a regular file'),
                         ('a\x00b', 'cannot read: embedded null byte')]:
         _, _, err = run(['info', '--geometry', str(path)], codes=(2,))
         assert re.search(match, err), err
+
+
+def test_a_fifo_as_geometry_is_refused_at_once(scratch):
+    """Opening a FIFO for reading would wait for a writer forever."""
+    fifo = scratch / 'fifo.yaml'
+    os.mkfifo(fifo)
+    _, _, err = run(['info', '--geometry', str(fifo)], codes=(2,))
+    assert 'not a regular file' in err
 
 
 NOT_UTF8 = b'0,0,0.3,0,0,0,1\n\xe9,1\n'

@@ -2,9 +2,12 @@
 
 from dataclasses import dataclass
 from dataclasses import field
+import errno
 from functools import cached_property
 import math
+import os
 from pathlib import Path
+import stat
 import sys
 
 from fpm_guard.core import rotations as _rot
@@ -676,8 +679,7 @@ class Mechanism:
         import yaml
         path = Path(default_geometry_path() if path is None else path)
         try:
-            with open(path, 'rb') as f:
-                raw = f.read(GEOMETRY_FILE_LIMIT + 1)
+            raw = _read_regular_file(path, GEOMETRY_FILE_LIMIT + 1)
         except OSError as e:
             raise GeometryError(f'{path}: cannot read: '
                                 f'{e.strerror or e}') from None
@@ -1053,6 +1055,30 @@ class Mechanism:
                          'orientation': self.home_orientation.tolist()},
                 'polynomial_terms': len(self.polynomial.terms(1e-12)),
                 'degrees': {'position': 3, 'rodrigues': 6, 'total': 9}}
+
+
+def _read_regular_file(path, limit):
+    """Read at most ``limit`` bytes of a regular file.
+
+    Opened without blocking and checked before reading, so that a FIFO or
+    a device given as a geometry file is refused instead of waiting for a
+    writer forever.
+    """
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    try:
+        mode = os.fstat(fd).st_mode
+        if stat.S_ISDIR(mode):
+            raise OSError(errno.EISDIR, 'Is a directory')
+        if not stat.S_ISREG(mode):
+            raise OSError(errno.EINVAL, 'not a regular file (a FIFO, a '
+                          'socket or a device)')
+        os.set_blocking(fd, True)
+        with os.fdopen(fd, 'rb') as f:
+            fd = None
+            return f.read(limit)
+    finally:
+        if fd is not None:
+            os.close(fd)
 
 
 def _scaled(value, scale):
