@@ -221,33 +221,38 @@ def coefficient_bounds(base_points, platform_points, home_rotation=None):
 
 
 @lru_cache(maxsize=None)
-def _substitution(degree):
-    """Tables of :func:`_substitute`: the monomials of degree <= ``degree``.
+def _substitution():
+    """Tables of :func:`_substitute` (the polynomial's monomials, graded).
 
-    The exponent table is the polynomial's (:func:`_exponents`, graded).
+    Rows 0..19 are the position monomials (variables 0..2, homogenized to
+    degree 3), rows 20..103 the rotation ones (variables 3..5, degree 6).
+    Variable 6 is the homogenizing ``w = (1 - s) + s``.
     """
-    exponents = _exponents(degree)
-    n = degree + 1
+    n = 7
     p, j = np.meshgrid(np.arange(n), np.arange(n), indexing='ij')
     binomial = np.where(j <= p, np.vectorize(comb)(p, np.minimum(j, p)),
                         0.0)
-    shift = np.clip(p - j, 0, degree)
+    shift = np.clip(p - j, 0, n - 1)
     # (i, j) -> i + j, the product of two polynomials in the scaled basis,
-    # kept up to ``degree`` (every product here is of degree <= degree).
+    # kept up to degree 6 (every product here is of degree <= 6).
     conv = np.zeros((n * n, n))
-    keep = (p + j).ravel() <= degree
+    keep = (p + j).ravel() <= n - 1
     conv[np.flatnonzero(keep), (p + j).ravel()[keep]] = 1.0
-    e = np.array(exponents).reshape(-1, 3)
-    # Homogenize: a fourth factor w = (1 - s) + s to the power degree - m.
-    e = np.concatenate([e, degree - e.sum(axis=1, keepdims=True)], axis=1)
-    first = sorted({(a, b) for a, b in e[:, :2].tolist()})
-    second = sorted({(a, b) for a, b in e[:, 2:].tolist()})
-    index1 = {k: i for i, k in enumerate(first)}
-    index2 = {k: i for i, k in enumerate(second)}
-    pick1 = np.array([index1[tuple(r)] for r in e[:, :2].tolist()])
-    pick2 = np.array([index2[tuple(r)] for r in e[:, 2:].tolist()])
-    return (binomial, shift, conv, np.array(first), np.array(second), pick1,
-            pick2)
+    rows = []                       # (variable, exponent) of four factors
+    for first, exps, degree in ((0, _exponents(3), 3),
+                                (3, _exponents(6), 6)):
+        for e in exps.tolist():
+            rows.append([(first, e[0]), (first + 1, e[1]),
+                         (first + 2, e[2]), (6, degree - sum(e))])
+    rows = np.array(rows)                               # (104, 4, 2)
+    # Factor (variable v, power p) is row v * n + p of the power table.
+    index = rows[:, :, 0] * n + rows[:, :, 1]
+    first = sorted(set(map(tuple, index[:, :2].tolist())))
+    second = sorted(set(map(tuple, index[:, 2:].tolist())))
+    pick1 = np.array([first.index(tuple(r)) for r in index[:, :2].tolist()])
+    pick2 = np.array([second.index(tuple(r)) for r in index[:, 2:].tolist()])
+    return binomial, shift, conv, np.array(first), np.array(second), pick1, \
+        pick2
 
 
 def _convolve(x, y, conv):
@@ -256,51 +261,51 @@ def _convolve(x, y, conv):
     return (x[:, :, None] * y[:, None, :]).reshape(r, n * n) @ conv
 
 
-def _substitute(v0, v1, degree):
-    """Monomials along a segment, in the scaled Bernstein basis.
+def _substitute(v0, v1):
+    """The polynomial's monomials along a segment, scaled Bernstein basis.
 
     Every variable ``v`` runs linearly, ``v(s) = v0 (1 - s) + v1 s``, and
-    ``1 = (1 - s) + s``; a monomial homogenized to ``degree`` is then a
-    polynomial in the basis ``s^r (1 - s)^(degree - r)`` whose
-    coefficients are products of the ends' values and binomials (powers by
-    the binomial theorem, products by convolution: two variables, the
-    third with the homogenizing one, then the two pairs).  No subtraction:
-    the same computation in absolute values bounds the rounding, and the
-    first and last coefficients are the monomial at each end exactly.
+    ``1 = w = (1 - s) + s``; a monomial homogenized to degree ``d`` (3 for
+    the position's, 6 for the rotation's) is then a polynomial in the basis
+    ``s^r (1 - s)^(d - r)`` whose coefficients are products of the ends'
+    values and binomials (powers by the binomial theorem, products by
+    convolution: two variables, the third with ``w``, then the two pairs).
+    No subtraction: the same computation in absolute values bounds the
+    rounding, and the first and last coefficients are the monomial at each
+    end exactly.
 
     Parameters
     ----------
-    v0, v1 : ndarray, shape (k, 3)
-        The ends; ``k`` substitutions at once (the values and their
-        absolute values).
-    degree : int
-        3 or 6: the monomials of :func:`_exponents` of that degree (the
-        polynomial's position and rotation tables).
+    v0, v1 : ndarray, shape (k, 6)
+        The ends ``(t, x)``; ``k`` substitutions at once (the values and
+        their absolute values).
 
     Returns
     -------
-    ndarray, shape (k, m, degree + 1)
-        ``[j, i, r]``: coefficient of ``s^r (1 - s)^(degree - r)`` of the
-        ``i``-th monomial, for substitution ``j``.
+    (ndarray (k, 20, 4), ndarray (k, 84, 7))
+        Coefficients of ``s^r (1 - s)^(d - r)`` of each position and
+        rotation monomial (graded order), for each substitution.
     """
-    binomial, shift, conv, first, second, pick1, pick2 = _substitution(
-        degree)
-    powers = np.arange(degree + 1)
+    binomial, shift, conv, first, second, pick1, pick2 = _substitution()
     k = v0.shape[0]
-    n = degree + 1
+    n = 7
+    powers = np.arange(n)
     with np.errstate(all='ignore'):       # overflow: refused by callers
-        p0 = v0[:, :, None] ** powers                   # (k, 3, n)
-        p1 = v1[:, :, None] ** powers
+        ends0 = np.concatenate([v0, np.ones((k, 1))], axis=1)
+        ends1 = np.concatenate([v1, np.ones((k, 1))], axis=1)
+        p0 = ends0[:, :, None] ** powers                # (k, 7, n)
+        p1 = ends1[:, :, None] ** powers
         # (v0 (1-s) + v1 s)^p = sum_j C(p, j) v0^(p-j) v1^j s^j (1-s)^(p-j)
-        one = binomial * p0[:, :, shift] * p1[:, :, None, :]
-        a = _convolve(one[:, 0, first[:, 0]].reshape(-1, n),
-                      one[:, 1, first[:, 1]].reshape(-1, n), conv)
-        w = np.broadcast_to(binomial[second[:, 1]], (k,) + (len(second), n))
-        b = _convolve(one[:, 2, second[:, 0]].reshape(-1, n),
-                      w.reshape(-1, n), conv)
+        one = (binomial * p0[:, :, shift] * p1[:, :, None, :]).reshape(
+            k, 7 * n, n)
+        a = _convolve(one[:, first[:, 0]].reshape(-1, n),
+                      one[:, first[:, 1]].reshape(-1, n), conv)
+        b = _convolve(one[:, second[:, 0]].reshape(-1, n),
+                      one[:, second[:, 1]].reshape(-1, n), conv)
         a = a.reshape(k, -1, n)[:, pick1].reshape(-1, n)
         b = b.reshape(k, -1, n)[:, pick2].reshape(-1, n)
-        return _convolve(a, b, conv).reshape(k, -1, n)
+        out = _convolve(a, b, conv).reshape(k, -1, n)
+    return out[:, :20, :4], out[:, 20:]
 
 
 @lru_cache(maxsize=None)
@@ -529,8 +534,7 @@ class SingularityPolynomial:
         # The value and the same computation in absolute values, together.
         v0 = np.stack([v0, np.abs(v0)])
         v1 = np.stack([v1, np.abs(v1)])
-        tm = _substitute(v0[:, :3], v1[:, :3], 3)
-        xm = _substitute(v0[:, 3:], v1[:, 3:], 6)
+        tm, xm = _substitute(v0, v1)
         g = tm[0].T @ (self.coefficients @ xm[0])            # (4, 7)
         g_abs = tm[1].T @ (self._along_bound @ xm[1])
         b = np.zeros(10)
