@@ -262,7 +262,7 @@ def _convolve(x, y, conv):
 
 
 def _substitute(v0, v1):
-    """The polynomial's monomials along a segment, scaled Bernstein basis.
+    """Substitute a segment into the monomials (scaled Bernstein basis).
 
     Every variable ``v`` runs linearly, ``v(s) = v0 (1 - s) + v1 s``, and
     ``1 = w = (1 - s) + s``; a monomial homogenized to degree ``d`` (3 for
