@@ -75,3 +75,33 @@ def test_frame_check(mech):
 def test_invalid_settings(changes, match):
     with pytest.raises(ValueError, match=match):
         GuardConfig().updated(**changes)
+
+
+def test_guard_segment_and_trajectory_agree_on_every_step(mech, tmp_path):
+    """One step check: the guard, ``segment`` and ``trajectory`` agree."""
+    from fpm_guard import cli
+    import numpy as np
+    rng = np.random.default_rng(21)
+    cfg = GuardConfig(reject_band=0.0, warn_band=0.0, allow_escape=False)
+    rows = []
+    for k in range(60):
+        start = twist(rng.uniform(-120, 120), rng.uniform(0.25, 0.35))
+        end = twist(rng.uniform(-120, 120), rng.uniform(0.25, 0.35))
+        g = Guard(mech, cfg)
+        first = g.step(*start)
+        if first.forwarded is None:
+            continue
+        verdict = g.step(*end).verdict
+        if verdict == 'reject_band':
+            continue            # the end itself is undecidable
+        crosses = mech.segment(start, end).crosses
+        assert crosses == (verdict == 'reject_crossing'), (start, end)
+        rows.append((start, end, crosses))
+    assert 10 < sum(c for *_, c in rows) < len(rows)
+    for start, end, crosses in rows[:12]:
+        path = tmp_path / 'two.csv'
+        path.write_text(''.join(','.join(map(str, (*p, *q))) + '\n'
+                                for p, q in (start, end)))
+        code = cli.main(['trajectory', '--poses', str(path), '--json'],
+                        out=open(tmp_path / 'out.jsonl', 'w'))
+        assert code == (1 if crosses else 0)
