@@ -17,7 +17,8 @@
     warn_band: 0.25
     # Hysteresis: once flagged, stay flagged until metric > warn_band * leave_factor.
     leave_factor: 1.2
-    # filter: drop or hold rejected poses; flag_only: republish everything.
+    # filter: drop or hold rejected poses; flag_only: republish every pose
+    # that could be evaluated, rejected ones too (invalid ones never).
     mode: filter
     # drop, or hold: republish the last accepted pose with the new stamp.
     on_reject: drop

@@ -680,7 +680,8 @@ def build_parser():
                    help=f'(default {defaults.metric})')
     p.add_argument('--mode', default=defaults.mode, choices=MODES,
                    help="the node's mode: filter forwards accepted commands "
-                   'only, flag_only forwards every command (default '
+                   'only, flag_only every command that could be evaluated '
+                   '(default '
                    f'{defaults.mode})')
     p.add_argument('--on-reject', default=defaults.on_reject,
                    choices=ON_REJECT, help='in filter mode, what goes out '

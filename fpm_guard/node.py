@@ -72,7 +72,8 @@ DESCRIPTIONS = {
     'leave_factor': 'once flagged, stay flagged until metric > warn_band x '
                     'this (>= 1)',
     'mode': 'filter (drop or hold rejected poses) or flag_only (republish '
-            'everything, verdicts still computed)',
+            'every pose that could be evaluated, rejected ones too; invalid '
+            'ones never)',
     'on_reject': 'drop, or hold: republish the last accepted pose with the '
                  'new stamp',
     'check_segment': 'reject a step whose straight segment from the last '

@@ -105,3 +105,33 @@ def test_guard_segment_and_trajectory_agree_on_every_step(mech, tmp_path):
         code = cli.main(['trajectory', '--poses', str(path), '--json'],
                         out=open(tmp_path / 'out.jsonl', 'w'))
         assert code == (1 if crosses else 0)
+
+
+def test_step_never_raises_and_reads_its_inputs_once(mech):
+    for mode in ('filter', 'flag_only'):
+        g = Guard(mech, GuardConfig(mode=mode))
+        for pose in (([10 ** 400, 0, 0], [0, 0, 0, 1]),
+                     ([0, 0, 0.3], [10 ** 400, 0, 0, 1]),
+                     (None, [0, 0, 0, 1]), ([0, 0, 0.3], 'abcd'),
+                     ([0, 0], [0, 0, 0, 1])):
+            v = g.step(*pose)
+            assert v.verdict == 'reject_invalid' and v.forwarded is None
+        v = g.step(iter([0.0, 0.0, 0.3]), iter([0.0, 0.0, 0.0, 1.0]))
+        assert v.verdict == 'pass'
+        assert v.forwarded == ((0.0, 0.0, 0.3), (0.0, 0.0, 0.0, 1.0))
+
+
+def test_flag_only_never_forwards_an_invalid_command(mech):
+    """The next filter step starts from what was really sent (attack)."""
+    g = Guard(mech)
+    assert g.step(*twist(0)).verdict == 'pass'
+    g.config = g.config.updated(mode='flag_only')
+    w = 5e-7                                    # a half turn about z
+    v = g.step((0.0, 0.0, 0.3), (0.0, 0.0, math.sqrt(1 - w * w), w))
+    assert v.verdict == 'reject_invalid' and v.forwarded is None
+    v = g.step(*twist(89.99))               # rejected, evaluated: goes out
+    assert v.verdict == 'reject_band' and v.forwarded is not None
+    g.config = g.config.updated(mode='filter', on_reject='hold')
+    v = g.step(*twist(100))                 # from 89.99 deg: crosses 90
+    assert v.verdict in ('reject_band', 'reject_crossing')
+    assert v.held and v.forwarded == tuple(map(tuple, twist(89.99)))

@@ -491,10 +491,10 @@ def expected_safe(run):
     for item in decodable(run):
         cfg, verdict = item.config, item.status['verdict']
         evaluated = 'det_j' in item.status
-        if verdict in ACCEPTED or cfg['mode'] == 'flag_only':
+        if verdict in ACCEPTED or (cfg['mode'] == 'flag_only'
+                                   and evaluated):
             out.append((item.stamp, item.frame_id, bits(item.values)))
-            if evaluated:
-                last = item
+            last = item
         elif cfg['on_reject'] == 'hold' and last is not None:
             out.append((item.stamp, last.frame_id, bits(last.values)))
     return out
@@ -523,8 +523,9 @@ def test_filter_drop_forwards_only_accepted_finite_poses(run):
 
 
 def test_pose_safe_follows_the_forwarding_policy(run):
-    # accepted: the command; flag_only: every decodable command; filter
-    # with hold: the last forwarded pose with the rejected one's stamp
+    # accepted: the command; flag_only: every command that could be
+    # evaluated (an invalid one never goes out); otherwise, with hold: the
+    # last forwarded pose with the rejected one's stamp
     got, want = received_safe(run), expected_safe(run)
     assert len(got) == len(want)
     assert got == want

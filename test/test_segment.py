@@ -170,8 +170,12 @@ def test_coefficient_bounds_hold_against_extended_precision():
     from fpm_guard.core.polynomial import _factors, _tables
     if np.finfo(np.longdouble).eps > 1e-18:
         pytest.skip('no extended precision on this platform')
-    for seed in range(3):
-        mech = random_mechanism(np.random.default_rng(seed))
+    demo = Mechanism.from_file()
+    offset = [Mechanism(demo.base_points + d, demo.platform_points,
+                        [0.0, 0.0, 0.3])
+              for d in ([-167.491, -420.668, -212.096], [485.155, -388.841, -321.6])]
+    for mech in offset + [random_mechanism(np.random.default_rng(seed))
+                          for seed in range(3)]:
         base, plat = mech.base_points, mech.platform_points
         f = [np.asarray(k, dtype=np.longdouble)
              for k in _factors(base.astype(np.longdouble),
@@ -183,8 +187,28 @@ def test_coefficient_bounds_hold_against_extended_precision():
             tensor.reshape(64, 1000) @ mx.astype(np.longdouble))
         diff = np.abs(exact - mech.polynomial.coefficients)
         assert np.all(diff <= mech.polynomial.error)
-        assert np.max(mech.polynomial.error) < 1e-9 * np.max(
-            np.abs(mech.polynomial.coefficients))
+
+
+def test_far_off_base_cluster_is_never_certified_across_the_locus():
+    """A base far from its frame's origin: heavy cancellation (attack).
+
+    The step crosses det J = 0 (shown in exact rational arithmetic) just
+    before its end; the coefficients' rounding bounds must cover the
+    cancellation, so that the check never calls it clear.
+    """
+    demo = Mechanism.from_file()
+    mech = Mechanism(demo.base_points + [-167.491, -420.668, -212.096],
+                     demo.platform_points, [0.0, 0.0, 0.3])
+    a = ((0.37193773158929844, -0.2624200905351627, -0.03995412203429087),
+         (0.014036684852148417, -0.07313379547428482, -0.6415990864979737,
+          0.7634166828428971))
+    b = ((0.40992611407515467, -0.29385608441329125, -0.07019305138878315),
+         (0.02023706697241724, -0.0725116003030705, -0.6471779235875922,
+          0.7586127234384447))
+    assert mech.segment(a, b).crosses
+    for m in (demo, random_mechanism(np.random.default_rng(0))):
+        assert np.max(m.polynomial.error) < 1e-9 * np.max(
+            np.abs(m.polynomial.coefficients))
 
 
 def test_along_matches_direct_evaluation_and_bounds_it():

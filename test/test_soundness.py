@@ -1058,9 +1058,14 @@ def judge_walk(name, mech, walk):
         if fwd == 1 and not same_pose(fwded, (walk.p[i], walk.q[i])):
             add('forwarded_not_the_command', i, prev, cfg, verdict, f'; forwarded={fwded!r}')
         if fwd == 2:
-            if cfg.mode != 'filter' or prev < 0 or not same_rotation_pose(
-                    fwded, walk.p[prev], walk.q[prev]):
+            # hold: the last forwarded pose again; in flag_only only an
+            # invalid command is held (every other one goes out)
+            if prev < 0 or not same_rotation_pose(
+                    fwded, walk.p[prev], walk.q[prev]) or (
+                    cfg.mode == 'flag_only' and verdict != 'reject_invalid'):
                 add('held_pose_wrong', i, prev, cfg, verdict, f'; forwarded={fwded!r}')
+        if fwd == 1 and verdict == 'reject_invalid':
+            add('invalid_forwarded', i, prev, cfg, verdict)   # any mode
         if walk.expect_invalid[i] and verdict != 'reject_invalid':
             add('invalid_not_rejected', i, prev, cfg, verdict)
         if cfg.mode != 'filter' or fwd != 1:

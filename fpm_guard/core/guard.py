@@ -146,21 +146,29 @@ class Guard:
         self.mechanism = mechanism
         self.config = (config or GuardConfig()).validated()
         self.last = None          # PoseEvaluation of the last forwarded pose
+        #: The last forwarded command as it was given (what ``hold``
+        #: sends again), or None.
+        self.last_pose = None
         self.flagged = False
 
     def step(self, position, orientation, frame_id=None):
         """Judge one command, decide what goes out, and record it.
 
-        The one forwarding policy of the node, ``bag`` and ``trajectory``:
+        The one forwarding policy of the node and ``bag``:
 
         * an accepted command (``pass``, ``flag``, ``escape``) goes out and
           becomes the last forwarded pose;
-        * in ``flag_only`` mode every command goes out; one that could be
-          evaluated becomes the last forwarded pose even when rejected (the
-          platform is there now), an invalid one leaves the state alone;
-        * in ``filter`` mode a rejected command goes nowhere with
-          ``on_reject: drop``, and the last forwarded pose goes out again
+        * in ``flag_only`` mode a rejected command that could be evaluated
+          goes out too and becomes the last forwarded pose (the platform is
+          there now);
+        * an invalid command (``reject_invalid``) never goes out, in either
+          mode: the guard could not tell where it would send the platform;
+        * a command that does not go out goes nowhere with ``on_reject:
+          drop``, and the last forwarded pose goes out again
           (:attr:`Verdict.held`) with ``on_reject: hold``.
+
+        Never raises: the inputs are read as floats first, and any
+        exception becomes ``reject_invalid`` with its type in the reason.
 
         Returns
         -------
@@ -168,15 +176,23 @@ class Guard:
             With :attr:`Verdict.forwarded` set.
         """
         try:
-            verdict = self.assess(position, orientation, frame_id)
+            pose = _as_pose(position, orientation)
+            if pose is None:
+                verdict = Verdict('reject_invalid', reason=(
+                    'expected a position of 3 numbers and an orientation of '
+                    '4 numbers'))
+            else:
+                verdict = self.assess(*pose, frame_id)
         except Exception as exc:  # noqa: BLE001 - last resort: one verdict
             verdict = Verdict('reject_invalid', reason=(
                 f'internal error ({type(exc).__name__}): {exc}'))
-        if verdict.accepted or self.config.mode == 'flag_only':
-            verdict.forwarded = _as_pose(position, orientation)
+        if verdict.accepted or (self.config.mode == 'flag_only'
+                                and verdict.evaluation is not None):
+            verdict.forwarded = pose
             self.commit(verdict)
+            self.last_pose = pose
         elif self.config.on_reject == 'hold' and self.last is not None:
-            verdict.forwarded = (self.last.t, self.last.q)
+            verdict.forwarded = self.last_pose
             verdict.held = True
         return verdict
 
@@ -243,13 +259,18 @@ class Guard:
         if e is None:
             return
         self.last = e
+        self.last_pose = (e.t, e.q)     # step() keeps the command as given
         self.flagged = verdict.verdict in ('flag', 'escape') or (
             verdict.verdict.startswith('reject'))
 
 
 def _as_pose(position, orientation):
-    """Return the command as given, as tuples of floats (None if not)."""
+    """Return the command as tuples of floats, or None if it is not one.
+
+    Read once (an iterator is consumed here, not twice); the lengths are
+    :meth:`Mechanism.evaluate`'s to check.
+    """
     try:
         return tuple(map(float, position)), tuple(map(float, orientation))
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         return None

@@ -100,23 +100,38 @@ def _tables():
     return t_exp, x_exp, mt, mx
 
 
-def _skew(d):
+def _skew(d, absolute=False):
+    if absolute:
+        return np.array([[0.0, d[2], d[1]], [d[2], 0.0, d[0]],
+                         [d[1], d[0], 0.0]])
     return np.array([[0.0, -d[2], d[1]], [d[2], 0.0, -d[0]],
                      [-d[1], d[0], 0.0]])
 
 
-def _w(b):
+def _cross(a, b, absolute=False):
+    if absolute:
+        return np.array([a[1] * b[2] + a[2] * b[1], a[2] * b[0] + a[0] * b[2],
+                         a[0] * b[1] + a[1] * b[0]])
+    return np.cross(a, b)
+
+
+def _w(b, absolute=False):
     """``t - b`` as an affine vector: 3x4 matrix ``A`` with ``v = A tau``."""
-    return np.hstack([-b[:, None], np.eye(3)])
+    return np.hstack([(b if absolute else -b)[:, None], np.eye(3)])
 
 
-def _cross_ww(bj, bk):
+def _cross_ww(bj, bk, absolute=False):
     """``(t - bj) x (t - bk) = t x (bj - bk) + bj x bk`` as 3x4."""
+    if absolute:
+        return np.hstack([_cross(bj, bk, True)[:, None],
+                          _skew(bj + bk, True)])
     return np.hstack([np.cross(bj, bk)[:, None], -_skew(bj - bk)])
 
 
-def _dot_w(bi, a):
+def _dot_w(bi, a, absolute=False):
     """Scalar ``(t - bi) . (A tau)`` when ``A``'s linear part is skew."""
+    if absolute:
+        return np.concatenate([[bi @ a[:, 0]], a[:, 0] + a[:, 1:].T @ bi])
     return np.concatenate([[-bi @ a[:, 0]], a[:, 0] - a[:, 1:].T @ bi])
 
 
@@ -126,31 +141,43 @@ def _dot_rot(k, a, b, home):
     k[:, 1:] += np.einsum('pa,q->apq', g, b).reshape(4, 9)
 
 
-def _factors(base, plat, home):
-    """Return the 40 signed triple products (4x10 factors) summing to det J."""
-    w = [_w(b) for b in base]
+def _factors(base, plat, home, absolute=False):
+    """Return the 40 signed triple products (4x10 factors) summing to det J.
+
+    With ``absolute``, the same computation in absolute values: every input
+    is taken as ``|input|``, every subtraction becomes an addition and
+    every sign is dropped, so each entry bounds what the entry's terms add
+    up to in magnitude (the scale of its rounding error).
+    """
+    if absolute:
+        base, plat, home = np.abs(base), np.abs(plat), np.abs(home)
+    w = [_w(b, absolute) for b in base]
     first, second, third = [], [], []
     for s, c, sign in SPLITS:
         i, j, k = s
-        cjk, cki, cij = (_cross_ww(base[j], base[k]),
-                         _cross_ww(base[k], base[i]),
-                         _cross_ww(base[i], base[j]))
+        cjk, cki, cij = (_cross_ww(base[j], base[k], absolute),
+                         _cross_ww(base[k], base[i], absolute),
+                         _cross_ww(base[i], base[j], absolute))
         u = np.zeros((4, 10))
-        u[:, 0] = _dot_w(base[i], cjk)
-        u[0, 0] += plat[i] @ np.cross(plat[j], plat[k])
+        u[:, 0] = _dot_w(base[i], cjk, absolute)
+        u[0, 0] += plat[i] @ _cross(plat[j], plat[k], absolute)
         _dot_rot(u, cjk, plat[i], home)
         _dot_rot(u, cki, plat[j], home)
         _dot_rot(u, cij, plat[k], home)
-        _dot_rot(u, w[i], np.cross(plat[j], plat[k]), home)
-        _dot_rot(u, w[j], np.cross(plat[k], plat[i]), home)
-        _dot_rot(u, w[k], np.cross(plat[i], plat[j]), home)
+        _dot_rot(u, w[i], _cross(plat[j], plat[k], absolute), home)
+        _dot_rot(u, w[j], _cross(plat[k], plat[i], absolute), home)
+        _dot_rot(u, w[k], _cross(plat[i], plat[j], absolute), home)
         kk, m, n = c
         x = np.zeros((4, 4, 10))
-        _dot_rot(x[0], _cross_ww(base[m], base[n]), plat[m], home)
-        _dot_rot(x[1], w[kk], np.cross(plat[n], plat[kk]), home)
-        _dot_rot(x[2], w[m], np.cross(plat[n], plat[m]), home)
-        _dot_rot(x[3], _cross_ww(base[kk], base[n]), plat[kk], home)
-        first += [sign * u, -sign * u]
+        _dot_rot(x[0], _cross_ww(base[m], base[n], absolute), plat[m], home)
+        _dot_rot(x[1], w[kk], _cross(plat[n], plat[kk], absolute), home)
+        _dot_rot(x[2], w[m], _cross(plat[n], plat[m], absolute), home)
+        _dot_rot(x[3], _cross_ww(base[kk], base[n], absolute), plat[kk],
+                 home)
+        if absolute:
+            first += [u, u]
+        else:
+            first += [sign * u, -sign * u]
         second += [x[0], x[2]]
         third += [x[1], x[3]]
     return np.array(first), np.array(second), np.array(third)
@@ -181,9 +208,8 @@ def build_coefficients(base_points, platform_points, home_rotation=None):
     return mt.T @ (tensor.reshape(64, 1000) @ mx)
 
 
-#: Relative bound on the rounding of :func:`build_coefficients` (sums of at
-#: most ~1100 products: ``gamma_1100 ~ 1.2e-13``, with a margin), applied
-#: to the same construction in absolute values (:func:`coefficient_bounds`).
+#: Relative bound on the rounding of :func:`build_coefficients`, applied to
+#: the same construction in absolute values (:func:`coefficient_bounds`).
 COEFFICIENT_ROUNDING = 1e-12
 
 #: Relative bound on the rounding of :meth:`SingularityPolynomial.along`
@@ -196,26 +222,29 @@ ALONG_ROUNDING = 1e-13
 def coefficient_bounds(base_points, platform_points, home_rotation=None):
     """Bounds on the rounding errors of :func:`build_coefficients`.
 
-    The construction is repeated in absolute values (every factor entry
-    padded by ``1e-13`` of the largest entry of its row, for the rounding
-    of the factors themselves) and scaled by :data:`COEFFICIENT_ROUNDING`:
-    ``|C_computed - C_exact| <= bounds`` entrywise, where ``C_exact`` is the
-    polynomial of the geometry as given in floats.  Checked against an
-    extended-precision construction in the tests.
+    Every entry of the 4x10 factors is computed through at most ~16
+    rounded operations (cross and dot products, the home rotation), so its
+    error is at most ``gamma_16 ~ 1.8e-15`` times the same computation in
+    absolute values (``_factors(..., absolute=True)``; the rounding of
+    ``R_home`` itself, a few units in the last place, is inside the same
+    margin).  The tensor contraction then adds, per coefficient, at most
+    ``3 eta + gamma_1100`` times the contraction of the absolute factors
+    (``eta`` the factors' relative bound): under ``1.7e-13``.  The bound is
+    :data:`COEFFICIENT_ROUNDING` (1e-12) times that contraction, a margin
+    of about 6 (checked against extended precision in the tests).
 
     Returns
     -------
     ndarray, shape (20, 84)
+        ``|C_computed - C_exact| <= bounds`` entrywise, where ``C_exact`` is
+        the polynomial of the geometry as given in floats.
     """
     base = np.asarray(base_points, dtype=float)
     plat = np.asarray(platform_points, dtype=float)
     home = np.eye(3) if home_rotation is None else np.asarray(home_rotation)
     _, _, mt, mx = _tables()
-    padded = []
-    for f in _factors(base, plat, home):
-        a = np.abs(f)
-        padded.append(a + 1e-13 * a.max(axis=(0, 2))[None, :, None])
-    tensor = np.einsum('nap,nbq,ncr->abcpqr', *padded, optimize=True)
+    factors = _factors(base, plat, home, absolute=True)
+    tensor = np.einsum('nap,nbq,ncr->abcpqr', *factors, optimize=True)
     return COEFFICIENT_ROUNDING * (mt.T @ (tensor.reshape(64, 1000)
                                            @ np.abs(mx)))
 
