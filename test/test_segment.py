@@ -254,3 +254,19 @@ def test_box_bounds_bound_the_partials():
         x = rng.uniform(-1, 1, 3) * x_abs
         v, g = mech.polynomial.value_and_gradient(t, x)
         assert abs(v) <= value and np.all(np.abs(g) <= partials)
+
+
+@pytest.mark.parametrize('scale', [1e-4, 1e-2, 1.0, 1e4])
+def test_pose_bound_does_not_depend_on_the_units(scale):
+    """A micro-hexapod is decided as well as a big one (moments over L)."""
+    demo = Mechanism.from_file()
+    mech = Mechanism(demo.base_points * scale, demo.platform_points * scale,
+                     demo.home_position * scale)
+    rng = np.random.default_rng(16)
+    for _ in range(20):
+        t, q = random_pose(rng, 0.5)
+        t = (t - [0.0, 0.0, 0.4]) * 0.2 * scale + mech.home_position
+        e = mech.evaluate(t, q)
+        assert e.certain
+        assert e.polynomial_error / abs(e.polynomial) * abs(
+            e.det_normalized) < 1e-9

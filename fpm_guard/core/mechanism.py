@@ -38,10 +38,10 @@ ARCHITECTURE_TOLERANCE = 1e-10
 #: gradient, det J) then provably stays finite.
 POSITION_RANGE = 1e6
 
-# Rounding model of det J from plain-float columns and pivoted elimination
-# (see docs/safety.md): per leg, the column's error relative to its norm is
-# at most _GE_COLUMN + _POINT_ROUNDING |a_i|_1 + _LEG_ROUNDING (|t|_1 +
-# |a_i|_1 + |B_i|_1) (1 + |a_i|) / d_i.
+# Rounding model of det J from plain-float columns (moments divided by L)
+# and pivoted elimination (see docs/safety.md): per leg, the column's error
+# relative to its norm is at most _GE_COLUMN + _POINT_ROUNDING |a_i|_1 / L +
+# _LEG_ROUNDING (|t|_1 + |a_i|_1 + |B_i|_1) (1 + |a_i| / L) / d_i.
 _GE_COLUMN = 1.1e-13
 _POINT_ROUNDING = 4e-15
 _LEG_ROUNDING = 1e-14
@@ -567,13 +567,14 @@ class Mechanism:
         a_one = np.abs(self.platform_points).sum(axis=1)
         b_one = np.abs(self.base_points).sum(axis=1)
         self._error_base = float(np.sum(_GE_COLUMN
-                                        + _POINT_ROUNDING * a_one))
-        k = _LEG_ROUNDING * (1.0 + a_norm)
+                                        + _POINT_ROUNDING * a_one / length))
+        k = _LEG_ROUNDING * (1.0 + a_norm / length)
         self._error_per_metre = float(np.sum(k))
         self._error_per_leg = float(np.sum(k * (a_one + b_one)))
-        #: ``prod_i ||(u_i; v_i)|| <= prod_i d_i * column_factor``.
-        self._column_factor = float(np.prod(np.sqrt(1.0 + a_norm ** 2))
-                                    * (1.0 + 1e-12))
+        #: ``prod_i ||(u_i; v_i / L)|| <= prod_i d_i * column_factor``.
+        self._column_factor = float(np.prod(np.sqrt(
+            1.0 + (a_norm / length) ** 2)) * (1.0 + 1e-12))
+        self._inverse_length = 1.0 / length
         #: ``|N|`` of a pose with ``|det J_n| = 1`` and home leg lengths.
         self.polynomial_scale = float(np.prod(home_legs) * length ** 3)
         self.polynomial = SingularityPolynomial(
@@ -807,25 +808,30 @@ class Mechanism:
         # pivoted elimination in plain floats: the polynomial's own value to
         # round-off (tested), at a fraction of numpy's per-call cost.  The
         # polynomial gives the gradient, on demand.
-        columns, lengths = _columns_floats(t, r, self._legs)
+        # Moments divided by L: rows of one scale, whatever the units, so
+        # that the elimination's rounding bound is tight (docs/safety.md).
+        columns, lengths = _columns_floats(t, r, self._legs,
+                                           self._inverse_length)
         short = min(lengths)
         if not short > self._short_leg:
             leg = lengths.index(short) + 1
             raise ValueError(f'leg {leg} has zero length at the commanded '
                              f'pose (|P_{leg} - B_{leg}| = {short:.3g} m): '
                              'the leg forces are undefined there')
-        det = _det_floats(columns)
+        scaled = _det_floats(columns)           # det J / L^3
+        det = scaled * self._length_cubed
         s = 1.0 + x[0] * x[0] + x[1] * x[1] + x[2] * x[2]
         s3 = s * s * s
         prod = math.prod(lengths)
-        det_n = det / (prod * self._length_cubed)
+        det_n = scaled / prod
         # Rounding bound (docs/safety.md): the columns' relative errors sum
         # to at most rho (the shortest leg for every leg's 1/d_i), and
         # |det(A + E) - det A| <= prod ||a_i|| (prod (1 + rho_i) - 1).
         rho = self._error_base + (self._error_per_metre * reach
                                   + self._error_per_leg) / short
-        error = (self._column_factor * prod * math.expm1(2.02 * rho)
-                 + 1e-15 * abs(det)) * s3 * (1.0 + 1e-14)
+        error = (self._column_factor * prod * self._length_cubed
+                 * math.expm1(2.02 * rho) + 1e-15 * abs(det)) * s3 \
+            * (1.0 + 1e-14)
         polynomial = det * s3
         if not abs(det_n) + abs(polynomial) + error < math.inf:  # NaN too
             raise ValueError('the pose overflows floating point (det J = '
