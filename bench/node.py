@@ -41,7 +41,7 @@ from rclpy.qos import ReliabilityPolicy
 
 HERE = Path(__file__).resolve().parent
 END = 'end-of-bench'
-KINDS = ('relay', 'relay_raw', 'guard')
+KINDS = ('relay', 'relay_raw', 'guard', 'baseline')
 
 
 def _qos(depth):
@@ -143,6 +143,12 @@ def measure(kind, args, node):
             cmd + (['--raw'] if kind == 'relay_raw' else []),
             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
             text=True)
+    elif kind == 'baseline':            # the guard of --baseline-tree
+        proc = subprocess.Popen(
+            [sys.executable, str(HERE / 'tree_node.py'), args.baseline_tree,
+             '--ros-args', '-p', f'qos_depth:={args.depth}'],
+            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            text=True)
     else:
         proc = start_node(['-p', f'qos_depth:={args.depth}'], env=env)
     out = Path(tempfile.mkdtemp(prefix='fpm_bench_')) / f'{kind}.json'
@@ -204,9 +210,14 @@ def main():
     parser.add_argument('--depth', type=int, default=100,
                         help='keep-last depth of both nodes (qos_depth of '
                         'the guard)')
-    parser.add_argument('--nodes', nargs='+', choices=KINDS, default=KINDS,
+    parser.add_argument('--nodes', nargs='+', choices=KINDS,
+                        default=KINDS[:3],
                         help='nodes to measure, in this order (relay: '
-                        'typed messages, relay_raw: serialized bytes)')
+                        'typed messages, relay_raw: serialized bytes, '
+                        'baseline: the guard of --baseline-tree)')
+    parser.add_argument('--baseline-tree', metavar='TREE',
+                        help='a checkout whose guard is the "baseline" node '
+                        '(before/after figures in one sitting)')
     parser.add_argument('--json', action='store_true')
     parser.add_argument('--receive', metavar='FILE', help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -221,7 +232,7 @@ def main():
         node.destroy_node()
         rclpy.try_shutdown()
     if 'guard' in res:
-        for base in ('relay', 'relay_raw'):
+        for base in ('relay', 'relay_raw', 'baseline'):
             r, g = res.get(base), res['guard']
             if r and r['median_us'] and g['median_us']:
                 res[f'added_vs_{base}'] = {
@@ -244,7 +255,7 @@ def main():
             print(f'  probe {rate:>6} Hz: achieved {p["achieved_hz"]:.0f} Hz,'
                   f' lost {p["lost"]} of {p["sent"]}, median '
                   f'{p["median_us"] or 0:.0f} us')
-    for base in ('relay', 'relay_raw'):
+    for base in ('relay', 'relay_raw', 'baseline'):
         a = res.get(f'added_vs_{base}')
         if a:
             print(f'guard against {base}: {a["median_us"]:+.0f} us median, '
