@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench lint clean venv
+.PHONY: demo test quick bench lint clean venv
 
 venv: $(STAMP)
 
@@ -20,8 +20,14 @@ $(STAMP): requirements.txt setup.py package.xml
 demo: $(STAMP)
 	$(PY) -m fpm_guard.demo
 
+# The whole suite, on 3 workers (each with a ROS domain of its own).
 test: $(STAMP)
-	$(PY) -m pytest
+	$(PY) -m pytest -n 3
+
+# The edit loop: everything but the real-node and colcon tests.
+quick: $(STAMP)
+	$(PY) -m pytest -n 3 --ignore=test/test_node.py \
+	  --ignore=test/test_node_hostile.py --ignore=test/test_colcon.py
 
 bench: $(STAMP)
 	$(PY) bench/core.py
