@@ -286,7 +286,9 @@ POSE_CASES = [
     ('0.149784,0.071495,0,0,0,0,1\n',
      r'p\.txt:1: leg 1 has zero length at the commanded pose'),
     ('0,0,0.3,0,0,0,1\n0,0,0.3,0,0,0,1\x00\n',
-     r'p\.txt:2: expected 7 numbers .*\\x00'),
+     # Python 3.10's csv refuses a NUL itself, 3.11 reads it as text
+     r'p\.txt:2: (expected 7 numbers .*\\x00|invalid CSV: line contains '
+     r'NUL)'),
     ('0,0,0.3,0,0,0,1\n0,0,0.3,0,0,1e309,1\n',
      r'p\.txt:2: Expected a finite orientation'),
     ('0,0,0.3,0,0,0,1\n0,0,0.3,0,0,0,1e-320\n', r'p\.txt:2: .*non-zero'),

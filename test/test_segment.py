@@ -270,3 +270,12 @@ def test_pose_bound_does_not_depend_on_the_units(scale):
         assert e.certain
         assert e.polynomial_error / abs(e.polynomial) * abs(
             e.det_normalized) < 1e-9
+
+
+def test_a_sub_micron_mechanism_is_refused():
+    """Below a micrometre the rounding bounds underflow (adversarial)."""
+    from fpm_guard.core import GeometryError
+    demo = Mechanism.from_file()
+    with pytest.raises(GeometryError, match='less than 1e-06 m'):
+        Mechanism(demo.base_points * 5e-35, demo.platform_points * 5e-35,
+                  demo.home_position * 5e-35)

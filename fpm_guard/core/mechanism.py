@@ -40,8 +40,9 @@ POSITION_RANGE = 1e6
 
 # Rounding model of det J from plain-float columns (moments divided by L)
 # and pivoted elimination (see docs/safety.md): per leg, the column's error
-# relative to its norm is at most _GE_COLUMN + _POINT_ROUNDING |a_i|_1 / L +
-# _LEG_ROUNDING (|t|_1 + |a_i|_1 + |B_i|_1) (1 + |a_i| / L) / d_i.
+# relative to its norm is at most _GE_COLUMN K d_max / d_i + _POINT_ROUNDING
+# |a_i|_1 / L + _LEG_ROUNDING (|t|_1 + |a_i|_1 + |B_i|_1) (1 + |a_i| / L) /
+# d_i, with K = max_i sqrt(1 + |a_i|^2 / L^2).
 _GE_COLUMN = 1.1e-13
 _POINT_ROUNDING = 4e-15
 _LEG_ROUNDING = 1e-14
@@ -503,6 +504,10 @@ class Mechanism:
         if size <= 0.0:
             raise GeometryError('base_points, platform_points: all joint '
                                 'centres coincide')
+        if not size >= SIZE_LIMIT:
+            raise GeometryError(f'base_points, platform_points: the joint '
+                                f'centres lie within {size:g} m of their '
+                                f'centroids, less than {SIZE_LIMIT:g} m')
         tol = COINCIDENCE_TOLERANCE * size
         self.coincidence_tolerance = tol
         base_labels = _clusters(self.base_points, tol)
@@ -566,8 +571,12 @@ class Mechanism:
         a_norm = np.linalg.norm(self.platform_points, axis=1)
         a_one = np.abs(self.platform_points).sum(axis=1)
         b_one = np.abs(self.base_points).sum(axis=1)
-        self._error_base = float(np.sum(_GE_COLUMN
-                                        + _POINT_ROUNDING * a_one / length))
+        self._error_base = float(np.sum(_POINT_ROUNDING * a_one / length))
+        # The elimination runs on J^T (legs as rows): its error in a leg's
+        # row scales with the largest entries of every column, so with the
+        # longest leg over the leg's own length.
+        self._error_elimination = 6.0 * _GE_COLUMN * float(np.max(np.sqrt(
+            1.0 + (a_norm / length) ** 2)))
         k = _LEG_ROUNDING * (1.0 + a_norm / length)
         self._error_per_metre = float(np.sum(k))
         self._error_per_leg = float(np.sum(k * (a_one + b_one)))
@@ -827,7 +836,8 @@ class Mechanism:
         # Rounding bound (docs/safety.md): the columns' relative errors sum
         # to at most rho (the shortest leg for every leg's 1/d_i), and
         # |det(A + E) - det A| <= prod ||a_i|| (prod (1 + rho_i) - 1).
-        rho = self._error_base + (self._error_per_metre * reach
+        rho = self._error_base + (self._error_elimination * max(lengths)
+                                  + self._error_per_metre * reach
                                   + self._error_per_leg) / short
         error = (self._column_factor * prod * self._length_cubed
                  * math.expm1(2.02 * rho) + 1e-15 * abs(det)) * s3 \
