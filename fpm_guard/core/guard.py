@@ -176,7 +176,10 @@ class Guard:
             With :attr:`Verdict.forwarded` set.
         """
         try:
-            pose = _as_pose(position, orientation)
+            if type(position) is tuple and type(orientation) is tuple:
+                pose = position, orientation        # the node's: read once
+            else:
+                pose = _as_pose(position, orientation)
             if pose is None:
                 verdict = Verdict('reject_invalid', reason=(
                     'expected a position of 3 numbers and an orientation of '
@@ -222,16 +225,18 @@ class Guard:
             return Verdict('reject_invalid', reason=str(exc))
         cfg = self.config
         metric = self.metric_of(e)
-        if not math.isfinite(metric):
+        if not -math.inf < metric < math.inf:          # NaN too
             return Verdict('reject_invalid', metric, (
                 f'{cfg.metric} is not finite ({metric}) at the commanded '
                 'pose'))
         last = self.last
-        check = None
+        unsafe = False
+        crossing = []
         if cfg.check_segment and last is not None:
             check = self.mechanism.check_step(last, e)
-        unsafe = check is not None and not check.clear
-        crossing = [float(check.first)] if unsafe else []
+            if check.status != 'clear':
+                unsafe = True
+                crossing = [float(check.first)]
         if not e.certain:
             return Verdict('reject_band', metric, (
                 f'det J cannot be told from 0 at this pose in floating '

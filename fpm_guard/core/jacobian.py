@@ -143,7 +143,7 @@ def det_laplace_first_leg(j):
 
 # -- one pose in plain floats (the guard's per-message path) ---------------
 
-def columns_floats(position, rotation, legs, moment_scale=1.0):
+def columns_floats(position, rotation, legs):
     """Columns ``(u_i; v_i)`` of ``J`` for one pose, as plain floats.
 
     The plain-float twin of :func:`jacobian` with the moments about the
@@ -158,9 +158,6 @@ def columns_floats(position, rotation, legs, moment_scale=1.0):
         The rows of ``R``.
     legs : sequence of 6 pairs of 3 floats
         ``(a_i, B_i)``: platform point in the platform frame, base point.
-    moment_scale : float
-        Multiplies the moments ``v_i`` (``1 / L`` balances the rows: the
-        determinant is then ``det J / L^3``).
 
     Returns
     -------
@@ -178,9 +175,8 @@ def columns_floats(position, rotation, legs, moment_scale=1.0):
         ux = t1 + px - bx                            # u_i = P_i - B_i
         uy = t2 + py - by
         uz = t3 + pz - bz
-        columns.append([ux, uy, uz, (py * uz - pz * uy) * moment_scale,
-                        (pz * ux - px * uz) * moment_scale,
-                        (px * uy - py * ux) * moment_scale])
+        columns.append([ux, uy, uz, py * uz - pz * uy, pz * ux - px * uz,
+                        px * uy - py * ux])
         lengths.append(math.sqrt(ux * ux + uy * uy + uz * uz))
     return columns, lengths
 

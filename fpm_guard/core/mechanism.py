@@ -583,7 +583,6 @@ class Mechanism:
         #: ``prod_i ||(u_i; v_i / L)|| <= prod_i d_i * column_factor``.
         self._column_factor = float(np.prod(np.sqrt(
             1.0 + (a_norm / length) ** 2)) * (1.0 + 1e-12))
-        self._inverse_length = 1.0 / length
         #: ``|N|`` of a pose with ``|det J_n| = 1`` and home leg lengths.
         self.polynomial_scale = float(np.prod(home_legs) * length ** 3)
         self.polynomial = SingularityPolynomial(
@@ -817,25 +816,24 @@ class Mechanism:
         # pivoted elimination in plain floats: the polynomial's own value to
         # round-off (tested), at a fraction of numpy's per-call cost.  The
         # polynomial gives the gradient, on demand.
-        # Moments divided by L: rows of one scale, whatever the units, so
-        # that the elimination's rounding bound is tight (docs/safety.md).
-        columns, lengths = _columns_floats(t, r, self._legs,
-                                           self._inverse_length)
+        columns, lengths = _columns_floats(t, r, self._legs)
         short = min(lengths)
         if not short > self._short_leg:
             leg = lengths.index(short) + 1
             raise ValueError(f'leg {leg} has zero length at the commanded '
                              f'pose (|P_{leg} - B_{leg}| = {short:.3g} m): '
                              'the leg forces are undefined there')
-        scaled = _det_floats(columns)           # det J / L^3
-        det = scaled * self._length_cubed
+        det = _det_floats(columns)
         s = 1.0 + x[0] * x[0] + x[1] * x[1] + x[2] * x[2]
         s3 = s * s * s
         prod = math.prod(lengths)
-        det_n = scaled / prod
-        # Rounding bound (docs/safety.md): the columns' relative errors sum
-        # to at most rho (the shortest leg for every leg's 1/d_i), and
-        # |det(A + E) - det A| <= prod ||a_i|| (prod (1 + rho_i) - 1).
+        det_n = det / (prod * self._length_cubed)
+        # Rounding bound (docs/safety.md), derived with the moments divided
+        # by L (the elimination runs on J^T, legs as rows, and makes the
+        # same choices whatever the scale of its moment columns): the rows'
+        # relative errors sum to at most rho (the shortest leg for every
+        # leg's 1/d_i), and |det(A + E) - det A| <= prod ||a_i|| (prod (1 +
+        # rho_i) - 1), times L^3.
         rho = self._error_base + (self._error_elimination * max(lengths)
                                   + self._error_per_metre * reach
                                   + self._error_per_leg) / short
@@ -976,12 +974,13 @@ class Mechanism:
             ``status == 'clear'`` exactly when ``det J`` provably keeps one
             strict sign along the whole segment.
         """
-        anchor = max(abs(start.polynomial) - start.polynomial_error,
-                     abs(end.polynomial) - end.polynomial_error)
-        if start.certain and end.certain and \
-                (start.polynomial > 0.0) == (end.polynomial > 0.0) and \
-                self.step_certified(start.t, start.x, end.t, end.x, anchor):
-            return _seg.SignCheck('clear', 1 if end.polynomial > 0 else -1)
+        a, b = start.polynomial, end.polynomial
+        if start.certain and end.certain and (a > 0.0) == (b > 0.0) and \
+                self.step_certified(
+                    start.t, start.x, end.t, end.x,
+                    max(abs(a) - start.polynomial_error,
+                        abs(b) - end.polynomial_error)):
+            return _seg.CLEAR_POSITIVE if b > 0.0 else _seg.CLEAR_NEGATIVE
         return self.crossings(start.t, start.x, end.t, end.x, first_only)[1]
 
     def crossings(self, ta, xa, tb, xb, first_only=False):

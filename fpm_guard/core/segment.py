@@ -89,6 +89,11 @@ class SignCheck:
         return min(places) if places else None
 
 
+#: The answers of a proved step (shared: never modified).
+CLEAR_POSITIVE = SignCheck('clear', 1)
+CLEAR_NEGATIVE = SignCheck('clear', -1)
+
+
 @lru_cache(maxsize=None)
 def _bernstein():
     """Monomial -> Bernstein matrix on [0, 1]: ``b_k = sum C(k,j)/C(n,j) c_j``."""
