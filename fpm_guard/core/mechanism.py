@@ -583,6 +583,8 @@ class Mechanism:
         #: ``prod_i ||(u_i; v_i / L)|| <= prod_i d_i * column_factor``.
         self._column_factor = float(np.prod(np.sqrt(
             1.0 + (a_norm / length) ** 2)) * (1.0 + 1e-12))
+        #: The bound's constant factor: L^3 and the rounding of s^3.
+        self._error_scale = self._column_factor * length ** 3 * (1 + 1e-13)
         #: ``|N|`` of a pose with ``|det J_n| = 1`` and home leg lengths.
         self.polynomial_scale = float(np.prod(home_legs) * length ** 3)
         self.polynomial = SingularityPolynomial(
@@ -837,9 +839,8 @@ class Mechanism:
         rho = self._error_base + (self._error_elimination * max(lengths)
                                   + self._error_per_metre * reach
                                   + self._error_per_leg) / short
-        error = (self._column_factor * prod * self._length_cubed
-                 * math.expm1(2.02 * rho) + 1e-15 * abs(det)) * s3 \
-            * (1.0 + 1e-14)
+        error = (self._error_scale * prod * math.expm1(2.02 * rho)
+                 + 1.1e-15 * abs(det)) * s3
         polynomial = det * s3
         if not abs(det_n) + abs(polynomial) + error < math.inf:  # NaN too
             raise ValueError('the pose overflows floating point (det J = '
