@@ -55,9 +55,6 @@ _AVERAGE = 2.3e-16
 #: of products with rounded binomial ratios), with a margin.
 _CONVERSION = 1e-14
 
-STATUSES = ('clear', 'crossing', 'touch', 'start', 'end', 'on_locus',
-            'overflow')
-
 
 @dataclass
 class SignCheck:
