@@ -268,6 +268,8 @@ def _floats(value, size, name):
         out = list(map(float, value))
     except (TypeError, ValueError):
         raise ValueError(f'{name}: expected {size} numbers') from None
+    except OverflowError:
+        raise ValueError(f'{name}: a number too large for a float') from None
     if len(out) != size:
         raise ValueError(f'Expected `{name}` to have shape ({size},), got '
                          f'({len(out)},).')

@@ -192,6 +192,9 @@ def pose_terms(quaternion, home=(0.0, 0.0, 0.0, 1.0),
     except (TypeError, ValueError):
         raise ValueError('Expected `orientation` to have shape (4,), got '
                          f'{np.shape(quaternion)}.') from None
+    except OverflowError:
+        raise ValueError('orientation: a number too large for a float') \
+            from None
     norm = math.sqrt(x * x + y * y + z * z + w * w)
     if not norm < 1e150:
         # Overflow, or not finite: rescale by the largest component first
