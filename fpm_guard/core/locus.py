@@ -3,10 +3,8 @@
 At a fixed orientation the locus ``N(t, x) = 0`` is a cubic surface in the
 position (St-Onge and Gosselin); at a fixed height too it is a cubic curve
 in ``(t1, t2)``.  :func:`slice_segments` samples ``N`` on a grid and traces
-its zero set by marching squares; :func:`svg` draws it.
+its zero set by marching squares; ``fpm-guard locus --svg`` draws it.
 """
-
-from xml.sax.saxutils import escape
 
 import numpy as np
 
@@ -133,55 +131,3 @@ def slice_segments(axis, values, tolerance=0.0):
     pair = np.stack([np.where(saddle[:, None, None], s1, one), s2], axis=1)
     keep = np.stack([(count == 2) | saddle, saddle], axis=1)
     return pair[keep].reshape(-1, 2, 2)
-
-
-def svg(segments, extent, title='', base_points=None, size=480):
-    """Draw locus segments in the square ``[-extent, extent]`` as SVG.
-
-    Parameters
-    ----------
-    segments : ndarray, shape (k, 2, 2)
-    extent : float
-    title : str
-    base_points : array-like, shape (6, 3), optional
-        Drawn as the base polygon, for scale.
-    size : int
-        Pixels per side.
-
-    Returns
-    -------
-    str
-    """
-    margin = 40
-    scale = (size - 2 * margin) / (2 * extent)
-
-    def px(x, y):
-        return (margin + (x + extent) * scale,
-                size - margin - (y + extent) * scale)
-
-    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{size}" '
-           f'height="{size}" viewBox="0 0 {size} {size}">',
-           f'<rect width="{size}" height="{size}" fill="white"/>',
-           f'<rect x="{margin}" y="{margin}" width="{size - 2 * margin}" '
-           f'height="{size - 2 * margin}" fill="none" stroke="#888"/>']
-    ox, oy = px(0.0, 0.0)
-    out.append(f'<line x1="{margin}" y1="{oy:.1f}" x2="{size - margin}" '
-               f'y2="{oy:.1f}" stroke="#ddd"/>')
-    out.append(f'<line x1="{ox:.1f}" y1="{margin}" x2="{ox:.1f}" '
-               f'y2="{size - margin}" stroke="#ddd"/>')
-    if base_points is not None:
-        pts = ' '.join('{:.1f},{:.1f}'.format(*px(b[0], b[1]))
-                       for b in np.asarray(base_points))
-        out.append(f'<polygon points="{pts}" fill="none" stroke="#36c" '
-                   'stroke-dasharray="4 3"/>')
-    for (a, b) in segments:
-        (x1, y1), (x2, y2) = px(*a), px(*b)
-        out.append(f'<line x1="{x1:.2f}" y1="{y1:.2f}" x2="{x2:.2f}" '
-                   f'y2="{y2:.2f}" stroke="#c00" stroke-width="1.5"/>')
-    out.append(f'<text x="{margin}" y="{margin - 12}" font-family="sans-serif"'
-               f' font-size="13">{escape(title)}</text>')
-    out.append(f'<text x="{margin}" y="{size - 12}" font-family="sans-serif" '
-               f'font-size="11">x, y in [-{extent:g}, {extent:g}] m; red: '
-               'det J = 0; dashed: base joints</text>')
-    out.append('</svg>')
-    return '\n'.join(out) + '\n'
