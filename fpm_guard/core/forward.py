@@ -1,0 +1,1063 @@
+r"""Forward kinematics: the pose from measured leg lengths (numpy only).
+
+Newton iteration on the leg-length equations
+
+.. math::
+
+    f_i(t, R) = |t + R a_i - B_i| - l_i = 0, \qquad i = 1 \dots 6,
+
+from a start pose.  A small motion ``(dt, w)`` (``w`` the rotation vector
+in the base frame, ``R' = rot(w) R``) changes leg ``i`` by
+``n_i . dt + (r_i x n_i) . w`` with ``n_i = u_i / d_i`` and ``r_i = R a_i``:
+the rows of ``D^-1 J^T``, the transpose of the core's Jacobian with its
+columns divided by the leg lengths (Di Gregorio, Eq. 5).  Each step solves
+``D^-1 J^T (dt; w) = l - d`` and composes the rotation (a unit quaternion
+times the increment's, never a sum of components).
+
+Staying on the start's branch.  A 6-6 platform has up to 40 assembly modes
+for one set of lengths, separated by ``det J = 0``.  The iteration:
+
+* keeps every accepted iterate on the start's side of ``det J = 0`` (the
+  sign of the pivots' product of each step's factorization; an iterate of
+  the other sign is rejected and the step halved);
+* caps each step (:data:`MAX_TRANSLATION` mechanism sizes,
+  :data:`MAX_ROTATION` rad) and halves a step that does not reduce the
+  residual (damped Newton);
+* and, at the end, proves with the guard's rigorous test
+  (:meth:`Mechanism.check_step`: rounding bounds included) that ``det J``
+  keeps one strict sign along the straight segment, in position and
+  Rodrigues parameters, from the start pose to the answer.
+
+Only then is the answer ``converged``: it is joined to the start by a path
+free of singularities.  Otherwise, or when the iteration does not reach
+the tolerance within ``max_iterations`` steps, the result says why
+(``reason``) and gives no pose.
+
+References
+----------
+R. Di Gregorio, Singularity-locus expression of a class of parallel
+mechanisms, Eqs. (5)-(6).
+"""
+
+from dataclasses import dataclass
+from dataclasses import field
+from functools import cached_property
+import math
+import weakref
+
+from fpm_guard.core.classify import normalized_jacobian
+from fpm_guard.core.polynomial import SingularityPolynomial
+from fpm_guard.core.rotations import matrix_from_quaternion
+from fpm_guard.core.rotations import normalize_quaternions
+from fpm_guard.core.rotations import quaternion_conjugate
+from fpm_guard.core.rotations import quaternion_multiply
+from fpm_guard.core.rotations import REPRESENTATION_TOLERANCE
+import numpy as np
+
+#: Default residual tolerance: this fraction of the mechanism's size
+#: (``max(size, characteristic_length)``), metres.
+TOLERANCE = 1e-10
+
+#: Default bound on the Newton steps (accepted and rejected) of one pose.
+MAX_ITERATIONS = 60
+
+#: Largest translation of one step, in mechanism sizes.
+MAX_TRANSLATION = 0.5
+
+#: Largest rotation of one step, radians.
+MAX_ROTATION = 0.5
+
+#: Halvings of one step before the iteration gives up.
+MAX_HALVINGS = 30
+
+#: Relative slack of the reachability tests (rounding of lengths computed
+#: from a valid pose).
+REACH_SLACK = 1e-12
+
+#: Relative rounding bound of ``SingularityPolynomial.__call__`` (batched
+#: path): monomials of at most 9 factors, a sum of 84 then of 20 products,
+#: ``gamma_115 ~ 1.3e-14`` of the same evaluation in absolute values; a
+#: margin of about 8.
+EVALUATION_ROUNDING = 1e-13
+
+#: Poses per chunk of :func:`forward_batch` for a recording.
+CHUNK = 512
+
+_CACHE = weakref.WeakKeyDictionary()
+
+
+class _Geometry:
+    """Per-mechanism constants of the forward kinematics, computed once."""
+
+    def __init__(self, mech):
+        base = mech.base_points
+        plat = mech.platform_points
+        self.legs = tuple(zip(map(tuple, plat.tolist()),
+                              map(tuple, base.tolist())))
+        self.scale = max(mech.size, mech.characteristic_length)
+        pairs = []
+        for i in range(6):
+            for j in range(i + 1, 6):
+                b = float(np.linalg.norm(base[i] - base[j]))
+                c = float(np.linalg.norm(plat[i] - plat[j]))
+                pairs.append((i, j, b + c, abs(b - c)))
+        self.pairs = tuple(pairs)
+        self.short = mech.coincidence_tolerance
+        home = mech.evaluate(mech.home_position, mech.home_orientation)
+        #: Shortest leg at home (the scale of the legs' curvature).
+        self.shortest = min(home.lengths)
+        self.limit = mech.position_limit
+        c = mech.polynomial.coefficients
+        e = mech.polynomial.error
+        # |N_computed - N| <= bound(|t|, |x|) (see EVALUATION_ROUNDING).
+        self.bound = SingularityPolynomial(
+            EVALUATION_ROUNDING * np.abs(c) + 1.01 * e)
+        #: ``|C| + error``: its partials at ``|v|`` bound ``|dN/dv|``.
+        self.absolute = SingularityPolynomial(np.abs(c) + e)
+
+
+def _geometry(mech):
+    geo = _CACHE.get(mech)
+    if geo is None:
+        geo = _CACHE[mech] = _Geometry(mech)
+    return geo
+
+
+# -- input ------------------------------------------------------------------
+
+def _limits(limits, name='limits'):
+    """``(lower, upper)`` stroke limits as two lists of 6 floats, or None."""
+    if limits is None:
+        return None
+    try:
+        lower, upper = limits
+        lo = np.broadcast_to(np.asarray(lower, dtype=float), (6,))
+        hi = np.broadcast_to(np.asarray(upper, dtype=float), (6,))
+    except (TypeError, ValueError):
+        raise ValueError(f'{name}: expected (lower, upper), each one number '
+                         'or 6 numbers') from None
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))
+            and np.all(lo <= hi)):
+        raise ValueError(f'{name}: expected finite lower <= upper')
+    return lo.tolist(), hi.tolist()
+
+
+def check_lengths(mechanism, lengths, limits=None):
+    r"""Check six leg lengths; return them as a list of floats.
+
+    Necessary conditions for a pose to exist: for every pair of legs
+    ``i, j`` the closed chain ``B_i P_i P_j B_j`` has sides ``l_i``,
+    ``c = |a_i - a_j|`` (fixed on the platform), ``l_j`` and
+    ``b = |B_i - B_j|``, and no side of a closed polygon is longer than
+    the sum of the others:
+
+    .. math::
+
+        |l_i - l_j| \le b + c, \qquad l_i + l_j \ge |b - c|
+
+    (the two other inequalities, ``b <= c + l_i + l_j`` and
+    ``c <= b + l_i + l_j``, are the second one).  With coincident joints
+    (``c = 0`` or ``b = 0``) these are the triangle inequalities.  They are
+    necessary, not sufficient.
+
+    Parameters
+    ----------
+    mechanism : Mechanism
+    lengths : array-like, shape (6,)
+        Leg lengths ``|P_i - B_i|``, metres.
+    limits : (array-like, array-like), optional
+        Stroke limits ``(lower, upper)``, each one number or six.
+
+    Returns
+    -------
+    list of 6 floats
+
+    Raises
+    ------
+    ValueError
+        Wrong count, a non-finite or non-positive length, a length outside
+        the strokes, or lengths that no pose can reach; the message names
+        the legs.
+    """
+    geo = _geometry(mechanism)
+    return _check(geo, lengths, _limits(limits))
+
+
+def _check(geo, lengths, limits):
+    try:
+        out = [float(v) for v in lengths]
+    except TypeError:
+        raise ValueError('lengths: expected 6 numbers, got '
+                         f'{type(lengths).__name__}') from None
+    except ValueError:
+        raise ValueError('lengths: expected 6 numbers') from None
+    except OverflowError:
+        raise ValueError('lengths: a number too large for a float') from None
+    if len(out) != 6:
+        raise ValueError(f'lengths: expected 6 leg lengths, got {len(out)}')
+    for i, v in enumerate(out):
+        if not math.isfinite(v):
+            raise ValueError(f'lengths: leg {i + 1} is {v}: expected a finite '
+                             'number')
+        if not v > geo.short:
+            raise ValueError(f'lengths: leg {i + 1} is {v:.6g} m: expected a '
+                             f'positive length (> {geo.short:.3g} m)')
+        if v > geo.limit:
+            raise ValueError(f'lengths: leg {i + 1} is {v:.6g} m, beyond '
+                             f'{geo.limit:.3g} m (out of range)')
+    if limits is not None:
+        for i, (v, lo, hi) in enumerate(zip(out, *limits)):
+            if not lo <= v <= hi:
+                raise ValueError(f'lengths: leg {i + 1} is {v:.6g} m, '
+                                 f'outside its stroke [{lo:.6g}, {hi:.6g}] m')
+    for i, j, total, gap in geo.pairs:
+        li, lj = out[i], out[j]
+        slack = REACH_SLACK * (total + li + lj)
+        if abs(li - lj) > total + slack:
+            raise ValueError(
+                f'lengths: legs {i + 1} and {j + 1} differ by '
+                f'{abs(li - lj):.6g} m, more than |B_{i + 1} - B_{j + 1}| + '
+                f'|a_{i + 1} - a_{j + 1}| = {total:.6g} m: no pose reaches '
+                'them')
+        if li + lj < gap - slack:
+            raise ValueError(
+                f'lengths: legs {i + 1} and {j + 1} sum to {li + lj:.6g} m, '
+                f'less than ||B_{i + 1} - B_{j + 1}| - |a_{i + 1} - '
+                f'a_{j + 1}|| = {gap:.6g} m: no pose reaches them')
+    return out
+
+
+# -- results ----------------------------------------------------------------
+
+def _condition(mech, position, orientation):
+    """``(cond_2(J_n), sigma_min(J_n))`` at a pose (numpy SVD)."""
+    t = np.asarray(position, dtype=float)
+    p = mech.points(t, orientation)
+    jn = normalized_jacobian(p, mech.base_points, t,
+                             mech.characteristic_length)
+    s = np.linalg.svd(jn, compute_uv=False)
+    low = s[..., -1]
+    with np.errstate(divide='ignore'):
+        return s[..., 0] / low, low
+
+
+@dataclass
+class ForwardResult:
+    """The answer of :func:`forward` for one pose.
+
+    ``position`` and ``orientation`` (``(qx, qy, qz, qw)``) are None unless
+    ``converged``.  ``residual`` (metres, the largest ``|d_i - l_i|``) and
+    ``det_normalized`` are those of the answer, or of the last iterate when
+    it failed (NaN when there is none).  ``condition`` (the condition number
+    of ``J_n``, which grows without bound as the pose nears ``det J = 0``)
+    and ``min_singular_value`` (of ``J_n``) are computed on first access.
+    """
+
+    mechanism: object = field(repr=False)
+    position: tuple
+    orientation: tuple
+    converged: bool
+    iterations: int
+    residual: float
+    det_normalized: float
+    reason: str = None
+    #: The solution's :class:`PoseEvaluation` (converged only): pass the
+    #: result as the next call's ``near`` to skip evaluating the start.
+    evaluation: object = field(default=None, repr=False)
+    #: ``(position, orientation)`` of the last iterate, for diagnosis.
+    last: tuple = field(default=None, repr=False)
+
+    @cached_property
+    def _svd(self):
+        pose = (self.position, self.orientation) if self.converged \
+            else self.last
+        if pose is None:
+            return math.nan, math.nan
+        cond, low = _condition(self.mechanism, *pose)
+        return float(cond), float(low)
+
+    @property
+    def condition(self):
+        """Condition number ``sigma_max / sigma_min`` of ``J_n``."""
+        return self._svd[0]
+
+    @property
+    def min_singular_value(self):
+        """Smallest singular value of ``J_n``."""
+        return self._svd[1]
+
+    def as_dict(self):
+        """Plain types for JSON (non-finite figures as None)."""
+        def num(v):
+            return v if math.isfinite(v) else None
+        return {
+            'position': None if self.position is None
+            else list(self.position),
+            'orientation': None if self.orientation is None
+            else list(self.orientation),
+            'converged': bool(self.converged),
+            'iterations': int(self.iterations),
+            'residual': num(self.residual),
+            'det_normalized': num(self.det_normalized),
+            'condition': num(self.condition),
+            'reason': self.reason,
+        }
+
+
+# -- one pose, plain floats ---------------------------------------------------
+
+def _rows(t, r, legs, target):
+    """Rows ``(n_i, r_i x n_i, l_i - d_i)`` and ``sum (l_i - d_i)^2``."""
+    t1, t2, t3 = t
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r
+    rows = []
+    total = 0.0
+    worst = 0.0
+    for ((ax, ay, az), (bx, by, bz)), li in zip(legs, target):
+        px = r00 * ax + r01 * ay + r02 * az
+        py = r10 * ax + r11 * ay + r12 * az
+        pz = r20 * ax + r21 * ay + r22 * az
+        ux = t1 + px - bx
+        uy = t2 + py - by
+        uz = t3 + pz - bz
+        d = math.sqrt(ux * ux + uy * uy + uz * uz)
+        if d == 0.0:
+            return None, math.inf, math.inf
+        ux /= d
+        uy /= d
+        uz /= d
+        e = li - d
+        total += e * e
+        if abs(e) > worst:
+            worst = abs(e)
+        rows.append([ux, uy, uz, py * uz - pz * uy, pz * ux - px * uz,
+                     px * uy - py * ux, e])
+    return rows, total, worst
+
+
+def _solve(rows):
+    """Solve the 6x7 augmented system in place; ``(x, det)``.
+
+    Gaussian elimination with partial pivoting; ``det`` is the product of
+    the pivots with the permutation's sign (0.0 for a zero pivot column).
+    """
+    det = 1.0
+    for k in range(6):
+        pivot, size = k, abs(rows[k][k])
+        for i in range(k + 1, 6):
+            v = abs(rows[i][k])
+            if v > size:
+                pivot, size = i, v
+        if size == 0.0:
+            return None, 0.0
+        if pivot != k:
+            rows[k], rows[pivot] = rows[pivot], rows[k]
+            det = -det
+        top = rows[k]
+        p = top[k]
+        det *= p
+        for i in range(k + 1, 6):
+            row = rows[i]
+            f = row[k] / p
+            if f != 0.0:
+                for j in range(k + 1, 7):
+                    row[j] -= f * top[j]
+    x = [0.0] * 6
+    for k in range(5, -1, -1):
+        row = rows[k]
+        s = row[6]
+        for j in range(k + 1, 6):
+            s -= row[j] * x[j]
+        x[k] = s / row[k]
+    return x, det
+
+
+def _unrolled_source():
+    """Source of :func:`_solve` with every loop unrolled (same arithmetic).
+
+    The same elimination, pivots and operations in the same order as the
+    loops of :func:`_solve`, written out: about twice as fast in CPython
+    (no range objects, constant indices).  Compiled on first use.
+    """
+    lines = ['def solve(rows):', '    det = 1.0']
+    add = lines.append
+    for k in range(6):
+        add(f'    pivot, size = {k}, abs(rows[{k}][{k}])')
+        for i in range(k + 1, 6):
+            add(f'    v = abs(rows[{i}][{k}])')
+            add('    if v > size:')
+            add(f'        pivot, size = {i}, v')
+        add('    if size == 0.0:')
+        add('        return None, 0.0')
+        add(f'    if pivot != {k}:')
+        add(f'        rows[{k}], rows[pivot] = rows[pivot], rows[{k}]')
+        add('        det = -det')
+        add(f'    top = rows[{k}]')
+        add(f'    p = top[{k}]')
+        add('    det *= p')
+        add('    ' + ', '.join(f't{j}' for j in range(k + 1, 7))
+            + f', = top[{k + 1}:]')
+        for i in range(k + 1, 6):
+            add(f'    row = rows[{i}]')
+            add(f'    f = row[{k}] / p')
+            add('    if f != 0.0:')
+            for j in range(k + 1, 7):
+                add(f'        row[{j}] -= f * t{j}')
+    for k in range(5, -1, -1):
+        add(f'    row = rows[{k}]')
+        add('    s = row[6]')
+        for j in range(k + 1, 6):
+            add(f'    s -= row[{j}] * x{j}')
+        add(f'    x{k} = s / row[{k}]')
+    add('    return [x0, x1, x2, x3, x4, x5], det')
+    return '\n'.join(lines) + '\n'
+
+
+_FAST = []
+
+
+def _solve_fast(rows):
+    """:func:`_solve`, unrolled (:func:`_unrolled_source`)."""
+    if not _FAST:
+        namespace = {}
+        exec(compile(_unrolled_source(), '<fpm_guard.core.forward>',
+                     'exec'), namespace)
+        _FAST.append(namespace['solve'])
+    return _FAST[0](rows)
+
+
+def _matrix(q):
+    x, y, z, w = q
+    return ((1 - 2 * (y * y + z * z), 2 * (x * y - z * w),
+             2 * (x * z + y * w)),
+            (2 * (x * y + z * w), 1 - 2 * (x * x + z * z),
+             2 * (y * z - x * w)),
+            (2 * (x * z - y * w), 2 * (y * z + x * w),
+             1 - 2 * (x * x + y * y)))
+
+
+def _apply(t, q, step, lam):
+    """Pose moved by ``lam * step``: position added, rotation composed."""
+    t = (t[0] + lam * step[0], t[1] + lam * step[1], t[2] + lam * step[2])
+    # Increment quaternion (w / 2, 1), normalized (a Cayley rotation, the
+    # rotation vector to first order), times q on the left (base frame).
+    hx, hy, hz = 0.5 * lam * step[3], 0.5 * lam * step[4], 0.5 * lam * step[5]
+    x, y, z, w = q
+    nx = x + hx * w + hy * z - hz * y
+    ny = y + hy * w + hz * x - hx * z
+    nz = z + hz * w + hx * y - hy * x
+    nw = w - hx * x - hy * y - hz * z
+    norm = math.sqrt(nx * nx + ny * ny + nz * nz + nw * nw)
+    return t, (nx / norm, ny / norm, nz / norm, nw / norm)
+
+
+def _start(mechanism, near):
+    """Evaluate the start pose (default: home) as a PoseEvaluation."""
+    if near is None:
+        return mechanism.evaluate(mechanism.home_position,
+                                  mechanism.home_orientation)
+    if isinstance(near, ForwardResult):
+        if not near.converged:
+            raise ValueError('near: a ForwardResult that did not converge '
+                             'has no pose')
+        if near.evaluation is not None and near.mechanism is mechanism:
+            return near.evaluation
+        return mechanism.evaluate(near.position, near.orientation)
+    if hasattr(near, 'polynomial_error') and hasattr(near, 'certain'):
+        if getattr(near, 'mechanism', mechanism) is mechanism:
+            return near                 # a PoseEvaluation of this mechanism
+        return mechanism.evaluate(near.t, near.q)
+    try:
+        position, orientation = near
+    except (TypeError, ValueError):
+        raise ValueError('near: expected (position, orientation)') from None
+    return mechanism.evaluate(position, orientation)
+
+
+def _failure(mech, iterations, reason, residual=math.nan, det_n=math.nan,
+             last=None):
+    return ForwardResult(mech, None, None, False, iterations, residual,
+                         det_n, reason, None, last)
+
+
+def forward(mechanism, lengths, near=None, tolerance=None,
+            max_iterations=MAX_ITERATIONS, limits=None):
+    """Pose of the platform from its six leg lengths, on the start's branch.
+
+    Parameters
+    ----------
+    mechanism : Mechanism
+    lengths : array-like, shape (6,)
+        Measured leg lengths ``|P_i - B_i|``, metres.
+    near : (array-like (3,), array-like (4,)) or ForwardResult, optional
+        Start pose ``(position, orientation)`` (``(qx, qy, qz, qw)``), the
+        last known one; default home.  A converged :class:`ForwardResult`
+        (or a :class:`PoseEvaluation`) is used as it is, without
+        re-evaluating it: the fast way to track a stream.
+    tolerance : float, optional
+        Largest accepted ``|d_i - l_i|``, metres; default
+        :data:`TOLERANCE` times the mechanism's size.
+    max_iterations : int
+        Newton steps (accepted or halved) before giving up.
+    limits : (lower, upper), optional
+        Stroke limits, each one number or six (metres).
+
+    Returns
+    -------
+    ForwardResult
+        ``converged`` only when the residual is within ``tolerance`` and
+        ``det J`` is proved to keep the start's strict sign along the
+        straight segment (in position and Rodrigues parameters) from the
+        start to the answer; otherwise ``reason`` says why.
+
+    Raises
+    ------
+    ValueError
+        Bad lengths (see :func:`check_lengths`), a bad start pose, a bad
+        tolerance.
+
+    >>> from fpm_guard.core import Mechanism
+    >>> m = Mechanism.from_file()
+    >>> r = forward(m, m.evaluate([0.01, 0.0, 0.31], [0, 0, 0.05, 1]).lengths)
+    >>> r.converged, [round(v, 9) for v in r.position]
+    (True, [0.01, 0.0, 0.31])
+    """
+    geo = _geometry(mechanism)
+    target = _check(geo, lengths, _limits(limits))
+    tol = _tolerance(geo, tolerance)
+    start = _start(mechanism, near)
+    return _forward(mechanism, geo, target, start, tol, int(max_iterations))
+
+
+def _tolerance(geo, tolerance):
+    if tolerance is None:
+        return TOLERANCE * geo.scale
+    tol = float(tolerance)
+    if not tol > 0.0 or not math.isfinite(tol):
+        raise ValueError(f'tolerance: expected a positive number, got '
+                         f'{tolerance!r}')
+    return tol
+
+
+def _forward(mech, geo, target, start, tol, max_iterations):
+    if not start.certain:
+        return _failure(mech, 0, 'the start pose cannot be told from '
+                        'det J = 0: its branch is unknown')
+    positive = start.polynomial > 0.0
+    legs = geo.legs
+    # A step this small (squared, position plus L times rotation) leaves a
+    # residual far below tol (the legs' curvature is about 1 / d): its end
+    # is evaluated at once, and its residual checked there.
+    small = 0.01 * tol * geo.shortest
+    scale2 = geo.scale * geo.scale
+    t, q = start.t, start.q
+    rows, norm, worst = _rows(t, _matrix(q), legs, target)
+    base = None             # last accepted iterate: (t, q, step, norm)
+    lam = 1.0
+    halvings = 0
+    it = 0
+    end = None
+    while True:
+        if worst <= tol:
+            end = mech.evaluate(t, q)
+            residual = max(abs(d - li) for d, li in zip(end.lengths, target))
+            if residual <= tol:
+                break
+        if it >= max_iterations:
+            return _failure(mech, it, f'no convergence in {it} iterations '
+                            f'(residual {worst:.3g} m)', worst, math.nan,
+                            (t, q))
+        accept = False
+        if rows is not None:
+            step, det = _solve_fast(rows)
+            if step is not None and (det > 0.0) == positive and (
+                    base is None or norm < base[3]):
+                accept = True
+        if accept:
+            # Cap the step (a trust region): translation and rotation.
+            move = step[0] * step[0] + step[1] * step[1] + step[2] * step[2]
+            turn = step[3] * step[3] + step[4] * step[4] + step[5] * step[5]
+            lam = 1.0
+            if move > MAX_TRANSLATION ** 2 * scale2 or \
+                    turn > MAX_ROTATION ** 2:
+                lam = min(MAX_TRANSLATION * geo.scale / math.sqrt(move),
+                          MAX_ROTATION / math.sqrt(turn))
+            base = (t, q, step, norm)
+            halvings = 0
+            if lam == 1.0 and move + turn * scale2 <= small:
+                t, q = _apply(t, q, step, 1.0)
+                it += 1
+                end = mech.evaluate(t, q)
+                residual = max(abs(d - li)
+                               for d, li in zip(end.lengths, target))
+                if residual <= tol:
+                    break
+                rows, norm, worst = _rows(t, _matrix(q), legs, target)
+                continue
+        else:
+            if base is None:
+                reason = ('the Jacobian is singular at the start pose'
+                          if rows is not None else 'a leg of zero length '
+                          'at the start pose')
+                return _failure(mech, it, reason, worst, math.nan, (t, q))
+            halvings += 1
+            lam *= 0.5
+            if halvings > MAX_HALVINGS:
+                return _failure(
+                    mech, it, "no step keeps the iteration on the start's "
+                    'side of det J = 0 and reduces the residual (residual '
+                    f'{math.sqrt(base[3]):.3g} m)', math.sqrt(base[3]),
+                    math.nan, (base[0], base[1]))
+        t, q = _apply(base[0], base[1], base[2], lam)
+        it += 1
+        rows, norm, worst = _rows(t, _matrix(q), legs, target)
+    if not end.certain:
+        return _failure(mech, it, 'the solution cannot be told from '
+                        'det J = 0', residual, end.det_normalized, (t, q))
+    if (end.polynomial > 0.0) != positive:
+        return _failure(mech, it, 'the solution lies across det J = 0 from '
+                        'the start (another assembly mode)', residual,
+                        end.det_normalized, (t, q))
+    check = mech.check_step(start, end)
+    if not check.clear:
+        return _failure(mech, it, 'the segment from the start to the '
+                        f'solution is not proved clear of det J = 0 '
+                        f'({check.status})', residual, end.det_normalized,
+                        (t, q))
+    return ForwardResult(mech, end.t, end.q, True, it, residual,
+                         end.det_normalized, None, end, (t, q))
+
+
+# -- many poses, vectorized ---------------------------------------------------
+
+@dataclass
+class ForwardBatch:
+    """The answers of :func:`forward_batch`, one row per pose.
+
+    ``position`` (n, 3) and ``orientation`` (n, 4) are NaN where not
+    ``converged``; ``reason`` lists None or why.  ``condition`` (n,) is
+    computed on first access, at the answers (NaN where none).
+    """
+
+    mechanism: object = field(repr=False)
+    position: np.ndarray
+    orientation: np.ndarray
+    converged: np.ndarray
+    iterations: np.ndarray
+    residual: np.ndarray
+    det_normalized: np.ndarray
+    reason: list
+
+    def __len__(self):
+        return len(self.converged)
+
+    @cached_property
+    def condition(self):
+        """Condition numbers of ``J_n`` at the answers, (n,)."""
+        out = np.full(len(self), math.nan)
+        ok = self.converged
+        if np.any(ok):
+            out[ok] = _condition(self.mechanism, self.position[ok],
+                                 self.orientation[ok])[0]
+        return out
+
+    def as_dict(self, i):
+        """Pose ``i`` as plain types for JSON (see ForwardResult.as_dict)."""
+        def num(v):
+            v = float(v)
+            return v if math.isfinite(v) else None
+        ok = bool(self.converged[i])
+        return {
+            'position': self.position[i].tolist() if ok else None,
+            'orientation': self.orientation[i].tolist() if ok else None,
+            'converged': ok,
+            'iterations': int(self.iterations[i]),
+            'residual': num(self.residual[i]),
+            'det_normalized': num(self.det_normalized[i]),
+            'condition': num(self.condition[i]),
+            'reason': self.reason[i],
+        }
+
+
+#: Failure codes of the vectorized iteration and their reasons.
+_REASONS = {
+    1: 'no convergence within max_iterations',
+    2: 'the Jacobian is singular at the start pose',
+    3: "no step keeps the iteration on the start's side of det J = 0 and "
+       'reduces the residual',
+    4: 'the solution cannot be told from det J = 0',
+    5: 'the solution lies across det J = 0 from the start (another '
+       'assembly mode)',
+    6: 'the solution is a half turn from home (representation singularity)',
+    7: 'the start pose cannot be told from det J = 0: its branch is unknown',
+    8: 'the segment from the start to the solution is not proved clear of '
+       'det J = 0',
+    9: 'no converged previous pose to start from',
+}
+
+
+def _legs_batch(mech, t, q):
+    """``u`` (n, 6, 3), ``r = R a`` (n, 6, 3), ``d`` (n, 6)."""
+    r = np.einsum('npq,iq->nip', matrix_from_quaternion(q),
+                  mech.platform_points)
+    u = t[:, None, :] + r - mech.base_points
+    d = np.sqrt(np.einsum('nij,nij->ni', u, u))
+    return u, r, d
+
+
+def _apply_batch(t, q, step, lam):
+    t = t + lam[:, None] * step[:, :3]
+    h = np.empty_like(q)
+    h[:, :3] = 0.5 * lam[:, None] * step[:, 3:]
+    h[:, 3] = 1.0
+    q = quaternion_multiply(h, q)
+    return t, q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def _newton_batch(mech, geo, t, q, positive, target, tol, max_iterations):
+    """Vectorized :func:`forward` iteration; returns the final iterates.
+
+    Returns ``(t, q, iterations, code)``: ``code`` 0 where the residual
+    reached ``tol`` (the answer is still to be checked), else a key of
+    :data:`_REASONS`.
+    """
+    n = len(t)
+    t = np.array(t, dtype=float)
+    q = np.array(q, dtype=float)
+    iterations = np.zeros(n, dtype=np.int64)
+    code = np.full(n, -1)
+    base_t = np.empty_like(t)
+    base_q = np.empty_like(q)
+    base_step = np.zeros((n, 6))
+    base_norm = np.full(n, math.inf)
+    has_base = np.zeros(n, dtype=bool)
+    lam = np.ones(n)
+    halvings = np.zeros(n, dtype=np.int64)
+    active = np.arange(n)
+    scale = geo.scale
+    while active.size:
+        ta, qa = t[active], q[active]
+        u, r, d = _legs_batch(mech, ta, qa)
+        e = target[active] - d
+        worst = np.max(np.abs(e), axis=1)
+        done = worst <= tol
+        code[active[done]] = 0
+        out = (~done) & (iterations[active] >= max_iterations)
+        code[active[out]] = 1
+        keep = ~(done | out)
+        active, ta, qa = active[keep], ta[keep], qa[keep]
+        if not active.size:
+            break
+        u, r, d, e = u[keep], r[keep], d[keep], e[keep]
+        norm = np.einsum('ni,ni->n', e, e)
+        unit = u / d[:, :, None]
+        m = np.empty((active.size, 6, 6))
+        m[:, :, :3] = unit
+        m[:, :, 3:] = np.cross(r, unit)
+        det = np.linalg.det(m)
+        ok = np.isfinite(det) & (det != 0.0)
+        m[~ok] = np.eye(6)
+        step = np.linalg.solve(m, e[:, :, None])[:, :, 0]
+        accept = ok & ((det > 0.0) == positive[active]) & (
+            norm < base_norm[active]) & np.all(np.isfinite(step), axis=1)
+        # Accepted: the new base of the iteration, the step capped.
+        idx = active[accept]
+        s = step[accept]
+        move = np.sqrt(np.einsum('ni,ni->n', s[:, :3], s[:, :3]))
+        turn = np.sqrt(np.einsum('ni,ni->n', s[:, 3:], s[:, 3:]))
+        with np.errstate(divide='ignore'):
+            lam[idx] = np.minimum(1.0, np.minimum(
+                MAX_TRANSLATION * scale / move, MAX_ROTATION / turn))
+        base_t[idx] = ta[accept]
+        base_q[idx] = qa[accept]
+        base_step[idx] = s
+        base_norm[idx] = norm[accept]
+        has_base[idx] = True
+        halvings[idx] = 0
+        # Rejected: halve the last accepted step, or give up.
+        rej = active[~accept]
+        first = rej[~has_base[rej]]
+        code[first] = 2
+        rej = rej[has_base[rej]]
+        halvings[rej] += 1
+        lam[rej] *= 0.5
+        code[rej[halvings[rej] > MAX_HALVINGS]] = 3
+        active = active[code[active] < 0]
+        if not active.size:
+            break
+        t[active], q[active] = _apply_batch(
+            base_t[active], base_q[active], base_step[active], lam[active])
+        iterations[active] += 1
+    return t, q, iterations, code
+
+
+def _terms_batch(mech, geo, t, q):
+    """``x``, ``N``, its rounding bound, ``d`` and ``det_n`` per pose.
+
+    ``x`` is NaN (and ``N`` with it) at the representation singularity.
+    """
+    rel = quaternion_multiply(quaternion_conjugate(mech.home_orientation), q)
+    w = rel[:, 3]
+    sign = np.where(w < 0.0, -1.0, 1.0)
+    w = w * sign
+    valid = w >= REPRESENTATION_TOLERANCE
+    x = rel[:, :3] * (sign / np.where(valid, w, 1.0))[:, None]
+    x[~valid] = np.nan
+    value = mech.polynomial(t, x)
+    bound = geo.bound(np.abs(t), np.abs(x)) * (1.0 + 1e-12)
+    _, _, d = _legs_batch(mech, t, q)
+    s = 1.0 + np.einsum('ni,ni->n', x, x)
+    det_n = value / (s * s * s * np.prod(d, axis=1)
+                     * mech.characteristic_length ** 3)
+    return x, value, bound, d, det_n
+
+
+def _certify(mech, geo, ta, xa, na, ea, tb, xb, nb, eb):
+    """Prove ``det J`` of one strict sign on each segment ``a -> b``.
+
+    Both ends proved non-zero and of one sign, then the box certificate of
+    :meth:`Mechanism.step_certified` per segment, over the segment's own
+    box (partials of the polynomial with absolute coefficients at the
+    box's corner); where it fails, the exact test
+    (:meth:`Mechanism.crossings`).  Returns a boolean array.
+    """
+    va = np.concatenate([ta, xa], axis=1)
+    vb = np.concatenate([tb, xb], axis=1)
+    same = (np.abs(na) > ea) & (np.abs(nb) > eb) & ((na > 0) == (nb > 0))
+    corner = np.maximum(np.abs(va), np.abs(vb))
+    ok = np.zeros(len(va), dtype=bool)
+    if np.any(same):
+        c = corner[same]
+        _, grad = geo.absolute.value_and_gradient(c[:, :3], c[:, 3:])
+        slope = np.einsum('ni,ni->n', np.abs(vb[same] - va[same]), grad)
+        anchor = np.maximum(np.abs(na[same]) - ea[same],
+                            np.abs(nb[same]) - eb[same])
+        ok[same] = anchor > 1.001 * slope
+    for i in np.flatnonzero(same & ~ok):
+        ok[i] = mech.crossings(ta[i].tolist(), xa[i].tolist(),
+                               tb[i].tolist(), xb[i].tolist(),
+                               True)[1].clear
+    return ok
+
+
+def _finish(mech, geo, t, q, code, target, tol, positive):
+    """Check the answers of :func:`_newton_batch`; codes updated."""
+    x, value, bound, d, det_n = _terms_batch(mech, geo, t, q)
+    residual = np.max(np.abs(d - target), axis=1)
+    code = code.copy()
+    good = code == 0
+    code[good & ~np.all(np.isfinite(x), axis=1)] = 6
+    good = code == 0
+    code[good & (residual > tol)] = 1
+    code[(code == 0) & ~(np.abs(value) > bound)] = 4
+    code[(code == 0) & ((value > 0.0) != positive)] = 5
+    return x, value, bound, residual, det_n, code
+
+
+def _batch_input(geo, lengths, limits):
+    try:
+        arr = np.asarray(lengths, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError('lengths: expected an array of shape (n, 6)') \
+            from None
+    if arr.ndim != 2 or arr.shape[1] != 6:
+        raise ValueError('lengths: expected shape (n, 6), got '
+                         f'{arr.shape}')
+    if not np.all(np.isfinite(arr)):
+        row = int(np.flatnonzero(~np.all(np.isfinite(arr), axis=1))[0])
+        raise ValueError(f'lengths: row {row}: expected finite numbers')
+    bad = np.flatnonzero(~np.all(arr > geo.short, axis=1)
+                         | ~np.all(arr <= geo.limit, axis=1))
+    if limits is not None:
+        lo, hi = np.array(limits[0]), np.array(limits[1])
+        bad = np.union1d(bad, np.flatnonzero(
+            ~np.all((arr >= lo) & (arr <= hi), axis=1)))
+    for i, j, total, gap in geo.pairs:
+        li, lj = arr[:, i], arr[:, j]
+        slack = REACH_SLACK * (total + li + lj)
+        bad = np.union1d(bad, np.flatnonzero(
+            (np.abs(li - lj) > total + slack) | (li + lj < gap - slack)))
+    if bad.size:
+        row = int(bad[0])
+        try:
+            _check(geo, arr[row].tolist(), limits)
+        except ValueError as e:
+            raise ValueError(f'row {row}: {e}') from None
+    return arr
+
+
+def forward_batch(mechanism, lengths, near=None, tolerance=None,
+                  max_iterations=MAX_ITERATIONS, limits=None, chunk=CHUNK):
+    """Forward kinematics of many poses, vectorized across poses.
+
+    Parameters
+    ----------
+    mechanism : Mechanism
+    lengths : array-like, shape (n, 6)
+        Leg lengths, metres, one pose a row.
+    near : start pose(s), optional
+        One ``(position (3,), orientation (4,))`` (or a converged
+        :class:`ForwardResult`; default home): a **recording**, each pose
+        starting from the previous converged answer (the first from
+        ``near``), exactly as repeated :func:`forward` calls would, and
+        each answer joined to the previous one by a segment proved clear
+        of ``det J = 0``.  Or ``(positions (n, 3), orientations (n, 4))``:
+        **independent** starts, pose ``i`` from start ``i``.
+    tolerance, max_iterations, limits
+        As in :func:`forward`.
+    chunk : int
+        Poses solved together in a recording (see the notes).
+
+    Returns
+    -------
+    ForwardBatch
+
+    Raises
+    ------
+    ValueError
+        A bad row of ``lengths`` (the row is named) or a bad start.
+
+    Notes
+    -----
+    A recording is solved a chunk at a time: every pose of the chunk first
+    from the chunk's start (vectorized), then again from the previous
+    pose's answer of that first pass (vectorized).  Where both passes agree
+    the second pass is what repeated :func:`forward` calls give; at the
+    first pose where they do not (or a pose fails), the next chunk starts
+    after it, from its answer (or the last converged one), and chunks
+    shrink until the passes agree again.
+    """
+    geo = _geometry(mechanism)
+    lim = _limits(limits)
+    target = _batch_input(geo, lengths, lim)
+    tol = _tolerance(geo, tolerance)
+    chunk = max(1, int(chunk))
+    independent = False
+    if near is not None and not isinstance(near, ForwardResult) and \
+            not hasattr(near, 'polynomial_error'):
+        try:
+            position, orientation = near
+            independent = np.ndim(position) == 2
+        except (TypeError, ValueError):
+            raise ValueError('near: expected (position, orientation)') \
+                from None
+    if independent:
+        return _independent(mechanism, geo, target, position, orientation,
+                            tol, int(max_iterations))
+    start = _start(mechanism, near)
+    return _recording(mechanism, geo, target, start, tol,
+                      int(max_iterations), chunk)
+
+
+def _pack(mech, n):
+    return ForwardBatch(mech, np.full((n, 3), math.nan),
+                        np.full((n, 4), math.nan), np.zeros(n, dtype=bool),
+                        np.zeros(n, dtype=np.int64), np.full(n, math.nan),
+                        np.full(n, math.nan), [None] * n)
+
+
+def _independent(mech, geo, target, position, orientation, tol,
+                 max_iterations):
+    n = len(target)
+    t0 = np.asarray(position, dtype=float)
+    if t0.shape != (n, 3) or not np.all(np.isfinite(t0)):
+        raise ValueError(f'near: expected finite positions of shape ({n}, '
+                         f'3), got {t0.shape}')
+    q0 = normalize_quaternions(orientation)
+    if q0.shape != (n, 4):
+        raise ValueError(f'near: expected orientations of shape ({n}, 4), '
+                         f'got {q0.shape}')
+    x0, n0, e0, _, _ = _terms_batch(mech, geo, t0, q0)
+    positive = n0 > 0.0
+    t, q, iterations, code = _newton_batch(mech, geo, t0, q0, positive,
+                                           target, tol, max_iterations)
+    code[~(np.abs(n0) > e0)] = 7
+    x, value, bound, residual, det_n, code = _finish(
+        mech, geo, t, q, code, target, tol, positive)
+    good = np.flatnonzero(code == 0)
+    ok = _certify(mech, geo, t0[good], x0[good], n0[good], e0[good],
+                  t[good], x[good], value[good], bound[good])
+    code[good[~ok]] = 8
+    out = _pack(mech, n)
+    _store(out, slice(0, n), t, q, iterations, residual, det_n, code)
+    return out
+
+
+def _store(out, where, t, q, iterations, residual, det_n, code):
+    good = code == 0
+    idx = np.arange(len(out))[where]
+    out.converged[idx] = good
+    out.position[idx[good]] = t[good]
+    out.orientation[idx[good]] = q[good]
+    out.iterations[idx] = iterations
+    out.residual[idx] = residual
+    out.det_normalized[idx] = det_n
+    for i, c in zip(idx, code):
+        out.reason[i] = None if c == 0 else _REASONS.get(int(c), 'failed')
+
+
+def _recording(mech, geo, target, start, tol, max_iterations, chunk):
+    n = len(target)
+    out = _pack(mech, n)
+    if not start.certain:
+        for i in range(n):
+            out.reason[i] = _REASONS[7]
+        return out
+    positive0 = start.polynomial > 0.0
+    seed_t = np.array(start.t)
+    seed_q = np.array(start.q)
+    seed_x = np.array(start.x)
+    seed_n, seed_e = start.polynomial, start.polynomial_error
+    lo = 0
+    size = chunk
+    while lo < n:
+        hi = min(n, lo + size)
+        m = hi - lo
+        tgt = target[lo:hi]
+        positive = np.full(m, positive0)
+        # Pass 1: every pose from the chunk's start.
+        t1, q1, _, c1 = _newton_batch(
+            mech, geo, np.repeat(seed_t[None], m, 0),
+            np.repeat(seed_q[None], m, 0), positive, tgt, tol,
+            max_iterations)
+        # Pass 2: pose j from pass 1's answer j - 1 (a failed one: the
+        # chunk's start, and the pose counts as a break below).
+        st = np.concatenate([seed_t[None], t1[:-1]])
+        sq = np.concatenate([seed_q[None], q1[:-1]])
+        t2, q2, it2, c2 = _newton_batch(mech, geo, st, sq, positive, tgt,
+                                        tol, max_iterations)
+        x, value, bound, residual, det_n, c2 = _finish(
+            mech, geo, t2, q2, c2, tgt, tol, positive)
+        dq = np.minimum(np.linalg.norm(q2 - q1, axis=1),
+                        np.linalg.norm(q2 + q1, axis=1))
+        agree = (c1 == 0) & (np.linalg.norm(t2 - t1, axis=1)
+                             + geo.scale * dq <= max(1e4 * tol,
+                                                     1e-6 * geo.scale))
+        # Segments between consecutive answers of pass 2, from the seed.
+        # While every earlier pose is ok, pose j's pass-2 start (pass 1's
+        # answer j - 1) agrees with the sequential answer j - 1.
+        good = c2 == 0
+        ta = np.concatenate([seed_t[None], t2[:-1]])
+        xa = np.concatenate([seed_x[None], x[:-1]])
+        na = np.concatenate([[seed_n], value[:-1]])
+        ea = np.concatenate([[seed_e], bound[:-1]])
+        cert = np.zeros(m, dtype=bool)
+        g = np.flatnonzero(good)
+        cert[g] = _certify(mech, geo, ta[g], xa[g], na[g], ea[g], t2[g],
+                           x[g], value[g], bound[g])
+        c2[good & ~cert] = 8
+        bad = np.flatnonzero((c2 != 0) | ~agree)
+        # Up to the first bad pose, included: its pass 2 started from the
+        # sequential answer before it, so it is the sequential result (a
+        # failure, or an answer where only the two passes disagree).
+        stop = m if not bad.size else int(bad[0]) + 1
+        _store(out, slice(lo, lo + stop), t2[:stop], q2[:stop], it2[:stop],
+               residual[:stop], det_n[:stop], c2[:stop])
+        conv = np.flatnonzero(c2[:stop] == 0)
+        if conv.size:
+            j = int(conv[-1])
+            seed_t, seed_q, seed_x = t2[j], q2[j], x[j]
+            seed_n, seed_e = value[j], bound[j]
+        lo += stop
+        size = min(chunk, 2 * size) if not bad.size else max(1, stop // 2)
+    return out
