@@ -10,11 +10,23 @@
     qos_depth: 100
     # Margin metric: det_normalized (det J / (prod d_i L^3), unit-free),
     # det_raw (|det J| in geometry units^9) or distance (|N| / |grad N|, m).
+    # Each metric has its own bands, so switching the metric alone switches
+    # to bands meant for it.
     metric: det_normalized
-    # Reject poses whose metric is <= reject_band.
-    reject_band: 0.02
-    # Flag accepted poses whose metric is <= warn_band (must be >= reject_band).
-    warn_band: 0.25
+    det_normalized:
+      # Reject poses whose metric is <= reject_band.
+      reject_band: 0.02
+      # Flag accepted poses whose metric is <= warn_band (>= reject_band).
+      warn_band: 0.25
+    # det_raw and distance bands default to the same fraction of their value
+    # at the geometry's home pose (the home pose gets the same verdict with
+    # every metric); set them here to override, e.g. for the demo hexapod:
+    # det_raw:
+    #   reject_band: 1.1e-07
+    #   warn_band: 1.37e-06
+    # distance:
+    #   reject_band: 0.000537
+    #   warn_band: 0.00671
     # Hysteresis: once flagged, stay flagged until metric > warn_band * leave_factor.
     leave_factor: 1.2
     # filter: drop or hold rejected poses; flag_only: republish every pose

@@ -14,17 +14,17 @@ Run: ``ros2 run fpm_guard guard --ros-args --params-file guard.yaml`` or
 from collections import Counter
 import gc
 import math
-import re
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray
 from diagnostic_msgs.msg import DiagnosticStatus
 from diagnostic_msgs.msg import KeyValue
 from fpm_guard.core import Mechanism
+from fpm_guard.core.guard import default_bands
 from fpm_guard.core.guard import Guard
-from fpm_guard.core.guard import GuardConfig
 from fpm_guard.core.guard import Verdict
 from fpm_guard.core.guard import VERDICTS
+from fpm_guard.ros import parameters
 from fpm_guard.wire import ENCAPSULATIONS
 from fpm_guard.wire import read_pose_stamped
 from fpm_guard.wire import restamp
@@ -36,9 +36,12 @@ from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy._rclpy_pybind11 import UnknownROSArgsError
+from rclpy.exceptions import ParameterNotDeclaredException
 from rclpy.executors import ExternalShutdownException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_service import ParameterService
 from rclpy.qos import HistoryPolicy
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
@@ -53,35 +56,8 @@ BIG = 1e12
 DRAIN = 50
 #: Throttled warnings remembered at most (see GuardNode._warn).
 WARNED = 256
-#: The part of a reason that names its kind: up to the first quote,
-#: parenthesis, digit or colon, so that no quoted input is in it.
-REASON_KIND = re.compile(r"[^'(\d:]{0,40}")
 STATUS_KEYS = ('verdict', 'metric', 'det_j', 'det_normalized', 'distance',
-               'polynomial', 'gradient', 'crossing_s', 'reason')
-
-#: Parameters that map onto :class:`GuardConfig` fields.
-DYNAMIC = ('metric', 'reject_band', 'warn_band', 'leave_factor', 'mode',
-           'on_reject', 'check_segment', 'allow_escape', 'expected_frame_id')
-
-DESCRIPTIONS = {
-    'metric': 'det_normalized (det J / (prod d_i L^3), unit-free), det_raw '
-              '(|det J|, geometry units^9) or distance (|N| / |grad N|, m)',
-    'reject_band': 'reject poses whose metric is <= this',
-    'warn_band': 'flag accepted poses whose metric is <= this (>= '
-                 'reject_band)',
-    'leave_factor': 'once flagged, stay flagged until metric > warn_band x '
-                    'this (>= 1)',
-    'mode': 'filter (drop or hold rejected poses) or flag_only (republish '
-            'every pose that could be evaluated, rejected ones too; invalid '
-            'ones never)',
-    'on_reject': 'drop, or hold: republish the last accepted pose with the '
-                 'new stamp',
-    'check_segment': 'reject a step whose straight segment from the last '
-                     'accepted pose crosses det J = 0 (exact check)',
-    'allow_escape': 'accept poses inside the reject band that move away '
-                    'from the locus',
-    'expected_frame_id': 'reject poses in another frame (empty: any)',
-}
+               'polynomial', 'gradient', 'crossing_s', 'codes', 'reason')
 
 
 def _kv(key, value):
@@ -136,11 +112,49 @@ def _held_message(held, stamp):
     return msg
 
 
+class _ParameterService(ParameterService):
+    """rclpy's parameter services, with SetParameters order-independent.
+
+    rclpy handles a SetParameters request holding several parameters one
+    at a time, each validated against the values before it; so a
+    consistent set (``ros2 param load``, a dump written in alphabetical
+    order) can fail on a band that only the next parameter makes valid.
+    Here the parameters that failed are tried again while any of the
+    others succeeded, so a consistent set loads in any order; each
+    parameter is still set alone and validated against the values of the
+    moment, so the node never holds an inconsistent set, and a single
+    parameter that leaves the bands inconsistent is refused.
+    """
+
+    def _set_parameters_callback(self, request, response):
+        node = self._get_node()
+        params = [Parameter.from_parameter_msg(p) for p in request.parameters]
+        results = [None] * len(params)
+        pending = list(range(len(params)))
+        while pending:
+            failed = []
+            for k in pending:
+                try:
+                    results[k] = node.set_parameters_atomically([params[k]])
+                except ParameterNotDeclaredException as e:
+                    results[k] = SetParametersResult(successful=False,
+                                                     reason=str(e))
+                if not results[k].successful:
+                    failed.append(k)
+            if len(failed) == len(pending):
+                break               # no progress: these stay refused
+            pending = failed
+        response.results = results
+        return response
+
+
 class GuardNode(Node):
     """Parameters, topics and diagnostics around :class:`Guard`."""
 
     def __init__(self, **kwargs):
-        super().__init__('fpm_guard', **kwargs)
+        services = kwargs.pop('start_parameter_services', True)
+        super().__init__('fpm_guard', start_parameter_services=False,
+                         **kwargs)
         geometry = self.declare_parameter(
             'geometry_file', '', ParameterDescriptor(
                 description='geometry YAML; empty: the bundled demo hexapod',
@@ -151,21 +165,24 @@ class GuardNode(Node):
                 read_only=True,
                 integer_range=[IntegerRange(from_value=1, to_value=10000,
                                             step=1)])).value
-        defaults = GuardConfig()
-        values = {}
-        for name in DYNAMIC:
-            default = getattr(defaults, name)
-            desc = ParameterDescriptor(description=DESCRIPTIONS[name])
+        self.mechanism = Mechanism.from_file(geometry or None)
+        self._params = {}
+        for name, (default, text) in parameters.defaults(
+                default_bands(self.mechanism)).items():
+            desc = ParameterDescriptor(description=text)
             if name == 'leave_factor':
                 desc.floating_point_range = [FloatingPointRange(
                     from_value=1.0, to_value=BIG, step=0.0)]
             elif isinstance(default, float):
                 desc.floating_point_range = [FloatingPointRange(
                     from_value=0.0, to_value=BIG, step=0.0)]
-            values[name] = self.declare_parameter(name, default, desc).value
-        self.mechanism = Mechanism.from_file(geometry or None)
-        self.guard = Guard(self.mechanism, GuardConfig(**values))
+            self._params[name] = self.declare_parameter(
+                name, default, desc).value
+        self.guard = Guard(self.mechanism, parameters.config(self._params))
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._on_parameters_set)
+        if services:
+            self._parameter_service = _ParameterService(self)
 
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                          reliability=ReliabilityPolicy.RELIABLE)
@@ -183,6 +200,7 @@ class GuardNode(Node):
             PoseStamped, 'pose_cmd', self._on_pose, qos,
             qos_overriding_options=overrides, raw=True)
         self.totals = Counter()
+        self.code_totals = Counter()
         self.window = Counter()
         self.window_min = math.inf
         self.last_metric = math.nan
@@ -202,16 +220,28 @@ class GuardNode(Node):
 
     # -- parameters -------------------------------------------------------
     def _on_set_parameters(self, params):
-        changes = {p.name: p.value for p in params if p.name in DYNAMIC}
+        """Validate a change against the current values (no state change)."""
+        changes = {p.name: p.value for p in params if p.name in self._params}
         try:
-            for name, value in changes.items():
-                if isinstance(getattr(self.guard.config, name), float):
-                    changes[name] = float(value)
-            config = self.guard.config.updated(**changes)
+            parameters.config(self._merged(changes))
         except (TypeError, ValueError) as e:
             return SetParametersResult(successful=False, reason=str(e))
-        self.guard.config = config
         return SetParametersResult(successful=True)
+
+    def _on_parameters_set(self, params):
+        """Apply a validated change (rclpy's post-set callback)."""
+        changes = {p.name: p.value for p in params if p.name in self._params}
+        if changes:
+            self._params = self._merged(changes)
+            self.guard.config = parameters.config(self._params)
+
+    def _merged(self, changes):
+        values = dict(self._params)
+        for name, value in changes.items():
+            if isinstance(values[name], float) and isinstance(value, int):
+                value = float(value)
+            values[name] = value
+        return values
 
     # -- the per-message path ---------------------------------------------
     # ``pose_cmd`` is taken serialized (raw=True): an accepted command goes
@@ -238,7 +268,8 @@ class GuardNode(Node):
             if fields is None:
                 verdict = Verdict('reject_invalid', reason=(
                     f'undecodable message: {len(data)} bytes that are not '
-                    'a serialized geometry_msgs/PoseStamped'))
+                    'a serialized geometry_msgs/PoseStamped'),
+                    codes=('invalid:undecodable',))
             else:
                 sec, nanosec, frame_id, v = fields
                 stamp = (sec, nanosec)
@@ -246,11 +277,12 @@ class GuardNode(Node):
                 self._forward(verdict, data, stamp)
         except Exception as e:  # noqa: BLE001 - last resort: keep serving
             verdict = Verdict('reject_invalid', reason=(
-                f'internal error ({type(e).__name__}): {e}'))
+                f'internal error ({type(e).__name__}): {e}'),
+                codes=('invalid:internal',))
         try:
             self._report(stamp, frame_id, verdict)
         except Exception as e:  # noqa: BLE001 - last resort: keep serving
-            self._warn('report', f'cannot report a verdict '
+            self._warn('report', f'report: cannot report a verdict '
                        f'({type(e).__name__}): {e}')
 
     def _forward(self, verdict, data, stamp):
@@ -274,12 +306,15 @@ class GuardNode(Node):
         v = verdict.verdict
         self.totals[v] += 1
         self.window[v] += 1
+        for code in verdict.codes:
+            self.code_totals[code] += 1
         metric = verdict.metric
         self.last_metric = metric
         if metric < self.window_min:
             self.window_min = metric
         if verdict.reason:
-            self._warn(v, verdict.reason)
+            self._warn(verdict.codes[0] if verdict.codes else v,
+                       f'{v}: {verdict.reason}')
         if self.margin_pub.get_subscription_count():
             self._margin.data = float(metric)
             self.margin_pub.publish(self._margin)
@@ -293,7 +328,7 @@ class GuardNode(Node):
             # count of one ~/status per input) still goes out, as an error
             reason = (f'cannot report the figures ({type(exc).__name__}): '
                       f'{exc}')
-            self._warn('report', reason)
+            self._warn('report', f'report: {reason}')
             level = DiagnosticStatus.ERROR
             values = [KeyValue(key='verdict', value=v),
                       KeyValue(key='metric', value=repr(metric)),
@@ -330,30 +365,31 @@ class GuardNode(Node):
             kv['crossing_s'].value = ','.join(
                 _num(s) for s in verdict.crossing_s)
             values.append(kv['crossing_s'])
+        if verdict.codes:
+            kv['codes'].value = ','.join(verdict.codes)
+            values.append(kv['codes'])
         if verdict.reason:
             kv['reason'].value = verdict.reason
             values.append(kv['reason'])
         return values
 
-    def _warn(self, kind, reason):
-        """Log ``reason`` at most once a second per kind of reason.
+    def _warn(self, key, message):
+        """Log ``message`` at most once a second per ``key``.
 
-        An invalid input's kind is the start of its reason
-        (:data:`REASON_KIND`), without the part that quotes the input (a
-        frame id, a position), so that a stream of distinct bad inputs is
-        still throttled; the table is bounded (:data:`WARNED`) all the same.
+        The key is a verdict's first code (``invalid:non_finite``,
+        ``crossing:touch``, ...) or the kind of a failure, never text
+        from the input, so that a stream of distinct bad inputs is still
+        throttled; the table is bounded (:data:`WARNED`) all the same.
         """
         if not self.context.ok():
             return          # shutting down: rosout is gone
         now = self.get_clock().now().nanoseconds
-        key = kind if kind != 'reject_invalid' else REASON_KIND.match(
-            reason).group().strip()
         if now - self._warned.get(key, -10**19) >= 1_000_000_000:
             if len(self._warned) >= WARNED:
                 self._warned = {k: t for k, t in self._warned.items()
                                 if now - t < 1_000_000_000}
             self._warned[key] = now
-            self.get_logger().warn(f'{kind}: {reason}')
+            self.get_logger().warn(message)
 
     # -- /diagnostics -----------------------------------------------------
     def _publish_diagnostics(self):
@@ -368,9 +404,13 @@ class GuardNode(Node):
                    if total else 'no pose commands in the last period')
         values = [_kv(f'count_{v}', str(w[v])) for v in VERDICTS]
         values += [_kv(f'total_{v}', str(self.totals[v])) for v in VERDICTS]
+        values += [_kv(f'code_{c}', str(n)) for c, n in
+                   sorted(self.code_totals.items())]
+        if self.window_min < math.inf:      # none in an idle period
+            values.append(_kv('min_metric', _num(self.window_min)))
+        if not math.isnan(self.last_metric):
+            values.append(_kv('metric', _num(self.last_metric)))
         values += [
-            _kv('min_metric', _num(self.window_min)),
-            _kv('metric', _num(self.last_metric)),
             _kv('metric_name', cfg.metric),
             _kv('reject_band', _num(cfg.reject_band)),
             _kv('warn_band', _num(cfg.warn_band)),

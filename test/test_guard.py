@@ -135,3 +135,42 @@ def test_flag_only_never_forwards_an_invalid_command(mech):
     v = g.step(*twist(100))                 # from 89.99 deg: crosses 90
     assert v.verdict in ('reject_band', 'reject_crossing')
     assert v.held and v.forwarded == tuple(map(tuple, twist(89.99)))
+
+
+@pytest.mark.parametrize('geometry', ['demo_hexapod.yaml', 'hexapod_6_4.yaml'])
+def test_default_bands_give_home_the_same_verdict_with_every_metric(
+        geometry):
+    from fpm_guard.core import geometry_dir
+    from fpm_guard.core.guard import default_bands
+    from fpm_guard.core.guard import METRICS
+    m = Mechanism.from_file(geometry_dir() / geometry)
+    bands = default_bands(m)
+    e = m.evaluate(m.home_position, m.home_orientation)
+    values = {'det_normalized': abs(e.det_normalized),
+              'det_raw': abs(e.det_j), 'distance': e.distance}
+    seen = set()
+    for metric in METRICS:
+        reject, warn = bands[metric]
+        assert 0.0 < reject < warn < values[metric]
+        # the same fraction of the home value as det_normalized's bands
+        assert reject / values[metric] == pytest.approx(
+            0.02 / values['det_normalized'], rel=5e-3)
+        config = GuardConfig(metric=metric, reject_band=reject,
+                             warn_band=warn)
+        seen.add(Guard(m, config).step(m.home_position.tolist(),
+                                       m.home_orientation.tolist()).verdict)
+    assert seen == {'pass'}
+
+
+def test_verdicts_carry_codes():
+    m = Mechanism.from_file()
+    g = Guard(m)
+    assert g.step((math.nan, 0, 0.3), (0, 0, 0, 1)).codes == (
+        'invalid:non_finite',)
+    assert g.step((0, 0, 0.3), (0, 0, 0, 0)).codes == (
+        'invalid:zero_quaternion',)
+    assert g.step((0, 0, 0.3), (0, 0, 1, 0)).codes == ('invalid:half_turn',)
+    assert g.step((0, 0, 0.3), (0, 0, 0, 1)).codes == ()
+    h = math.radians(100) / 2
+    v = g.step((0, 0, 0.3), (0, 0, math.sin(h), math.cos(h)))
+    assert v.verdict == 'reject_crossing' and v.codes == ('crossing:crossing',)

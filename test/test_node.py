@@ -31,6 +31,14 @@ GENERIC_VALUES = (*GENERIC[0], *GENERIC[1])
 ZERO_LEG = ((-0.01297600000000002, 0.16546399999999997, 0.0),
             (0.0, 0.0, 0.0, 1.0))
 SHM = '/dev/shm'
+REJECT, WARN = 'det_normalized.reject_band', 'det_normalized.warn_band'
+
+
+def bands(reject, warn, metric='det_normalized'):
+    """Return one metric's two band parameters."""
+    return {f'{metric}.reject_band': reject, f'{metric}.warn_band': warn}
+
+
 #: A Fast DDS shared-memory segment and its lock ("_el": held while the
 #: owner lives), as Fast DDS's own ``fastdds shm clean`` finds them.
 SEGMENT = re.compile(r'^fastrtps_[0-9a-z]{16}$')
@@ -215,7 +223,7 @@ def test_escape_after_the_band_is_tightened(guard):
     _, c = guard()
     c.send(*z_twist(80))                                  # metric ~0.27
     assert verdicts(c, 1)[0]['verdict'] == 'pass'
-    ok, reason = c.set_parameters_atomically(reject_band=0.5, warn_band=1.0)
+    ok, reason = c.set_parameters_atomically(**bands(0.5, 1.0))
     assert ok, reason
     c.send(*z_twist(75))                  # ~0.44: inside, moving away
     c.send(*z_twist(77))                  # smaller than the last accepted
@@ -251,26 +259,27 @@ def test_parameter_updates(guard):
     _, c = guard()
     c.send(*z_twist(80))
     assert verdicts(c, 1)[0]['verdict'] == 'pass'
-    assert c.set_parameters(warn_band=0.3) == [(True, '')]
+    assert c.set_parameters(**{WARN: 0.3}) == [(True, '')]
     c.send(*z_twist(80))
     assert verdicts(c, 2)[1]['verdict'] == 'flag'
-    ok, reason = c.set_parameters(warn_band=0.01)[0]
+    ok, reason = c.set_parameters(**{WARN: 0.01})[0]
     assert not ok and 'warn_band' in reason and 'reject_band' in reason
     ok, reason = c.set_parameters(metric='volume')[0]
     assert not ok and 'metric must be one of' in reason
-    ok, reason = c.set_parameters(reject_band=-1.0)[0]
+    ok, reason = c.set_parameters(**{REJECT: -1.0})[0]
     assert not ok and reason
     ok, reason = c.set_parameters(leave_factor=0.5)[0]
     assert not ok
     ok, reason = c.set_parameters(qos_depth=5)[0]
     assert not ok and 'read-only' in reason.lower()
-    ok, reason = c.set_parameters_atomically(reject_band=0.001,
-                                             warn_band=0.001, mode='nope')
+    ok, reason = c.set_parameters_atomically(**bands(0.001, 0.001),
+                                             mode='nope')
     assert not ok and 'mode' in reason
     c.send(*z_twist(80))                  # nothing changed: still flagged
     assert verdicts(c, 3)[2]['verdict'] == 'flag'
-    assert c.set_parameters(metric='distance', reject_band=0.005,
-                            warn_band=0.05) == [(True, '')] * 3
+    assert c.set_parameters(metric='distance', **bands(0.005, 0.05,
+                                                       'distance')) == [
+        (True, '')] * 3
     c.send(*z_twist(80))                   # distance ~0.038 m: flag
     v = verdicts(c, 4)[3]
     assert v['verdict'] == 'flag' and float(v['metric']) == pytest.approx(
@@ -384,13 +393,14 @@ def bad_files(tmp_path_factory):
     (d / 'binary.yaml').write_bytes(b'\xff\xfe\x00 not text')
     (d / 'a_directory.yaml').mkdir()
     (d / 'params.yaml').write_text(
-        'fpm_guard:\n  ros__parameters:\n    warn_band: [unclosed\n')
+        'fpm_guard:\n  ros__parameters:\n    det_normalized:\n'
+        '      warn_band: [unclosed\n')
     return d
 
 
 @pytest.mark.parametrize('args,match', [
     (['-p', 'geometry_file:=/nonexistent/geometry.yaml'], 'cannot read'),
-    (['-p', 'warn_band:=0.001'], 'warn_band'),
+    (['-p', 'det_normalized.warn_band:=0.001'], 'det_normalized.warn_band'),
     (['-p', 'metric:=volume'], 'metric must be one of'),
     # unreadable: tests run as root, who reads a chmod 000 file; a
     # directory and /proc/self/mem (EIO at offset 0) are unreadable to all
@@ -682,3 +692,69 @@ def test_signal_during_a_burst_exits_cleanly(ros, sig):
     assert rc == 0, err
     assert 'Traceback' not in err
     assert 'context is invalid' not in err      # no logging after shutdown
+
+
+HOME = ((0.0, 0.0, 0.3), (0.0, 0.0, 0.0, 1.0))
+
+
+def test_a_consistent_set_of_bands_loads_in_any_order(guard):
+    # one SetParameters request holding several parameters (what ``ros2
+    # param load`` sends); rclpy sets them one at a time
+    _, c = guard()
+    raised = {REJECT: 0.3, WARN: 0.5}           # reject first: 0.3 > 0.25
+    assert c.set_parameters(**raised) == [(True, '')] * 2
+    lowered = {WARN: 0.015, REJECT: 0.01}       # warn first: 0.015 < 0.3
+    assert c.set_parameters(**lowered) == [(True, '')] * 2
+    ok, reason = c.set_parameters(**{WARN: 0.001})[0]      # alone: refused
+    assert not ok and 'det_normalized.warn_band (0.001)' in reason
+    both = c.set_parameters(**{REJECT: 0.2, WARN: 0.1})    # inconsistent
+    assert [ok for ok, _ in both] == [False, True]
+    c.send(*z_twist(80))                 # the bands now: 0.01 and 0.1
+    v = verdicts(c, 1)[0]
+    assert v['verdict'] == 'pass', v
+
+
+def test_params_file_in_dump_order_loads(ros, tmp_path):
+    # ``ros2 param dump`` writes keys alphabetically: reject before warn
+    params = tmp_path / 'dump.yaml'
+    params.write_text('/fpm_guard:\n  ros__parameters:\n'
+                      '    det_normalized:\n      reject_band: 0.3\n'
+                      '      warn_band: 0.5\n    metric: det_normalized\n')
+    proc = start_node(['--params-file', str(params)])
+    client = GuardClient()
+    try:
+        client.wait_matched(proc=proc)
+        client.send(*z_twist(80))                        # metric ~0.27
+        v = verdicts(client, 1)[0]
+        assert v['verdict'] == 'reject_band' and '0.3' in v['reason']
+    finally:
+        client.close()
+        rc, _, err = stop_node(proc)
+    assert rc == 0, err
+
+
+@pytest.mark.parametrize('metric', ['det_raw', 'distance', 'det_normalized'])
+def test_switching_the_metric_alone_keeps_home_passing(guard, metric):
+    _, c = guard()
+    assert c.set_parameters(metric=metric) == [(True, '')]
+    c.send(*HOME)
+    c.send(*z_twist(89.8))             # near the Fichter twist: rejected
+    v = verdicts(c, 2)
+    assert v[0]['verdict'] == 'pass', v[0]
+    assert float(v[0]['metric']) == pytest.approx(abs(float(
+        v[0]['det_j' if metric == 'det_raw' else metric])))
+    assert v[1]['verdict'].startswith('reject'), v[1]
+
+
+def test_status_carries_reason_codes(guard):
+    _, c = guard()
+    c.send((math.nan, 0.0, 0.3), (0, 0, 0, 1))
+    c.send(*z_twist(80))
+    c.send(*z_twist(100))                          # crosses at 90 degrees
+    c.send(*z_twist(89.9))
+    v = verdicts(c, 4)
+    assert v[0]['codes'] == 'invalid:non_finite'
+    assert 'codes' not in v[1]
+    assert v[2]['verdict'] == 'reject_crossing'
+    assert v[2]['codes'] == 'crossing:crossing'
+    assert v[3]['codes'].split(',')[0] == 'band'

@@ -56,30 +56,33 @@ RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 #: Parameter updates, one per synchronisation point, in turn:
 #: (atomically, values, expected results).
 UPDATES = [
-    (False, {'warn_band': 0.3}, [True]),
-    (False, {'warn_band': 0.001}, [False]),            # < reject_band
+    (False, {'det_normalized.warn_band': 0.3}, [True]),
+    (False, {'det_normalized.warn_band': 0.001}, [False]),      # < reject
     (False, {'metric': 'volume'}, [False]),
     (False, {'mode': 'flag_only'}, [True]),
-    (False, {'reject_band': -1.0}, [False]),
+    (False, {'det_normalized.reject_band': -1.0}, [False]),
     (False, {'mode': 'filter'}, [True]),
     (False, {'on_reject': 'hold'}, [True]),
     (False, {'on_reject': 'keep'}, [False]),
-    (False, {'reject_band': math.nan}, [False]),
-    (False, {'reject_band': math.inf}, [False]),
+    (False, {'det_normalized.reject_band': math.nan}, [False]),
+    (False, {'det_normalized.reject_band': math.inf}, [False]),
     (False, {'on_reject': 'drop'}, [True]),
-    (True, {'metric': 'distance', 'reject_band': 0.005, 'warn_band': 0.05},
+    (True, {'metric': 'distance', 'distance.reject_band': 0.005,
+            'distance.warn_band': 0.05},
      True),
     (False, {'leave_factor': 0.5}, [False]),
-    (False, {'reject_band': 0.01, 'warn_band': 0.001}, [True, False]),
-    (True, {'metric': 'det_raw', 'reject_band': 1e-7, 'warn_band': 1e-6},
+    (False, {'distance.reject_band': 0.01, 'distance.warn_band': 0.001},
+     [True, False]),
+    (True, {'metric': 'det_raw', 'det_raw.reject_band': 1e-7,
+            'det_raw.warn_band': 1e-6},
      True),
     (False, {'mode': 'nope'}, [False]),
-    (False, {'warn_band': 'high'}, [False]),            # wrong type
+    (False, {'det_normalized.warn_band': 'high'}, [False]),     # a string
     (False, {'qos_depth': 5}, [False]),                 # read-only
-    (True, {'metric': 'det_normalized', 'reject_band': 0.02,
-            'warn_band': 0.25, 'mode': 'nope'}, False),
-    (True, {'metric': 'det_normalized', 'reject_band': 0.02,
-            'warn_band': 0.25}, True),
+    (True, {'metric': 'det_normalized', 'det_normalized.reject_band': 0.02,
+            'det_normalized.warn_band': 0.25, 'mode': 'nope'}, False),
+    (True, {'metric': 'det_normalized', 'det_normalized.reject_band': 0.02,
+            'det_normalized.warn_band': 0.25}, True),
     (False, {'expected_frame_id': 'base'}, [True]),
     (False, {'on_reject': 'hold', 'check_segment': False}, [True, True]),
     (False, {'expected_frame_id': '', 'check_segment': True}, [True, True]),
@@ -341,7 +344,8 @@ def _stream(client, proc, result):
         time.sleep(0.02)
     config = {'mode': 'filter', 'on_reject': 'drop',
               'expected_frame_id': '', 'metric': 'det_normalized',
-              'reject_band': 0.02, 'warn_band': 0.25, 'leave_factor': 1.2}
+              'det_normalized.reject_band': 0.02,
+              'det_normalized.warn_band': 0.25, 'leave_factor': 1.2}
     inputs, updates = [], []
     for b in range(BATCHES):
         batch = stream.batch()
@@ -538,8 +542,11 @@ def test_parameter_updates_are_applied_or_refused(run):
     assert diag is not None, '/diagnostics never added up'
     assert diag['metric_name'] == cfg['metric']
     assert diag['mode'] == cfg['mode']
-    assert float(diag['reject_band']) == pytest.approx(cfg['reject_band'])
-    assert float(diag['warn_band']) == pytest.approx(cfg['warn_band'])
+    metric = cfg['metric']
+    assert float(diag['reject_band']) == pytest.approx(
+        cfg[f'{metric}.reject_band'])
+    assert float(diag['warn_band']) == pytest.approx(
+        cfg[f'{metric}.warn_band'])
     assert float(diag['leave_factor']) == pytest.approx(cfg['leave_factor'])
 
 

@@ -39,6 +39,12 @@ VERDICTS = ('pass', 'flag', 'escape', 'reject_band', 'reject_crossing',
             'reject_invalid')
 ACCEPTED = ('pass', 'flag', 'escape')
 
+#: Families of :attr:`Verdict.codes`: ``invalid:<kind>`` (the kind of
+#: :class:`InvalidPoseError`, or ``frame``, ``shape``, ``internal``),
+#: ``band``, ``uncertain`` (det J cannot be told from 0 at the pose),
+#: ``crossing:<status>`` (the segment check's status) and ``escape``.
+CODES = ('invalid', 'band', 'uncertain', 'crossing', 'escape')
+
 #: Reasons of ``reject_crossing`` by the segment check's status.
 _STEP_REASONS = {
     'crossing': 'segment from the last forwarded pose crosses det J = 0 at '
@@ -54,6 +60,36 @@ _STEP_REASONS = {
     'overflow': 'the segment check overflows floating point: the step '
                 'cannot be proved free of det J = 0',
 }
+
+
+#: Default ``(reject_band, warn_band)`` of ``det_normalized`` (unit-free).
+NORMALIZED_BANDS = (0.02, 0.25)
+
+
+def default_bands(mechanism):
+    """Return default ``(reject_band, warn_band)`` of every metric.
+
+    ``det_normalized`` gets :data:`NORMALIZED_BANDS`; ``det_raw`` and
+    ``distance``, whose units depend on the geometry, the same fraction of
+    their own value at the geometry's home pose (rounded to 3 significant
+    digits, outward: the reject band up, the warn band up), so the home
+    pose gets the same verdict whichever metric is chosen.
+
+    Returns
+    -------
+    dict
+        ``metric -> (reject_band, warn_band)``.
+    """
+    e = mechanism.evaluate(mechanism.home_position,
+                           mechanism.home_orientation)
+    normalized = abs(e.det_normalized)
+    out = {'det_normalized': NORMALIZED_BANDS}
+    for metric, value in (('det_raw', abs(e.det_j)),
+                          ('distance', e.distance)):
+        scale = value / normalized if normalized > 0.0 else 0.0
+        out[metric] = tuple(float(f'{band * scale:.3g}')
+                            for band in NORMALIZED_BANDS)
+    return out
 
 
 @dataclass(frozen=True)
@@ -122,6 +158,11 @@ class Verdict:
     forwarded: object = None
     #: True when :attr:`forwarded` is the held pose (``on_reject: hold``).
     held: bool = False
+    #: Machine-readable reasons (:data:`CODES`): empty for ``pass`` and
+    #: ``flag``, one or more for the rest.  A code is ``family`` or
+    #: ``family:detail`` (``invalid:non_finite``); the family is the part
+    #: before the colon.
+    codes: tuple = ()
 
     @property
     def accepted(self):
@@ -183,12 +224,13 @@ class Guard:
             if pose is None:
                 verdict = Verdict('reject_invalid', reason=(
                     'expected a position of 3 numbers and an orientation of '
-                    '4 numbers'))
+                    '4 numbers'), codes=('invalid:shape',))
             else:
                 verdict = self.assess(*pose, frame_id)
         except Exception as exc:  # noqa: BLE001 - last resort: one verdict
             verdict = Verdict('reject_invalid', reason=(
-                f'internal error ({type(exc).__name__}): {exc}'))
+                f'internal error ({type(exc).__name__}): {exc}'),
+                codes=('invalid:internal',))
         if verdict.accepted or (self.config.mode == 'flag_only'
                                 and verdict.evaluation is not None):
             verdict.forwarded = pose
@@ -218,41 +260,48 @@ class Guard:
         expected = self.config.expected_frame_id
         if expected and frame_id is not None and frame_id != expected:
             return Verdict('reject_invalid', reason=(
-                f'frame {frame_id!r} is not the expected {expected!r}'))
+                f'frame {frame_id!r} is not the expected {expected!r}'),
+                codes=('invalid:frame',))
         try:
             e = self.mechanism.evaluate(position, orientation)
         except ValueError as exc:       # RepresentationSingularityError too
-            return Verdict('reject_invalid', reason=str(exc))
+            return Verdict('reject_invalid', reason=str(exc), codes=(
+                'invalid:' + getattr(exc, 'code', 'value'),))
         cfg = self.config
         metric = self.metric_of(e)
         if not -math.inf < metric < math.inf:          # NaN too
             return Verdict('reject_invalid', metric, (
                 f'{cfg.metric} is not finite ({metric}) at the commanded '
-                'pose'))
+                'pose'), codes=('invalid:non_finite_metric',))
         last = self.last
         unsafe = False
         crossing = []
+        codes = ()
         if cfg.check_segment and last is not None:
             check = self.mechanism.check_step(last, e)
             if check.status != 'clear':
                 unsafe = True
                 crossing = [float(check.first)]
+                codes = ('crossing:' + check.status,)
         if not e.certain:
             return Verdict('reject_band', metric, (
                 f'det J cannot be told from 0 at this pose in floating '
                 f'point (|N| = {abs(e.polynomial):.3g} <= rounding bound '
-                f'{e.polynomial_error:.3g})'), e, crossing)
+                f'{e.polynomial_error:.3g})'), e, crossing,
+                codes=('uncertain',) + codes)
         if metric <= cfg.reject_band:
             if cfg.allow_escape and last is not None and not unsafe and \
                     metric > self.metric_of(last):
-                return Verdict('escape', metric, evaluation=e)
+                return Verdict('escape', metric, evaluation=e,
+                               codes=('escape',))
             return Verdict('reject_band', metric,
                            f'{cfg.metric} {metric:.6g} <= reject_band '
-                           f'{cfg.reject_band:.6g}', e, crossing)
+                           f'{cfg.reject_band:.6g}', e, crossing,
+                           codes=('band',) + codes)
         if unsafe:
             return Verdict('reject_crossing', metric,
                            _STEP_REASONS[check.status].format(crossing[0]),
-                           e, crossing)
+                           e, crossing, codes=codes)
         limit = cfg.warn_band * (cfg.leave_factor if self.flagged else 1.0)
         if metric <= limit:
             return Verdict('flag', metric, evaluation=e)

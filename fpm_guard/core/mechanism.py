@@ -24,6 +24,7 @@ from fpm_guard.core.jacobian import platform_points_in_base
 from fpm_guard.core.polynomial import build_coefficients
 from fpm_guard.core.polynomial import coefficient_bounds
 from fpm_guard.core.polynomial import SingularityPolynomial
+from fpm_guard.core.rotations import InvalidPoseError
 import numpy as np
 
 #: Joint centres closer than this fraction of the mechanism's size coincide.
@@ -267,15 +268,17 @@ def _floats(value, size, name):
     try:
         out = list(map(float, value))
     except (TypeError, ValueError):
-        raise ValueError(f'{name}: expected {size} numbers') from None
+        raise InvalidPoseError('shape', f'{name}: expected {size} numbers') \
+            from None
     except OverflowError:
-        raise ValueError(f'{name}: a number too large for a float') from None
+        raise InvalidPoseError('too_large', f'{name}: a number too large '
+                               'for a float') from None
     if len(out) != size:
-        raise ValueError(f'Expected `{name}` to have shape ({size},), got '
-                         f'({len(out)},).')
+        raise InvalidPoseError('shape', f'Expected `{name}` to have shape '
+                               f'({size},), got ({len(out)},).')
     if not all(map(math.isfinite, out)):
-        raise ValueError(f'{name}: expected finite numbers, got NaN or '
-                         'infinity')
+        raise InvalidPoseError('non_finite', f'{name}: expected finite '
+                               'numbers, got NaN or infinity')
     return out
 
 
@@ -811,10 +814,12 @@ class Mechanism:
         t1, t2, t3 = t
         reach = abs(t1) + abs(t2) + abs(t3)
         if not reach <= self.position_limit:
-            raise ValueError(f'position ({t1:.6g}, {t2:.6g}, {t3:.6g}) is out '
-                             f'of range (|t_1| + |t_2| + |t_3| <= '
-                             f'{self.position_limit:.3g} m, '
-                             f'{POSITION_RANGE:g} mechanism sizes)')
+            raise InvalidPoseError(
+                'position_range',
+                f'position ({t1:.6g}, {t2:.6g}, {t3:.6g}) is out '
+                f'of range (|t_1| + |t_2| + |t_3| <= '
+                f'{self.position_limit:.3g} m, '
+                f'{POSITION_RANGE:g} mechanism sizes)')
         q, x, r = _rot.pose_terms(orientation, self._home)
         # N = (1 + x.x)^3 det J (Di Gregorio, section 3.3), det J by
         # pivoted elimination in plain floats: the polynomial's own value to
@@ -824,9 +829,10 @@ class Mechanism:
         short = min(lengths)
         if not short > self._short_leg:
             leg = lengths.index(short) + 1
-            raise ValueError(f'leg {leg} has zero length at the commanded '
-                             f'pose (|P_{leg} - B_{leg}| = {short:.3g} m): '
-                             'the leg forces are undefined there')
+            raise InvalidPoseError(
+                'zero_leg', f'leg {leg} has zero length at the commanded '
+                f'pose (|P_{leg} - B_{leg}| = {short:.3g} m): the leg forces '
+                'are undefined there')
         det = _det_floats(columns)
         s = 1.0 + x[0] * x[0] + x[1] * x[1] + x[2] * x[2]
         s3 = s * s * s
@@ -845,8 +851,9 @@ class Mechanism:
                  + 1.1e-15 * abs(det)) * s3
         polynomial = det * s3
         if not abs(det_n) + abs(polynomial) + error < math.inf:  # NaN too
-            raise ValueError('the pose overflows floating point (det J = '
-                             f'{det:.3g}, N = {polynomial:.3g})')
+            raise InvalidPoseError(
+                'overflow', 'the pose overflows floating point (det J = '
+                f'{det:.3g}, N = {polynomial:.3g})')
         if rho > 0.01:
             error = math.inf            # rounding could be anything here
         return PoseEvaluation(self, t, q, x, polynomial, det, det_n,

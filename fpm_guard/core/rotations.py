@@ -14,8 +14,25 @@ import numpy as np
 REPRESENTATION_TOLERANCE = 1e-6
 
 
-class RepresentationSingularityError(ValueError):
+class InvalidPoseError(ValueError):
+    """A pose that cannot be evaluated; :attr:`code` says why.
+
+    Codes: ``shape``, ``too_large`` (a number beyond a float), ``non_finite``,
+    ``zero_quaternion``, ``half_turn`` (from :mod:`fpm_guard.core.rotations`)
+    and ``position_range``, ``zero_leg``, ``overflow`` (from
+    :meth:`Mechanism.evaluate`).
+    """
+
+    def __init__(self, code, message):
+        super().__init__(message)
+        self.code = code
+
+
+class RepresentationSingularityError(InvalidPoseError):
     """A rotation at a half turn from home: the Rodrigues parameters are infinite."""
+
+    def __init__(self, message):
+        super().__init__('half_turn', message)
 
 
 def normalize_quaternions(quaternions):
@@ -38,19 +55,22 @@ def normalize_quaternions(quaternions):
     """
     q = np.asarray(quaternions, dtype=float)
     if q.shape[-1:] != (4,):
-        raise ValueError(
+        raise InvalidPoseError(
+            'shape',
             f'Expected `orientation` to have shape (..., 4), got {q.shape}.')
     if not np.all(np.isfinite(q)):
-        raise ValueError('Expected a finite orientation quaternion, got a '
-                         'NaN or infinite component.')
+        raise InvalidPoseError('non_finite', 'Expected a finite orientation '
+                               'quaternion, got a NaN or '
+                               'infinite component.')
     # Scaled by the largest component first, so that no finite quaternion
     # overflows (pose_terms does the same).
     big = np.max(np.abs(q), axis=-1, keepdims=True)
     scaled = q / np.where(big > 0.0, big, 1.0)
     norm = np.sqrt(np.sum(scaled * scaled, axis=-1, keepdims=True))
     if np.any(norm * big < 1e-12):
-        raise ValueError('Expected a non-zero orientation quaternion, got '
-                         'a zero one.')
+        raise InvalidPoseError('zero_quaternion', 'Expected a non-zero '
+                               'orientation quaternion, got a '
+                               'zero one.')
     return scaled / norm
 
 
@@ -190,24 +210,28 @@ def pose_terms(quaternion, home=(0.0, 0.0, 0.0, 1.0),
     try:
         x, y, z, w = map(float, quaternion)
     except (TypeError, ValueError):
-        raise ValueError('Expected `orientation` to have shape (4,), got '
-                         f'{np.shape(quaternion)}.') from None
+        raise InvalidPoseError('shape', 'Expected `orientation` to have '
+                               f'shape (4,), got {np.shape(quaternion)}.') \
+            from None
     except OverflowError:
-        raise ValueError('orientation: a number too large for a float') \
+        raise InvalidPoseError('too_large', 'orientation: a number too '
+                               'large for a float') \
             from None
     norm = math.sqrt(x * x + y * y + z * z + w * w)
     if not norm < 1e150:
         # Overflow, or not finite: rescale by the largest component first
         # (a quaternion of any finite size is a rotation).
         if not all(map(math.isfinite, (x, y, z, w))):
-            raise ValueError('Expected a finite orientation quaternion, got '
-                             'a NaN or infinite component.')
+            raise InvalidPoseError('non_finite', 'Expected a finite '
+                                   'orientation quaternion, got a NaN '
+                                   'or infinite component.')
         big = max(abs(x), abs(y), abs(z), abs(w))
         x, y, z, w = x / big, y / big, z / big, w / big
         norm = math.sqrt(x * x + y * y + z * z + w * w)
     if norm < 1e-12:
-        raise ValueError('Expected a non-zero orientation quaternion, got '
-                         'a zero one.')
+        raise InvalidPoseError('zero_quaternion', 'Expected a non-zero '
+                               'orientation quaternion, got a '
+                               'zero one.')
     x, y, z, w = x / norm, y / norm, z / norm, w / norm
     hx, hy, hz, hw = home
     hx, hy, hz = -hx, -hy, -hz
