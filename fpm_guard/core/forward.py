@@ -474,6 +474,14 @@ def _start(mechanism, near):
     return mechanism.evaluate(position, orientation)
 
 
+def _evaluate(mech, t, q):
+    """``mech.evaluate(t, q)``, or why the pose cannot be evaluated."""
+    try:
+        return mech.evaluate(t, q)
+    except ValueError as e:        # a half turn from home, a zero leg, ...
+        return f'the solution cannot be evaluated: {e}'
+
+
 def _failure(mech, iterations, reason, residual=math.nan, det_n=math.nan,
              last=None):
     return ForwardResult(mech, None, None, False, iterations, residual,
@@ -559,7 +567,9 @@ def _forward(mech, geo, target, start, tol, max_iterations):
     end = None
     while True:
         if worst <= tol:
-            end = mech.evaluate(t, q)
+            end = _evaluate(mech, t, q)
+            if isinstance(end, str):
+                return _failure(mech, it, end, worst, math.nan, (t, q))
             residual = max(abs(d - li) for d, li in zip(end.lengths, target))
             if residual <= tol:
                 break
@@ -587,7 +597,10 @@ def _forward(mech, geo, target, start, tol, max_iterations):
             if lam == 1.0 and move + turn * scale2 <= small:
                 t, q = _apply(t, q, step, 1.0)
                 it += 1
-                end = mech.evaluate(t, q)
+                end = _evaluate(mech, t, q)
+                if isinstance(end, str):
+                    return _failure(mech, it, end, math.nan, math.nan,
+                                    (t, q))
                 residual = max(abs(d - li)
                                for d, li in zip(end.lengths, target))
                 if residual <= tol:
@@ -863,10 +876,8 @@ def _batch_input(geo, lengths, limits):
     if arr.ndim != 2 or arr.shape[1] != 6:
         raise ValueError('lengths: expected shape (n, 6), got '
                          f'{arr.shape}')
-    if not np.all(np.isfinite(arr)):
-        row = int(np.flatnonzero(~np.all(np.isfinite(arr), axis=1))[0])
-        raise ValueError(f'lengths: row {row}: expected finite numbers')
-    bad = np.flatnonzero(~np.all(arr > geo.short, axis=1)
+    bad = np.flatnonzero(~np.all(np.isfinite(arr), axis=1)
+                         | ~np.all(arr > geo.short, axis=1)
                          | ~np.all(arr <= geo.limit, axis=1))
     if limits is not None:
         lo, hi = np.array(limits[0]), np.array(limits[1])

@@ -1,0 +1,536 @@
+"""Forward kinematics: round trips, assembly modes, singularities, input.
+
+Every answer is judged with formulas written here: the leg lengths of a
+pose (inverse kinematics), the rotation of a quaternion and ``det J`` from
+numpy's own determinant of the Jacobian built here from the definition.
+"""
+
+import io
+import json
+from pathlib import Path
+
+from fpm_guard.core import Mechanism
+from fpm_guard.core.forward import check_lengths
+from fpm_guard.core.forward import forward
+from fpm_guard.core.forward import forward_batch
+from helpers import random_mechanism
+from helpers import random_pose
+from helpers import random_quaternion
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+GEOMETRIES = [ROOT / 'config' / 'geometry' / 'demo_hexapod.yaml',
+              ROOT / 'config' / 'geometry' / 'hexapod_6_4.yaml',
+              ROOT / 'test' / 'data' / 'irregular_hexapod.yaml']
+
+
+# -- formulas of the test ------------------------------------------------------
+
+def rot(q):
+    """Rotation matrix of a quaternion (x, y, z, w), any norm."""
+    x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    return np.array([
+        [w * w + x * x - y * y - z * z, 2 * (x * y - w * z),
+         2 * (x * z + w * y)],
+        [2 * (x * y + w * z), w * w - x * x + y * y - z * z,
+         2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x),
+         w * w - x * x - y * y + z * z]])
+
+
+def ik(mech, t, q):
+    """Leg lengths |t + R a_i - B_i|."""
+    p = np.asarray(t) + mech.platform_points @ rot(q).T
+    return np.linalg.norm(p - mech.base_points, axis=1)
+
+
+def det_n(mech, t, q):
+    """``det J / (prod d_i L^3)`` from numpy's determinant of J."""
+    t = np.asarray(t, dtype=float)
+    p = t + mech.platform_points @ rot(q).T
+    u = p - mech.base_points
+    v = np.cross(p - t, u)
+    det = np.linalg.det(np.vstack([u.T, v.T]))
+    return det / (np.prod(np.linalg.norm(u, axis=1))
+                  * mech.characteristic_length ** 3)
+
+
+def cond_n(mech, t, q):
+    """Condition number of J_n, columns (u/d; (P - t) x u / (d L))."""
+    t = np.asarray(t, dtype=float)
+    p = t + mech.platform_points @ rot(q).T
+    u = p - mech.base_points
+    d = np.linalg.norm(u, axis=1)[:, None]
+    v = np.cross(p - t, u) / mech.characteristic_length
+    s = np.linalg.svd(np.vstack([(u / d).T, (v / d).T]), compute_uv=False)
+    return s[0] / s[-1]
+
+
+def rotation_gap(q1, q2):
+    """Angle of the rotation between two quaternions, radians."""
+    r = rot(q1).T @ rot(q2)
+    return float(np.arccos(np.clip((np.trace(r) - 1) / 2, -1.0, 1.0)))
+
+
+def perturbed(rng, t, q, move=2e-3, turn=0.02):
+    """Return a start near a pose: position and rotation moved a little."""
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    half = turn / 2
+    dq = np.concatenate([axis * np.sin(half), [np.cos(half)]])
+    x1, y1, z1, w1 = dq
+    x2, y2, z2, w2 = q
+    q2 = np.array([w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                   w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                   w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+                   w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2])
+    return np.asarray(t) + rng.normal(size=3) * move / np.sqrt(3), q2
+
+
+def assert_answer(mech, result, t, q, atol=1e-8):
+    assert result.converged, result.reason
+    assert np.allclose(result.position, t, atol=atol, rtol=0)
+    assert rotation_gap(result.orientation, q) < atol / \
+        mech.characteristic_length
+    lengths = ik(mech, result.position, result.orientation)
+    target = ik(mech, t, q)
+    assert np.max(np.abs(lengths - target)) < 1e-9
+    assert result.residual == pytest.approx(
+        np.max(np.abs(lengths - target)), abs=1e-13)
+    assert result.det_normalized == pytest.approx(
+        det_n(mech, result.position, result.orientation), rel=1e-6)
+
+
+# -- round trips ----------------------------------------------------------------
+
+@pytest.mark.parametrize('path', GEOMETRIES, ids=lambda p: p.stem)
+def test_round_trip_bundled(path):
+    mech = Mechanism.from_file(path)
+    rng = np.random.default_rng(1)
+    done = 0
+    for _ in range(40):
+        t = mech.home_position + rng.uniform(-0.04, 0.04, 3)
+        rel = random_quaternion(rng, 0.4)
+        q = _compose(mech.home_orientation, rel)
+        start = perturbed(rng, t, q)
+        if np.sign(det_n(mech, *start)) != np.sign(det_n(mech, t, q)) or \
+                abs(det_n(mech, t, q)) < 1e-2:
+            continue
+        result = forward(mech, ik(mech, t, q), near=start)
+        assert_answer(mech, result, t, q)
+        assert 1 <= result.iterations <= 10
+        done += 1
+    assert done >= 20
+
+
+def _compose(p, q):
+    """Hamilton product p * q written here."""
+    x1, y1, z1, w1 = p
+    x2, y2, z2, w2 = q
+    return np.array([w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+                     w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2])
+
+
+@pytest.mark.parametrize('seed', range(6))
+def test_round_trip_random_geometries(seed):
+    rng = np.random.default_rng(100 + seed)
+    mech = random_mechanism(rng)
+    done = 0
+    for _ in range(30):
+        t, q = random_pose(rng, max_angle=0.6)
+        t = t * [0.3, 0.3, 1.0]
+        if abs(det_n(mech, t, q)) < 1e-2 or min(ik(mech, t, q)) < 0.05:
+            continue
+        start = perturbed(rng, t, q, move=1e-3, turn=0.01)
+        if np.sign(det_n(mech, *start)) != np.sign(det_n(mech, t, q)):
+            continue
+        result = forward(mech, ik(mech, t, q), near=start)
+        assert_answer(mech, result, t, q, atol=1e-7)
+        done += 1
+    assert done >= 10
+
+
+def _singular_point(mech, a, b):
+    """Find where det J = 0 between two poses of opposite sign (bisection).
+
+    Linear in the position and in the quaternion (renormalized), judged by
+    the test's own det J.
+    """
+    (ta, qa), (tb, qb) = a, b
+    fa = det_n(mech, ta, qa)
+    assert np.sign(fa) != np.sign(det_n(mech, tb, qb))
+    lo, hi = 0.0, 1.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        f = det_n(mech, ta + mid * (tb - ta), qa + mid * (qb - qa))
+        if np.sign(f) == np.sign(fa):
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def _twist_path(mech):
+    """Demo hexapod: a twist about z from home to beyond the Fichter pose."""
+    t = np.array([0.0, 0.0, 0.30])
+    qa = np.array([0.0, 0.0, 0.0, 1.0])
+    h = np.radians(100.0) / 2
+    qb = np.array([0.0, 0.0, np.sin(h), np.cos(h)])
+    return t, qa, qb
+
+
+def test_near_singular_round_trips_and_conditioning():
+    mech = Mechanism.from_file(GEOMETRIES[0])
+    t, qa, qb = _twist_path(mech)
+    t = t + [0.01, -0.005, 0.0]
+    s0 = _singular_point(mech, (t, qa), (t, qb))
+    rng = np.random.default_rng(7)
+    dets, conds = [], []
+    for gap in (1e-1, 1e-2, 1e-3, 1e-4):
+        s = s0 * (1 - gap)
+        q = qa + s * (qb - qa)
+        q = q / np.linalg.norm(q)
+        start = perturbed(rng, t, q, move=1e-7, turn=1e-7)
+        assert np.sign(det_n(mech, *start)) == np.sign(det_n(mech, t, q))
+        result = forward(mech, ik(mech, t, q), near=start)
+        assert_answer(mech, result, t, q, atol=1e-6)
+        dets.append(abs(det_n(mech, t, q)))
+        conds.append(result.condition)
+        assert result.condition == pytest.approx(cond_n(mech, t, q),
+                                                 rel=1e-6)
+    assert all(a > b for a, b in zip(dets, dets[1:]))
+    assert all(a < b for a, b in zip(conds, conds[1:]))
+    assert conds[-1] > 100 * conds[0]
+
+
+def test_never_another_branch_across_the_locus():
+    mech = Mechanism.from_file(GEOMETRIES[0])
+    t, qa, qb = _twist_path(mech)
+    s0 = _singular_point(mech, (t, qa), (t, qb))
+    for gap in (1e-3, 1e-5, 1e-7):
+        q_a = qa + s0 * (1 - gap) * (qb - qa)
+        q_b = qa + s0 * (1 + gap) * (qb - qa)
+        q_a, q_b = q_a / np.linalg.norm(q_a), q_b / np.linalg.norm(q_b)
+        sign = np.sign(det_n(mech, t, q_a))
+        assert sign != np.sign(det_n(mech, t, q_b))
+        # The lengths of the pose across the locus, from a start on this
+        # side very close to it: plain Newton converges there.
+        result = forward(mech, ik(mech, t, q_b), near=(t, q_a))
+        if result.converged:
+            # Only the mirror solution on the start's side is acceptable.
+            assert np.sign(det_n(mech, result.position,
+                                 result.orientation)) == sign
+            assert np.max(np.abs(ik(mech, result.position,
+                                    result.orientation)
+                                 - ik(mech, t, q_b))) < 1e-9
+            assert np.linalg.norm(np.asarray(result.position) - t) + \
+                rotation_gap(result.orientation, q_b) > 1e-12
+        else:
+            assert result.position is None and result.reason
+
+
+def test_beyond_the_fold_reports_non_convergence():
+    mech = Mechanism.from_file(GEOMETRIES[0])
+    t, qa, qb = _twist_path(mech)
+    s0 = _singular_point(mech, (t, qa), (t, qb))
+    qs = qa + s0 * (qb - qa)
+    qs /= np.linalg.norm(qs)
+    q_a = qa + s0 * (1 - 1e-4) * (qb - qa)
+    q_a /= np.linalg.norm(q_a)
+    sign = np.sign(det_n(mech, t, q_a))
+    # Left null vector of D^-1 J^T at the singular pose: moving the
+    # lengths along it (one way) leaves the image of every nearby pose.
+    p = t + mech.platform_points @ rot(qs).T
+    u = p - mech.base_points
+    d = np.linalg.norm(u, axis=1)
+    rows = np.hstack([u, np.cross(p - t, u)]) / d[:, None]
+    w = np.linalg.svd(rows.T)[2][-1]
+    failures = 0
+    for eps in (1e-4, -1e-4):
+        target = ik(mech, t, qs) + eps * w
+        result = forward(mech, target, near=(t, q_a))
+        if result.converged:
+            assert np.sign(det_n(mech, result.position,
+                                 result.orientation)) == sign
+            assert np.max(np.abs(ik(mech, result.position,
+                                    result.orientation) - target)) < 1e-9
+        else:
+            failures += 1
+            assert result.reason
+    assert failures >= 1
+
+
+# -- assembly modes --------------------------------------------------------------
+
+def _planar_mechanism(rng):
+    base = np.zeros((6, 3))
+    plat = np.zeros((6, 3))
+    ang = np.sort(rng.uniform(0, 2 * np.pi, 6))
+    base[:, :2] = np.c_[np.cos(ang), np.sin(ang)] * rng.uniform(
+        0.2, 0.35, (6, 1))
+    ang = np.sort(rng.uniform(0, 2 * np.pi, 6))
+    plat[:, :2] = np.c_[np.cos(ang), np.sin(ang)] * rng.uniform(
+        0.1, 0.2, (6, 1))
+    return Mechanism(base, plat, [0.0, 0.0, 0.3])
+
+
+def _modes(mech, lengths, rng, starts=400):
+    found = []
+    for _ in range(starts):
+        t = rng.uniform([-0.3, -0.3, -0.5], [0.3, 0.3, 0.5])
+        q = random_quaternion(rng, 2.5)
+        try:
+            r = forward(mech, lengths, near=(t, q))
+        except ValueError:
+            continue                # a start at a half turn from home
+        if not r.converged:
+            continue
+        if not any(np.linalg.norm(np.asarray(r.position) - f[0]) < 1e-6
+                   and rotation_gap(r.orientation, f[1]) < 1e-6
+                   for f in found):
+            found.append((np.asarray(r.position), np.asarray(
+                r.orientation)))
+    return found
+
+
+def test_many_assembly_modes_each_returned_from_nearby():
+    rng = np.random.default_rng(5)
+    mech = _planar_mechanism(rng)
+    t = np.array([0.02, -0.01, 0.28])
+    q = random_quaternion(rng, 0.3)
+    lengths = ik(mech, t, q)
+    modes = _modes(mech, lengths, rng)
+    # Planar base and platform: every mode has its mirror image below the
+    # base, so the modes come in pairs.
+    assert len(modes) >= 6
+    for mt, mq in modes:
+        assert np.max(np.abs(ik(mech, mt, mq) - lengths)) < 1e-9
+        start = perturbed(rng, mt, mq, move=1e-3, turn=0.01)
+        if np.sign(det_n(mech, *start)) != np.sign(det_n(mech, mt, mq)):
+            continue
+        result = forward(mech, lengths, near=start)
+        assert result.converged, result.reason
+        assert np.allclose(result.position, mt, atol=1e-7)
+        assert rotation_gap(result.orientation, mq) < 1e-6
+
+
+# -- batches ----------------------------------------------------------------------
+
+def _recording(mech, n=600):
+    s = np.linspace(0.0, 1.0, n)
+    t = np.stack([0.03 * np.sin(6 * s), 0.02 * np.cos(4 * s),
+                  0.3 + 0.02 * np.sin(3 * s)], axis=1)
+    ang = 0.3 * np.sin(5 * s)
+    q = np.stack([0.1 * np.sin(ang / 2), 0 * s, np.sin(ang / 2),
+                  np.cos(ang / 2)], axis=1)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    lengths = np.array([ik(mech, a, b) for a, b in zip(t, q)])
+    return t, q, lengths
+
+
+@pytest.mark.parametrize('chunk', [1, 64, 512])
+def test_batch_recording_matches_repeated_calls(chunk):
+    mech = Mechanism.from_file(GEOMETRIES[2])
+    t, q, lengths = _recording(mech)
+    t = t + mech.home_position - [0.0, 0.0, 0.3]
+    q = np.array([_compose(mech.home_orientation, v) for v in q])
+    lengths = np.array([ik(mech, a, b) for a, b in zip(t, q)])
+    batch = forward_batch(mech, lengths, near=(t[0], q[0]), chunk=chunk)
+    assert batch.converged.all(), set(batch.reason)
+    assert np.allclose(batch.position, t, atol=1e-9)
+    prev = (t[0], q[0])
+    for i in range(0, 600, 37):
+        prev = (batch.position[i - 1], batch.orientation[i - 1]) if i \
+            else (t[0], q[0])
+        single = forward(mech, lengths[i], near=prev)
+        assert np.allclose(single.position, batch.position[i], atol=1e-12)
+        assert rotation_gap(single.orientation, batch.orientation[i]) < \
+            1e-10
+        assert batch.det_normalized[i] == pytest.approx(
+            det_n(mech, t[i], q[i]), rel=1e-6)
+    d = batch.as_dict(5)
+    assert d['converged'] and d['reason'] is None
+    assert d['condition'] == pytest.approx(cond_n(mech, t[5], q[5]),
+                                           rel=1e-6)
+
+
+def test_batch_independent_starts_and_failures():
+    mech = Mechanism.from_file(GEOMETRIES[0])
+    rng = np.random.default_rng(3)
+    n = 200
+    t = mech.home_position + rng.uniform(-0.03, 0.03, (n, 3))
+    q = np.array([random_quaternion(rng, 0.3) for _ in range(n)])
+    lengths = np.array([ik(mech, a, b) for a, b in zip(t, q)])
+    starts = np.array([perturbed(rng, a, b, 1e-3, 0.01)[0]
+                       for a, b in zip(t, q)])
+    batch = forward_batch(mech, lengths, near=(starts, q))
+    assert batch.converged.all()
+    assert np.allclose(batch.position, t, atol=1e-9)
+    # Across the Fichter twist: the starts are on the other side.
+    tt, qa, qb = _twist_path(mech)
+    s0 = _singular_point(mech, (tt, qa), (tt, qb))
+    q_b = qa + s0 * 1.001 * (qb - qa)
+    q_b /= np.linalg.norm(q_b)
+    q_a = qa + s0 * 0.999 * (qb - qa)
+    q_a /= np.linalg.norm(q_a)
+    across = forward_batch(mech, [ik(mech, tt, q_b)] * 3,
+                           near=([tt] * 3, [q_a] * 3))
+    for i in range(3):
+        if across.converged[i]:
+            assert np.sign(det_n(mech, across.position[i],
+                                 across.orientation[i])) == np.sign(
+                det_n(mech, tt, q_a))
+        else:
+            assert across.reason[i]
+            assert np.all(np.isnan(across.position[i]))
+
+
+# -- input ------------------------------------------------------------------------
+
+@pytest.fixture(scope='module')
+def demo():
+    return Mechanism.from_file(GEOMETRIES[0])
+
+
+@pytest.mark.parametrize('lengths, match', [
+    ([0.3] * 5, 'expected 6 leg lengths, got 5'),
+    ([0.3] * 7, 'expected 6 leg lengths, got 7'),
+    ([0.3] * 5 + [float('nan')], 'leg 6 is nan'),
+    ([0.3] * 5 + [float('inf')], 'leg 6 is inf'),
+    ([0.0] + [0.3] * 5, 'leg 1 is 0 m: expected a positive'),
+    ([-0.3] + [0.3] * 5, 'leg 1 is -0.3 m: expected a positive'),
+    (['a'] * 6, 'expected 6 numbers'),
+    (None, 'expected 6 numbers'),
+    ([0.3] * 5 + [10 ** 400], 'too large'),
+])
+def test_bad_lengths(demo, lengths, match):
+    with pytest.raises(ValueError, match=match):
+        forward(demo, lengths)
+
+
+def test_unreachable_pairs(demo):
+    b = np.linalg.norm(demo.base_points[0] - demo.base_points[1])
+    c = np.linalg.norm(demo.platform_points[0] - demo.platform_points[1])
+    # Legs 1 and 2 differ by more than b + c: no closed chain.
+    lengths = [0.3 + b + c + 1e-6, 0.3, 0.3, 0.3, 0.3, 0.3]
+    with pytest.raises(ValueError, match='legs 1 and 2 differ by'):
+        forward(demo, lengths)
+    # Just within: accepted by the check (a pose may or may not exist).
+    check_lengths(demo, [0.3 + b + c - 1e-6] + [0.3] * 5)
+    # Legs too short to bridge |b - c| (base and platform joints far apart).
+    i, j = 0, 3
+    b = np.linalg.norm(demo.base_points[i] - demo.base_points[j])
+    c = np.linalg.norm(demo.platform_points[i] - demo.platform_points[j])
+    gap = abs(b - c)
+    lengths = [0.3] * 6
+    lengths[i] = lengths[j] = gap / 2 - 1e-6
+    with pytest.raises(ValueError, match='legs 1 and 4 sum to'):
+        check_lengths(demo, lengths)
+
+
+def test_strokes_and_options(demo):
+    lengths = ik(demo, [0.0, 0.0, 0.3], [0.0, 0.0, 0.0, 1.0])
+    assert forward(demo, lengths, limits=(0.2, 0.5)).converged
+    with pytest.raises(ValueError, match=r'leg 1 is .* outside its stroke'):
+        forward(demo, lengths, limits=(lengths[0] + 0.01, 0.5))
+    with pytest.raises(ValueError, match='limits'):
+        forward(demo, lengths, limits=(0.5, 0.2))
+    with pytest.raises(ValueError, match='tolerance'):
+        forward(demo, lengths, tolerance=-1.0)
+    with pytest.raises(ValueError, match='near'):
+        forward(demo, lengths, near=5.0)
+    with pytest.raises(ValueError, match='orientation'):
+        forward(demo, lengths, near=([0, 0, 0.3], [0, 0, 0, 0]))
+    with pytest.raises(ValueError, match=r'row 2: lengths: leg 3 is nan'):
+        forward_batch(demo, [lengths, lengths, [0.3, 0.3, np.nan, 0.3, 0.3,
+                                                0.3]])
+    with pytest.raises(ValueError, match=r'shape \(n, 6\)'):
+        forward_batch(demo, [0.3] * 6)
+
+
+def test_non_convergence_within_the_bound(demo):
+    t, q = [0.03, 0.02, 0.33], [0.05, 0.02, 0.1, 1.0]
+    result = forward(demo, ik(demo, t, q), max_iterations=1)
+    assert not result.converged
+    assert result.position is None
+    assert 'no convergence in 1 iterations' in result.reason
+    d = result.as_dict()
+    assert d['converged'] is False and d['position'] is None
+    json.dumps(d)
+
+
+def test_tracking_with_the_previous_result(demo):
+    rng = np.random.default_rng(11)
+    t = np.array([0.0, 0.0, 0.3])
+    q = np.array([0.0, 0.0, 0.0, 1.0])
+    prev = forward(demo, ik(demo, t, q))
+    for _ in range(50):
+        t = t + rng.normal(scale=1e-4, size=3)
+        q = _compose(random_quaternion(rng, 1e-3), q)
+        r = forward(demo, ik(demo, t, q), near=prev)
+        assert_answer(demo, r, t, q)
+        prev = r
+
+
+# -- command line ----------------------------------------------------------------
+
+def _cli(argv):
+    from fpm_guard.cli import main
+    out = io.StringIO()
+    return main(argv, out=out), out.getvalue()
+
+
+def test_cli_fk_single(capsys):
+    mech = Mechanism.from_file(GEOMETRIES[0])
+    t, q = [0.01, -0.02, 0.31], [0.02, 0.0, 0.05, 1.0]
+    lengths = ik(mech, t, q)
+    rc, text = _cli(['fk', '--json', '--lengths',
+                     *map(repr, lengths.tolist())])
+    assert rc == 0
+    data = json.loads(text)
+    assert data['converged'] is True
+    assert np.allclose(data['position'], t, atol=1e-9)
+    assert rotation_gap(data['orientation'], q) < 1e-8
+    rc, text = _cli(['fk', '--lengths', *map(repr, lengths.tolist())])
+    assert rc == 0 and 'converged' in text and 'det_normalized' in text
+    # From a start across the Fichter twist, or too few iterations: 1.
+    rc, text = _cli(['fk', '--json', '--lengths',
+                     *map(repr, lengths.tolist()), '--near', '0', '0', '0.3',
+                     '0', '0', '0.7071', '0.7071'])
+    assert rc in (0, 1)
+    if rc == 1:
+        assert json.loads(text)['converged'] is False
+    rc, _ = _cli(['fk', '--lengths', '0.3', '0.3'])
+    assert rc == 2
+    assert 'lengths' in capsys.readouterr().err
+
+
+def test_cli_fk_file(tmp_path, capsys):
+    mech = Mechanism.from_file(GEOMETRIES[0])
+    t, q, lengths = _recording(mech, 50)
+    csv = tmp_path / 'legs.csv'
+    csv.write_text('\n'.join(','.join(repr(v) for v in row.tolist())
+                             for row in lengths) + '\n')
+    rc, text = _cli(['fk', '--json', '--lengths-file', str(csv),
+                     '--near', *map(repr, t[0].tolist()),
+                     *map(repr, q[0].tolist())])
+    assert rc == 0
+    lines = [json.loads(v) for v in text.splitlines()]
+    assert len(lines) == 50
+    assert np.allclose([v['position'] for v in lines], t, atol=1e-9)
+    jsonl = tmp_path / 'legs.jsonl'
+    jsonl.write_text('\n'.join(json.dumps(row.tolist()) for row in lengths)
+                     + '\n')
+    rc, text = _cli(['fk', '--json', '--lengths-file', str(jsonl),
+                     '--near', *map(repr, t[0].tolist()),
+                     *map(repr, q[0].tolist())])
+    assert rc == 0 and len(text.splitlines()) == 50
+    bad = tmp_path / 'bad.csv'
+    bad.write_text('0.3,0.3,0.3,0.3,0.3,0.3\n0.3,0.3,x,0.3,0.3,0.3\n')
+    rc, text = _cli(['fk', '--lengths-file', str(bad)])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert f'{bad}:2' in err and 'Traceback' not in err
