@@ -409,3 +409,89 @@ def test_bad_input_is_a_clear_value_error(lo, hi, deg, kwargs, match):
     mech = Mechanism.from_file(DEMO)
     with pytest.raises(ValueError, match=match):
         certify(mech, lo, hi, deg, **kwargs)
+
+
+# -- command line ------------------------------------------------------------------
+def _cli(capsys, *argv):
+    from fpm_guard.cli import main
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_cli_certify_json_certified(capsys):
+    mech = Mechanism.from_file(DEMO)
+    code, out, err = _cli(capsys, 'certify', '--position-min', '-0.03',
+                          '-0.03', '0.27', '--position-max', '0.03', '0.03',
+                          '0.33', '--rotation-max', '10', '--json')
+    assert code == 0 and err == ''
+    data = json.loads(out)
+    for key in ('result', 'region', 'sign', 'min_abs_det_normalized_bound',
+                'witness', 'witness_pair', 'boxes', 'depth', 'seconds'):
+        assert key in data
+    assert data['result'] == 'certified'
+    result = type('R', (), {})()
+    result.result, result.sign = data['result'], data['sign']
+    result.min_abs_det_normalized_bound = \
+        data['min_abs_det_normalized_bound']
+    result.reason = data['reason']
+    check_certified(mech, result, [-0.03, -0.03, 0.27], [0.03, 0.03, 0.33],
+                    10.0, n=5000)
+
+
+def test_cli_certify_singular_exit_1_with_a_verified_witness(capsys):
+    mech = Mechanism.from_file(DEMO)
+    code, out, _ = _cli(capsys, 'certify', '--position-min', '-0.01',
+                        '-0.01', '0.29', '--position-max', '0.01', '0.01',
+                        '0.31', '--rotation-max', '91', '--json')
+    assert code == 1
+    data = json.loads(out)
+    assert data['result'] == 'singular'
+    w = data['witness']
+    own = det_normalized(mech, [w['position']], [w['orientation']])[0]
+    assert abs(own) <= 2e-9
+    assert in_region(mech, w, [-0.01, -0.01, 0.29], [0.01, 0.01, 0.31], 91)
+
+
+def test_cli_certify_text_and_undecided(capsys):
+    code, out, _ = _cli(capsys, 'certify', '--geometry', str(IRREGULAR),
+                        '--position-min', '-0.047', '-0.337', '0.352',
+                        '--position-max', '0.145', '0.443', '0.644',
+                        '--rotation-max', '19.9', '--max-boxes', '2')
+    assert code == 1
+    assert 'result: undecided' in out and 'unresolved boxes' in out
+
+
+def test_cli_workspace(capsys):
+    code, out, _ = _cli(capsys, 'workspace', '--rotation-max', '10',
+                        '--tolerance', '0.01', '--refine', '0', '--json')
+    assert code == 0
+    data = json.loads(out)
+    assert data['result'] == 'certified' and data['half_width'] > 0.03
+    assert data['limit']['result'] in ('singular', 'undecided')
+    code, out, _ = _cli(capsys, 'workspace', '--rotation-max', '10',
+                        '--tolerance', '0.01', '--refine', '0')
+    assert code == 0 and 'half-width' in out
+
+
+@pytest.mark.parametrize('argv, match', [
+    (['certify', '--position-min', '0', '0', '0.4', '--position-max', '0',
+      '0', '0.3', '--rotation-max', '10'], '--position-min: component z'),
+    (['certify', '--position-min', '0', '0', '0.3', '--position-max', '0',
+      '0', '0.3', '--rotation-max', '180'], '--rotation-max'),
+    (['certify', '--position-min', '0', '0', 'nan', '--position-max', '0',
+      '0', '0.3', '--rotation-max', '10'], 'finite'),
+    (['certify', '--position-min', '0', '0', '0.3', '--position-max', '0',
+      '0', '0.3', '--rotation-max', '10', '--max-boxes', '0'],
+     '--max-boxes'),
+    (['certify', '--position-min', '0', '0', '0.3', '--rotation-max', '10'],
+     'position-max'),
+    (['workspace', '--rotation-max', '10', '--tolerance', '5'],
+     '--tolerance'),
+    (['workspace', '--rotation-max', '-3'], '--rotation-max'),
+])
+def test_cli_bad_input_is_one_line_exit_2(capsys, argv, match):
+    code, out, err = _cli(capsys, *argv)
+    assert code == 2 and out == ''
+    assert err.count('\n') == 1 and match in err
+    assert 'Traceback' not in err
