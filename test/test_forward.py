@@ -206,18 +206,42 @@ def test_near_singular_round_trips_and_conditioning():
     assert conds[-1] > 100 * conds[0]
 
 
+def plain_newton(mech, lengths, t, q, steps=50):
+    """Undamped Newton with no branch check, written here (numpy solve)."""
+    t = np.array(t, dtype=float)
+    q = np.array(q, dtype=float)
+    for _ in range(steps):
+        r = mech.platform_points @ rot(q).T
+        u = t + r - mech.base_points
+        d = np.linalg.norm(u, axis=1)
+        e = lengths - d
+        if np.max(np.abs(e)) < 1e-12:
+            return t, q
+        unit = u / d[:, None]
+        s = np.linalg.solve(np.hstack([unit, np.cross(r, unit)]), e)
+        t = t + s[:3]
+        q = _compose(np.r_[s[3:] / 2, 1.0], q)
+        q /= np.linalg.norm(q)
+    return None
+
+
 def test_never_another_branch_across_the_locus():
     mech = Mechanism.from_file(GEOMETRIES[0])
     t, qa, qb = _twist_path(mech)
     s0 = _singular_point(mech, (t, qa), (t, qb))
-    for gap in (1e-3, 1e-5, 1e-7):
-        q_a = qa + s0 * (1 - gap) * (qb - qa)
-        q_b = qa + s0 * (1 + gap) * (qb - qa)
+    for gap_a, gap_b in ((1e-3, 0.3), (1e-3, 1e-3), (1e-5, 1e-5),
+                         (1e-7, 1e-7)):
+        q_a = qa + s0 * (1 - gap_a) * (qb - qa)
+        q_b = qa + s0 * (1 + gap_b) * (qb - qa)
         q_a, q_b = q_a / np.linalg.norm(q_a), q_b / np.linalg.norm(q_b)
         sign = np.sign(det_n(mech, t, q_a))
         assert sign != np.sign(det_n(mech, t, q_b))
-        # The lengths of the pose across the locus, from a start on this
-        # side very close to it: plain Newton converges there.
+        if gap_b == 0.3:
+            # The lengths of a pose well across the locus, from a start on
+            # this side very close to it: plain Newton jumps across.
+            jump = plain_newton(mech, ik(mech, t, q_b), t, q_a)
+            assert jump is not None
+            assert np.sign(det_n(mech, *jump)) != sign
         result = forward(mech, ik(mech, t, q_b), near=(t, q_a))
         if result.converged:
             # Only the mirror solution on the start's side is acceptable.
