@@ -65,7 +65,7 @@ import numpy as np
 MAX_DEPTH = 40
 
 #: Pieces examined per limit before the rest of the segment is undecided.
-MAX_PIECES = 2000
+MAX_PIECES = 600
 
 #: Part of the executable fraction that a clamp leaves unused
 #: (:func:`clamp_fraction`).
@@ -81,7 +81,7 @@ _COS_ERROR = 2e-15
 
 #: Bound on the entries of ``R_home`` as a float matrix against the
 #: rotation of the home quaternion (a few units in the last place).
-_HOME_ERROR = 1e-15
+_HOME_ERROR = 4e-15
 
 _U = 2.0 ** -53
 #: ``u / (1 - u)`` with a margin: the relative error of one rounding,
@@ -360,8 +360,8 @@ def _grid(degree, points=33):
 
 
 @lru_cache(maxsize=None)
-def _weights(degree):
-    return np.array([1.0 / comb(degree, k) for k in range(degree + 1)])
+def _binomials(degree):
+    return np.array([float(comb(degree, k)) for k in range(degree + 1)])
 
 
 class _P:
@@ -540,12 +540,24 @@ class Limits:
         object.__setattr__(self, 'base_points', base)
         object.__setattr__(self, 'platform_points', plat)
         object.__setattr__(self, 'home_rotation', home)
-        if self.base_joint_axes is None:
-            object.__setattr__(self, 'base_joint_axes',
-                               _axes(None, 'base_joint_axes', [0, 0, 1]))
-        if self.platform_joint_axes is None:
-            object.__setattr__(self, 'platform_joint_axes',
-                               _axes(None, 'platform_joint_axes', [0, 0, -1]))
+        for side, default in (('base', [0, 0, 1]), ('platform', [0, 0, -1])):
+            name = f'{side}_joint_axes'
+            value = getattr(self, name)
+            object.__setattr__(self, name, _axes(
+                None if value is None else np.asarray(value).tolist(), name,
+                default))
+            angle = getattr(self, f'{side}_joint_angle')
+            if angle is not None:
+                object.__setattr__(self, f'{side}_joint_angle', _angles(
+                    list(np.ravel(angle)) if np.size(angle) > 1
+                    else float(np.ravel(angle)[0]), f'{side}_joint_angle'))
+        if self.leg_length is not None:
+            legs = np.asarray(self.leg_length, dtype=float)
+            if legs.shape != (6, 2) or not np.all(np.isfinite(legs)) or \
+                    not np.all((0.0 <= legs[:, 0]) & (legs[:, 0] < legs[:, 1])):
+                raise ValueError('leg_length: expected six rows [min, max] '
+                                 'with 0 <= min < max')
+            object.__setattr__(self, 'leg_length', legs)
 
     # -- construction -----------------------------------------------------
     @classmethod
@@ -750,8 +762,8 @@ class Limits:
                     codes.append((f'position_{key}:{_AXES[k]}', [[r[k]]]))
             if self.rotation is not None:
                 c = math.cos(math.radians(self.rotation))
-                one_minus = _P.const(1.0 - c, _COS_ERROR + _ROUND)
-                one_plus = _P.const(1.0 + c, _COS_ERROR + _ROUND)
+                one_minus = _P.const(1.0 - c, _COS_ERROR + 2.5 * _ROUND)
+                one_plus = _P.const(1.0 + c, _COS_ERROR + 2.5 * _ROUND)
                 r = batch((one_minus - one_plus * xx).expand(0))
                 codes.append(('rotation', [r]))
             if steps and seg and self.step_translation is not None:
@@ -774,9 +786,10 @@ class Limits:
             stack = [p.elevate(degree) for p in batches]
             c = np.concatenate([p.c for p in stack])
             e = np.concatenate([p.e for p in stack])
-            weights = _weights(degree)
-            b = c * weights
-            eb = (e * weights + _ROUND * np.abs(b) + _TINY) * _GROW
+            binomials = _binomials(degree)
+            b = c / binomials                        # one rounding each
+            eb = (e / binomials * (1.0 + 2.0 * _ROUND) + _ROUND * np.abs(b)
+                  + _TINY) * _GROW
         return codes, b, eb
 
     @staticmethod
@@ -786,8 +799,10 @@ class Limits:
         nn = np.einsum('ij,ij->i', axes, axes)
         c = np.cos(alpha)
         c2 = c * c * nn
+        # cos within _COS_ERROR; c * c * nn three roundings, and nn (a sum
+        # of three squares) within 4 u of the exact |n|^2.
         err = (2.0 * np.abs(c) * _COS_ERROR + _COS_ERROR ** 2) * nn * 1.01 \
-            + 4.0 * _ROUND * c2
+            + 8.0 * _ROUND * c2
         first = batch(wn)
         cone = wn * wn - _P.const(c2, err) * ww
         second = batch(cone)
@@ -830,7 +845,9 @@ class Limits:
         codes, b, e = self._conditions(t, x, steps=False)
         found = [code for code, clauses in codes
                  if _state(b[:, :1], e[:, :1], clauses) != 1]
-        out = [Violation(code, *self._figures(code, t, x)) for code in found]
+        with np.errstate(all='ignore'):
+            out = [Violation(code, *self._figures(code, t, x))
+                   for code in found]
         if previous is not None and self.has_step:
             t0 = np.asarray(previous[0], dtype=float)
             x0 = np.asarray(previous[1], dtype=float)

@@ -1,0 +1,492 @@
+"""Limits of admissible motion, judged by formulas written in the test.
+
+Leg lengths, joint angles and rotation angles come from plain numpy here
+(a rotation from the unit quaternion of the Rodrigues parameters, not the
+core's matrix), sampled densely along each segment and refined by
+bisection where a limit is first crossed.
+"""
+
+import math
+
+from fpm_guard.core import Mechanism
+from fpm_guard.core.limits import clamp_fraction
+from fpm_guard.core.limits import interpolate
+from fpm_guard.core.limits import Limits
+import numpy as np
+import pytest
+
+DEMO = {'leg_length': [0.28, 0.42], 'base_joint_angle': 35,
+        'platform_joint_angle': 40,
+        'position': {'min': [-0.05, -0.05, 0.25], 'max': [0.05, 0.05, 0.35]},
+        'rotation': 25}
+
+
+@pytest.fixture(scope='module')
+def mech():
+    return Mechanism.from_file()
+
+
+def quat_matrix(q):
+    """Rotation matrix of a unit quaternion (x, y, z, w), textbook form."""
+    a, b, c, w = q
+    return np.array([
+        [w * w + a * a - b * b - c * c, 2 * (a * b - c * w),
+         2 * (a * c + b * w)],
+        [2 * (a * b + c * w), w * w - a * a + b * b - c * c,
+         2 * (b * c - a * w)],
+        [2 * (a * c - b * w), 2 * (b * c + a * w),
+         w * w - a * a - b * b + c * c]])
+
+
+def rotation(mech, x):
+    """``R_home R(x)`` through the quaternion ``(x, 1) / |(x, 1)|``."""
+    x = np.asarray(x, dtype=float)
+    q = np.append(x, 1.0) / math.sqrt(1.0 + x @ x)
+    h = np.asarray(mech.home_orientation, dtype=float)
+    return quat_matrix(h / np.linalg.norm(h)) @ quat_matrix(q)
+
+
+def angle(a, b):
+    cos = a @ b / (np.linalg.norm(a) * np.linalg.norm(b))
+    return math.degrees(math.acos(max(-1.0, min(1.0, cos))))
+
+
+def figures(mech, limits, t, x):
+    """Every limit's (value, bound, kind) at a pose, by the test's formulas.
+
+    ``kind`` +1: the value must not exceed the bound; -1: not fall below.
+    """
+    t = np.asarray(t, dtype=float)
+    r = rotation(mech, x)
+    out = {}
+    for i in range(6):
+        u = t + r @ mech.platform_points[i] - mech.base_points[i]
+        if limits.leg_length is not None:
+            lo, hi = limits.leg_length[i]
+            out[f'leg_length_max:{i + 1}'] = (np.linalg.norm(u), hi, 1)
+            if lo > 0:
+                out[f'leg_length_min:{i + 1}'] = (np.linalg.norm(u), lo, -1)
+        if limits.base_joint_angle is not None:
+            out[f'base_joint_angle:{i + 1}'] = (
+                angle(u, limits.base_joint_axes[i]),
+                limits.base_joint_angle[i], 1)
+        if limits.platform_joint_angle is not None:
+            out[f'platform_joint_angle:{i + 1}'] = (
+                angle(-u, r @ limits.platform_joint_axes[i]),
+                limits.platform_joint_angle[i], 1)
+    for k, axis in enumerate('xyz'):
+        if limits.position_max is not None:
+            out[f'position_max:{axis}'] = (t[k], limits.position_max[k], 1)
+        if limits.position_min is not None:
+            out[f'position_min:{axis}'] = (t[k], limits.position_min[k], -1)
+    if limits.rotation is not None:
+        # Angle of R(x) itself: trace formula on the test's matrix.
+        rel = rotation(mech, x) @ rotation(mech, np.zeros(3)).T
+        cos = (np.trace(rel) - 1.0) / 2.0
+        out['rotation'] = (math.degrees(math.acos(max(-1.0, min(1.0, cos)))),
+                           limits.rotation, 1)
+    return out
+
+
+def excess(mech, limits, t, x):
+    """Code -> how far past its bound (positive: violated)."""
+    return {code: kind * (value - bound)
+            for code, (value, bound, kind) in
+            figures(mech, limits, t, x).items()}
+
+
+def first_violation(mech, limits, ta, xa, tb, xb, n=4001, tol=0.0):
+    """First ``s`` where some limit is violated by more than ``tol``.
+
+    Dense samples, then bisection on the test's formulas; 2.0 if none.
+    """
+    def worst(s):
+        t, x = interpolate(ta, xa, tb, xb, s)
+        return max(excess(mech, limits, t, x).values())
+
+    s = np.linspace(0.0, 1.0, n)
+    values = np.array([worst(v) for v in s])
+    bad = np.flatnonzero(values > tol)
+    if not bad.size:
+        return 2.0
+    k = bad[0]
+    if k == 0:
+        return 0.0
+    lo, hi = s[k - 1], s[k]
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if worst(mid) > tol:
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+def without_home(mech, data):
+    return Limits.from_dict(data, mech.base_points, mech.platform_points, 1.0,
+                            mech.home_rotation)
+
+
+def random_pose(rng, mech, spread=0.06, turn=0.15):
+    return (mech.home_position + rng.uniform(-spread, spread, 3),
+            rng.uniform(-turn, turn, 3))
+
+
+# -- at a pose ---------------------------------------------------------------
+
+def test_home_inside_and_no_limits(mech):
+    limits = Limits.from_mechanism(DEMO, mech)
+    assert limits.violations(mech.home_position, np.zeros(3)) == []
+    empty = Limits.from_mechanism(None, mech)
+    assert empty.empty
+    assert empty.violations([5.0, 0.0, -3.0], [9.0, 0.0, 0.0]) == []
+    assert empty.check_segment([0, 0, 0.3], [0, 0, 0], [9, 9, 9],
+                               [3, 0, 0]).executable_fraction == 1.0
+
+
+@pytest.mark.parametrize('seed', range(6))
+def test_violations_match_numpy(mech, seed):
+    rng = np.random.default_rng(seed)
+    limits = Limits.from_mechanism(DEMO, mech)
+    seen = set()
+    for _ in range(60):
+        t, x = random_pose(rng, mech, 0.09, 0.3)
+        found = {v.code: v for v in limits.violations(t, x)}
+        for code, (value, bound, kind) in figures(mech, limits, t,
+                                                  x).items():
+            past = kind * (value - bound)
+            if past > 1e-9:
+                assert code in found, (code, value, bound)
+                assert found[code].value == pytest.approx(value, abs=1e-9)
+                assert found[code].bound == pytest.approx(bound)
+                seen.add(code.split(':')[0])
+            elif past < -1e-9:
+                assert code not in found, (code, value, bound)
+    assert len(seen) >= 4                    # several kinds were exercised
+
+
+def test_violation_codes_and_legs_numbered_from_one(mech):
+    limits = Limits.from_mechanism(DEMO, mech)
+    t = np.array([0.0, 0.0, 0.45])
+    codes = {v.code for v in limits.violations(t, np.zeros(3))}
+    assert codes == {f'leg_length_max:{i}' for i in range(1, 7)} | {
+        'position_max:z'}
+    # Leg 1 alone too short: move towards B_1 - a_1 and down.
+    target = mech.base_points[0] - mech.platform_points[0]
+    t = np.array([target[0], target[1], 0.27])
+    by_code = {v.code: v for v in limits.violations(t, np.zeros(3))}
+    assert 'leg_length_min:1' in by_code
+    assert by_code['leg_length_min:1'].value == pytest.approx(0.27)
+
+
+def test_wide_joint_angles_and_six_axes(mech):
+    """Angles above 90 degrees and one axis per joint, against numpy."""
+    rng = np.random.default_rng(7)
+    axes = rng.normal(size=(6, 3))
+    angles = [100.0, 120.0, 60.0, 90.0, 150.0, 30.0]
+    limits = Limits.from_dict(
+        {'base_joint_angle': angles, 'base_joint_axes': axes.tolist(),
+         'platform_joint_angle': angles[::-1],
+         'platform_joint_axes': (-axes).tolist()},
+        mech.base_points, mech.platform_points, 1.0, mech.home_rotation)
+    checked = 0
+    for _ in range(200):
+        t, x = random_pose(rng, mech, 0.1, 0.4)
+        found = {v.code for v in limits.violations(t, x)}
+        for code, past in excess(mech, limits, t, x).items():
+            if abs(past) > 1e-7:
+                assert (code in found) == (past > 0), (code, past)
+                checked += 1
+    assert checked > 2000
+
+
+def test_step_limits_at_a_pose(mech):
+    limits = Limits.from_mechanism(
+        {'step': {'translation': 0.01, 'rotation': 5}}, mech)
+    t0, x0 = np.array([0.0, 0.0, 0.3]), np.array([0.02, 0.0, 0.0])
+    assert limits.violations(t0 + [0.0, 0.006, 0.0079], x0,
+                             previous=(t0, x0)) == []
+    bad = limits.violations(t0 + [0.0, 0.006, 0.0081], x0, previous=(t0, x0))
+    assert [v.code for v in bad] == ['step_translation']
+    assert bad[0].value == pytest.approx(math.hypot(0.006, 0.0081))
+    # 4.9 deg and 5.1 deg about an axis not through home.
+    for deg, ok in ((4.9, True), (5.1, False)):
+        rel = np.array([0.0, 1.0, 1.0]) / math.sqrt(2) * math.tan(
+            math.radians(deg) / 2)
+        # Compose the quaternions in the test: q1 = q0 * rel.
+        q0 = np.append(x0, 1.0) / math.sqrt(1 + x0 @ x0)
+        qr = np.append(rel, 1.0) / math.sqrt(1 + rel @ rel)
+        w = q0[3] * qr[3] - q0[:3] @ qr[:3]
+        v = q0[3] * qr[:3] + qr[3] * q0[:3] + np.cross(q0[:3], qr[:3])
+        x1 = v / w
+        found = limits.violations(t0, x1, previous=(t0, x0))
+        assert (found == []) == ok
+        if not ok:
+            assert found[0].code == 'step_rotation'
+            assert found[0].value == pytest.approx(deg, rel=1e-9)
+
+
+def test_units_scale_lengths_not_angles(mech):
+    data = {'leg_length': [280, 420], 'position': {'max': [50, 50, 350]},
+            'step': {'translation': 20, 'rotation': 5},
+            'base_joint_angle': 35}
+    limits = Limits.from_mechanism(data, mech, scale=0.001)
+    assert limits.leg_length[0].tolist() == pytest.approx([0.28, 0.42])
+    assert limits.position_max.tolist() == pytest.approx([0.05, 0.05, 0.35])
+    assert limits.position_min is None
+    assert limits.step_translation == pytest.approx(0.02)
+    assert limits.step_rotation == 5.0
+    assert limits.base_joint_angle == (35.0,) * 6
+
+
+# -- parsing -----------------------------------------------------------------
+
+@pytest.mark.parametrize('data, match', [
+    ('nope', r'^limits: expected a mapping'),
+    ({'legs': [1, 2]}, r'^limits: unknown key .legs.'),
+    ({'leg_length': [0.42, 0.28]}, r'^limits.leg_length: expected min < max'),
+    ({'leg_length': [0.3, 0.3]}, r'^limits.leg_length: expected min < max'),
+    ({'leg_length': [-0.1, 0.3]}, r'^limits.leg_length: expected min >= 0'),
+    ({'leg_length': [0.2, float('nan')]}, r'^limits.leg_length max: '
+                                          r'expected a finite number'),
+    ({'leg_length': [0.2, float('inf')]}, r'finite'),
+    ({'leg_length': [0.2, True]}, r'^limits.leg_length max: expected a '
+                                  r'number'),
+    ({'leg_length': [[0.2, 0.4]] * 5}, r'^limits.leg_length: expected '
+                                       r'\[min, max\] or six'),
+    ({'leg_length': [[0.2, 0.4]] * 5 + [[0.5, 0.4]]},
+     r'^limits.leg_length\[5\]: expected min < max'),
+    ({'leg_length': [0.2, 0.3, 0.4]}, r'^limits.leg_length: expected'),
+    ({'leg_length': 0.3}, r'^limits.leg_length: expected a list'),
+    ({'base_joint_angle': 0}, r'^limits.base_joint_angle: expected an angle '
+                              r'in \(0, 180\)'),
+    ({'base_joint_angle': 180}, r'\(0, 180\)'),
+    ({'platform_joint_angle': -5}, r'^limits.platform_joint_angle: '),
+    ({'base_joint_angle': [30] * 5}, r'^limits.base_joint_angle: expected '
+                                     r'one angle or six'),
+    ({'base_joint_angle': 30, 'base_joint_axes': [[0, 0, 0]]},
+     r'^limits.base_joint_axes\[0\]: expected a non-zero axis'),
+    ({'base_joint_angle': 30, 'base_joint_axes': [[0, 0, 1]] * 4},
+     r'^limits.base_joint_axes: expected one row'),
+    ({'platform_joint_angle': 30, 'platform_joint_axes': [[0, 1]]},
+     r'^limits.platform_joint_axes\[0\]: expected \[x, y, z\]'),
+    ({'base_joint_axes': [[0, 0, 1]]}, r'given without base_joint_angle'),
+    ({'position': {'min': [0, 0, 0.4], 'max': [0.1, 0.1, 0.3]}},
+     r'^limits.position: expected min < max, got min 0.4 and max 0.3 in z'),
+    ({'position': {'low': [0, 0, 0]}}, r'^limits.position: unknown key'),
+    ({'position': {'max': [0, 0]}}, r'^limits.position.max: expected'),
+    ({'position': [0, 0, 0]}, r'^limits.position: expected a mapping'),
+    ({'rotation': 200}, r'^limits.rotation: expected an angle'),
+    ({'rotation': 'x'}, r'^limits.rotation: expected a number'),
+    ({'step': {'translation': 0}}, r'^limits.step.translation: expected a '
+                                   r'positive'),
+    ({'step': {'rotation': 0}}, r'^limits.step.rotation: expected an angle'),
+    ({'step': {'speed': 1}}, r'^limits.step: unknown key'),
+])
+def test_bad_limits_one_line_errors(mech, data, match):
+    with pytest.raises(ValueError, match=match) as info:
+        Limits.from_mechanism(data, mech)
+    assert '\n' not in str(info.value)
+
+
+def test_home_outside_limits_is_refused(mech):
+    with pytest.raises(ValueError, match=r'home pose is outside the limits '
+                                         r'\(leg_length_max:1'):
+        Limits.from_mechanism({'leg_length': [0.2, 0.3]}, mech)
+    with pytest.raises(ValueError, match=r'position_min:z'):
+        Limits.from_mechanism({'position': {'min': [-1, -1, 0.31]}}, mech)
+    with pytest.raises(ValueError, match=r'base_joint_angle:1'):
+        Limits.from_mechanism({'base_joint_angle': 20}, mech)
+
+
+def test_numbers_as_strings_parse(mech):
+    limits = Limits.from_mechanism({'leg_length': ['2.8e-1', '0.42'],
+                                    'rotation': '25'}, mech)
+    assert limits.leg_length[3].tolist() == [0.28, 0.42]
+
+
+# -- along a segment ---------------------------------------------------------
+
+def check_fraction(mech, limits, ta, xa, tb, xb, tol=1e-7):
+    """Soundness and tightness of the executable fraction; returns it."""
+    result = limits.check_segment(ta, xa, tb, xb)
+    f = result.executable_fraction
+    first = first_violation(mech, limits, ta, xa, tb, xb)
+    # Sound: every sampled pose of [0, f] admissible by the test's formulas.
+    for s in np.linspace(0.0, f, 257):
+        t, x = interpolate(ta, xa, tb, xb, s)
+        assert max(excess(mech, limits, t, x).values()) <= 1e-12, s
+    if first > 1.0:
+        assert f == 1.0
+        assert result.admissible and result.stopped_by is None
+    else:
+        assert f <= first + 1e-12
+        assert f >= first - tol, (f, first)
+        assert not result.admissible
+    return result
+
+
+def test_stroke_left_and_reentered_between_admissible_ends(mech):
+    """Leg 1 passes through its shortest length in the middle of the step."""
+    limits = Limits.from_mechanism(
+        {'leg_length': [[0.31, 0.6]] + [[0.1, 0.6]] * 5}, mech)
+    c = mech.base_points[0] - mech.platform_points[0]
+    ta = np.array([c[0] + 0.05, c[1] - 0.1, 0.3])
+    tb = np.array([c[0] - 0.05, c[1] + 0.1, 0.3])
+    x = np.zeros(3)
+    mid = excess(mech, limits, 0.5 * (ta + tb), x)['leg_length_min:1']
+    assert mid == pytest.approx(0.01)                   # 0.30 < 0.31
+    assert max(excess(mech, limits, ta, x).values()) < 0
+    assert max(excess(mech, limits, tb, x).values()) < 0
+    result = check_fraction(mech, limits, ta, x, tb, x)
+    assert result.stopped_by == 'leg_length_min:1'
+    # Exact: |u_1|^2 = 0.09 + 0.0125 (1 - 2s)^2 = 0.31^2 at two places.
+    d = math.sqrt((0.31 ** 2 - 0.09) / 0.0125)
+    exact = [(1 - d) / 2, (1 + d) / 2]
+    assert result.executable_fraction == pytest.approx(exact[0], abs=1e-9)
+    full = limits.check_segment(ta, x, tb, x, first_only=False)
+    assert [(c.code, c.kind) for c in full.crossings] == [
+        ('leg_length_min:1', 'exit'), ('leg_length_min:1', 'entry')]
+    assert [c.s for c in full.crossings] == pytest.approx(exact, abs=1e-9)
+    assert full.executable_fraction == result.executable_fraction
+
+
+def test_base_joint_angle_excursion_between_admissible_ends(mech):
+    # Joint 5 alone at 24.1 deg (home, at 29 deg, is outside: no home
+    # check), the others at 179 deg (the wide-cone clauses).
+    limits = without_home(mech, {'base_joint_angle': [179] * 4 + [24.1, 179]})
+    ta, tb = [-0.0165, -0.0383, 0.2525], [-0.0455, -0.0455, 0.3398]
+    xa, xb = [-0.096, -0.1166, 0.0992], [0.1383, 0.0703, -0.1281]
+    for t, x in ((ta, xa), (tb, xb)):
+        assert max(excess(mech, limits, t, x).values()) < -0.1
+    result = check_fraction(mech, limits, ta, xa, tb, xb)
+    assert result.stopped_by == 'base_joint_angle:5'
+    full = limits.check_segment(ta, xa, tb, xb, first_only=False)
+    kinds = [c.kind for c in full.crossings if c.code == 'base_joint_angle:5']
+    assert kinds == ['exit', 'entry']
+
+
+def test_platform_joint_angle_excursion_between_admissible_ends(mech):
+    limits = without_home(mech,
+                          {'platform_joint_angle': [179, 32.8] + [179] * 4})
+    ta, tb = [0.0569, -0.0286, 0.2814], [-0.0473, 0.0243, 0.3322]
+    xa, xb = [0.076, 0.133, -0.1256], [-0.1432, -0.0107, 0.0762]
+    for t, x in ((ta, xa), (tb, xb)):
+        assert max(excess(mech, limits, t, x).values()) < -0.1
+    result = check_fraction(mech, limits, ta, xa, tb, xb)
+    assert result.stopped_by == 'platform_joint_angle:2'
+    full = limits.check_segment(ta, xa, tb, xb, first_only=False)
+    kinds = [c.kind for c in full.crossings
+             if c.code == 'platform_joint_angle:2']
+    assert kinds == ['exit', 'entry']
+
+
+def test_rotation_exit(mech):
+    """The angle from home along the segment, exit and entry."""
+    limits = Limits.from_mechanism({'rotation': 20}, mech)
+    # x from -0.3 to 0.3 about (1, 1, 0): 33 deg on each side, home inside.
+    xa = np.array([-0.3, -0.3, 0.0]) / math.sqrt(2)
+    xb = -xa
+    t = mech.home_position
+    full = limits.check_segment(t, xa, t, xb, first_only=False)
+    assert full.executable_fraction == 0.0
+    half = math.tan(math.radians(10)) / 0.3            # |x(s)| = 0.3 |1 - 2s|
+    exact = [(1 - half) / 2, (1 + half) / 2]
+    assert [(c.kind, c.s) for c in full.crossings] == [
+        ('exit', 0.0), ('entry', pytest.approx(exact[0], abs=1e-9)),
+        ('exit', pytest.approx(exact[1], abs=1e-9))]
+    result = check_fraction(mech, limits, t, np.zeros(3), t, xb)
+    assert result.executable_fraction == pytest.approx(
+        math.tan(math.radians(10)) / 0.3, abs=1e-9)
+
+
+def test_start_outside_gives_zero(mech):
+    limits = Limits.from_mechanism(DEMO, mech)
+    result = limits.check_segment([0, 0, 0.36], [0, 0, 0], [0, 0, 0.3],
+                                  [0, 0, 0])
+    assert result.executable_fraction == 0.0
+    assert result.stopped_by == 'position_max:z'
+
+
+def test_step_limits_along_the_segment(mech):
+    limits = Limits.from_mechanism(
+        {'step': {'translation': 0.01, 'rotation': 4}}, mech)
+    ta, xa = np.array([0.0, 0.0, 0.3]), np.zeros(3)
+    tb = ta + [0.03, 0.0, 0.04]                         # 0.05 m
+    result = limits.check_segment(ta, xa, tb, xa)
+    assert result.stopped_by == 'step_translation'
+    assert result.executable_fraction == pytest.approx(0.2, abs=1e-9)
+    assert result.executable_fraction <= 0.2
+    xb = np.array([0.0, 0.0, math.tan(math.radians(8) / 2)])  # 8 deg
+    result = limits.check_segment(ta, xa, ta, xb)
+    assert result.stopped_by == 'step_rotation'
+    # About one axis through home: the angle is 2 atan(s |x_b|).
+    exact = math.tan(math.radians(2)) / xb[2]
+    assert result.executable_fraction == pytest.approx(exact, abs=1e-9)
+    assert result.executable_fraction <= exact
+
+
+@pytest.mark.parametrize('seed', range(10))
+def test_fraction_sound_and_tight_on_random_segments(mech, seed):
+    rng = np.random.default_rng(100 + seed)
+    limits = Limits.from_mechanism(DEMO, mech)
+    done = 0
+    while done < 3:
+        ta, xa = random_pose(rng, mech, 0.05, 0.2)
+        if max(excess(mech, limits, ta, xa).values()) > -1e-6:
+            continue
+        tb, xb = random_pose(rng, mech, 0.09, 0.4)
+        check_fraction(mech, limits, ta, xa, tb, xb, tol=1e-6)
+        done += 1
+
+
+def test_irregular_geometry_with_tilted_home():
+    mech = Mechanism.from_file(
+        __import__('pathlib').Path(__file__).parent / 'data'
+        / 'irregular_hexapod.yaml')
+    limits = Limits.from_mechanism(
+        {'leg_length': [0.3, 0.45], 'base_joint_angle': 45,
+         'platform_joint_angle': 45, 'rotation': 20}, mech)
+    rng = np.random.default_rng(3)
+    for _ in range(6):
+        ta, xa = random_pose(rng, mech, 0.03, 0.1)
+        tb, xb = random_pose(rng, mech, 0.12, 0.4)
+        if max(excess(mech, limits, ta, xa).values()) > -1e-6:
+            continue
+        check_fraction(mech, limits, ta, xa, tb, xb, tol=1e-6)
+
+
+def test_overflow_is_not_admissible(mech):
+    limits = Limits.from_mechanism(DEMO, mech)
+    result = limits.check_segment([0, 0, 0.3], [0, 0, 0], [0, 0, 0.3],
+                                  [1e80, 0, 0])
+    assert result.executable_fraction == 0.0
+    assert limits.violations([0, 0, 0.3], [1e160, 0, 0]) != []
+
+
+def test_clamp_fraction():
+    assert clamp_fraction(1.0) == 1.0
+    assert clamp_fraction(0.0) == 0.0
+    assert clamp_fraction(0.5) == pytest.approx(0.495)
+    assert clamp_fraction(0.5, margin=0.1) == pytest.approx(0.45)
+    assert clamp_fraction(1e-10) == 0.0
+    assert clamp_fraction(float('nan')) == 0.0
+    with pytest.raises(ValueError, match='margin'):
+        clamp_fraction(0.5, margin=1.0)
+
+
+def test_clamped_pose_and_its_subsegment_admissible(mech):
+    """Sliding into a limit: the clamped step is proved and stays inside."""
+    limits = Limits.from_mechanism(DEMO, mech)
+    ta, xa = mech.home_position.copy(), np.zeros(3)
+    tb, xb = ta + [0.0, 0.0, 0.2], np.array([0.05, 0.0, 0.0])
+    for _ in range(6):
+        f = limits.check_segment(ta, xa, tb, xb).executable_fraction
+        s = clamp_fraction(f)
+        assert 0.0 <= s < f
+        tc, xc = interpolate(ta, xa, tb, xb, s)
+        assert limits.check_segment(ta, xa, tc, xc).admissible
+        assert max(excess(mech, limits, tc, xc).values()) < 0
+        ta, xa = tc, xc
+    # The platform has slid to the edge of the position box and stopped.
+    assert 0.35 - 1e-6 < ta[2] < 0.35
