@@ -13,6 +13,7 @@ import statistics
 import time
 
 from fpm_guard.core import Mechanism
+from fpm_guard.core.certificate import StepCertificate
 from fpm_guard.core.polynomial import build_coefficients
 import numpy as np
 
@@ -82,8 +83,9 @@ def run(repeat=7, batch=100_000):
     tc, xc = ta + 1e-4, xa + 1e-4
     anchor = max(abs(mech.polynomial(ta, xa)), abs(mech.polynomial(tc, xc)))
     ends = [tuple(v.tolist()) for v in (ta, xa, tc, xc)]
+    certificate = StepCertificate(mech.polynomial, mech.characteristic_length)
     res['step_certificate_us'] = _per_call(
-        lambda: mech.step_certified(*ends, anchor), repeat) * 1e6
+        lambda: certificate(*ends, anchor), repeat) * 1e6
     res['guard_stream_us'] = _guard_stream(mech, rng, repeat)
     res['batch_size'] = batch
     res['repeat'] = repeat

@@ -54,8 +54,7 @@ def child():
             timed(self, '_handle', 'one command')
             timed(self.guard, 'assess', '  Guard.assess')
             timed(self.mechanism, 'evaluate', '    Mechanism.evaluate')
-            timed(self.mechanism, 'step_certified',
-                  '    Mechanism.step_certified')
+            timed(self.guard, 'certificate', '    StepCertificate')
             timed(self.safe_pub, 'publish', '  publish pose_safe')
             timed(self, '_report', '  counts and status')
 

@@ -174,3 +174,21 @@ def test_verdicts_carry_codes():
     h = math.radians(100) / 2
     v = g.step((0, 0, 0.3), (0, 0, math.sin(h), math.cos(h)))
     assert v.verdict == 'reject_crossing' and v.codes == ('crossing:crossing',)
+
+
+def test_two_guards_on_one_mechanism_keep_their_own_certificates():
+    m = Mechanism.from_file()
+    near, far = Guard(m), Guard(m)
+    assert near.certificate is not far.certificate
+    lone = Guard(Mechanism.from_file())          # the same stream, alone
+
+    def twist(deg, z=0.3):
+        h = math.radians(deg) / 2
+        return (0.0, 0.0, z), (0.0, 0.0, math.sin(h), math.cos(h))
+
+    for k in range(60):             # interleaved: the boxes differ
+        a = near.step(*twist(0.5 * k))
+        b = far.step(*twist(85.0 - 0.2 * k, 0.33))
+        c = lone.step(*twist(0.5 * k))
+        assert a.verdict == c.verdict and a.codes == c.codes
+        assert b.accepted

@@ -19,7 +19,7 @@ import sys
 
 from fpm_guard.cli import common
 from fpm_guard.cli import poses
-from fpm_guard.core.mechanism import GEOMETRY_FILE_LIMIT
+from fpm_guard.core.loading import GEOMETRY_FILE_LIMIT
 
 #: The commands, in the order of ``--help``: modules of this package.
 COMMANDS = ('check', 'segment', 'trajectory', 'locus', 'bag', 'polynomial',

@@ -6,9 +6,12 @@ base frame, orientation quaternion ``(qx, qy, qz, qw)``, ``P_i = t + R a_i``,
 ``u_i = P_i - B_i``, ``v_i = (P_i - P) x u_i``, ``J = [U; V]``.
 """
 
+from fpm_guard.core.certificate import StepCertificate
 from fpm_guard.core.classify import classify
 from fpm_guard.core.classify import DEFAULT_TOLERANCE
 from fpm_guard.core.classify import normalized_jacobian
+from fpm_guard.core.evaluation import PoseEvaluation
+from fpm_guard.core.evaluation import SegmentCheck
 from fpm_guard.core.guard import Guard
 from fpm_guard.core.guard import GuardConfig
 from fpm_guard.core.guard import Verdict
@@ -17,14 +20,13 @@ from fpm_guard.core.jacobian import det_laplace_first_leg
 from fpm_guard.core.jacobian import jacobian
 from fpm_guard.core.jacobian import minors
 from fpm_guard.core.jacobian import platform_points_in_base
-from fpm_guard.core.mechanism import default_geometry_path
-from fpm_guard.core.mechanism import geometry_dir
-from fpm_guard.core.mechanism import GeometryError
+from fpm_guard.core.loading import default_geometry_path
+from fpm_guard.core.loading import geometry_dir
+from fpm_guard.core.loading import GeometryError
 from fpm_guard.core.mechanism import Mechanism
-from fpm_guard.core.mechanism import PoseEvaluation
-from fpm_guard.core.mechanism import SegmentCheck
 from fpm_guard.core.polynomial import build_coefficients
 from fpm_guard.core.polynomial import SingularityPolynomial
+from fpm_guard.core.rotations import InvalidPoseError
 from fpm_guard.core.rotations import matrix_from_quaternion
 from fpm_guard.core.rotations import matrix_from_rodrigues
 from fpm_guard.core.rotations import normalize_quaternions
@@ -34,8 +36,8 @@ from fpm_guard.core.segment import sign_on_unit_interval
 from fpm_guard.core.segment import SignCheck
 
 __all__ = [
-    'DEFAULT_TOLERANCE', 'GeometryError', 'Guard', 'GuardConfig', 'Mechanism',
-    'PoseEvaluation',
+    'DEFAULT_TOLERANCE', 'GeometryError', 'Guard', 'GuardConfig',
+    'InvalidPoseError', 'Mechanism', 'PoseEvaluation', 'StepCertificate',
     'RepresentationSingularityError', 'SegmentCheck', 'SingularityPolynomial',
     'build_coefficients', 'classify', 'default_geometry_path',
     'det_laplace', 'det_laplace_first_leg', 'geometry_dir', 'jacobian',

@@ -32,6 +32,8 @@ from dataclasses import field
 from dataclasses import replace
 import math
 
+from fpm_guard.core.certificate import StepCertificate
+
 METRICS = ('det_normalized', 'det_raw', 'distance')
 MODES = ('filter', 'flag_only')
 ON_REJECT = ('drop', 'hold')
@@ -186,6 +188,9 @@ class Guard:
     def __init__(self, mechanism, config=None):
         self.mechanism = mechanism
         self.config = (config or GuardConfig()).validated()
+        #: The step certificate, with this guard's own cache.
+        self.certificate = StepCertificate(mechanism.polynomial,
+                                           mechanism.characteristic_length)
         self.last = None          # PoseEvaluation of the last forwarded pose
         #: The last forwarded command as it was given (what ``hold``
         #: sends again), or None.
@@ -278,7 +283,8 @@ class Guard:
         crossing = []
         codes = ()
         if cfg.check_segment and last is not None:
-            check = self.mechanism.check_step(last, e)
+            check = self.mechanism.check_step(last, e,
+                                              certificate=self.certificate)
             if check.status != 'clear':
                 unsafe = True
                 crossing = [float(check.first)]

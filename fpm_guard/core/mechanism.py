@@ -1,19 +1,20 @@
-"""The mechanism: geometry, validation, evaluation of one pose or many."""
+"""The mechanism: its geometry's invariants, and evaluation of one pose or many.
 
-from dataclasses import dataclass
-from dataclasses import field
-import errno
-from functools import cached_property
+Geometry files are read and validated in :mod:`fpm_guard.core.loading`;
+the results are the types of :mod:`fpm_guard.core.evaluation`; the
+guard's cheap step certificate is :mod:`fpm_guard.core.certificate`.
+"""
+
 import math
-import os
-from pathlib import Path
-import stat
-import sys
 
+from fpm_guard.core import loading as _loading
 from fpm_guard.core import rotations as _rot
 from fpm_guard.core import segment as _seg
+from fpm_guard.core.certificate import StepCertificate
 from fpm_guard.core.classify import classify as _classify_pose
 from fpm_guard.core.classify import DEFAULT_TOLERANCE
+from fpm_guard.core.evaluation import PoseEvaluation
+from fpm_guard.core.evaluation import SegmentCheck
 from fpm_guard.core.jacobian import columns_floats as _columns_floats
 from fpm_guard.core.jacobian import det_floats as _det_floats
 from fpm_guard.core.jacobian import det_laplace
@@ -21,11 +22,21 @@ from fpm_guard.core.jacobian import det_laplace_first_leg
 from fpm_guard.core.jacobian import jacobian as _jacobian
 from fpm_guard.core.jacobian import minors as _minors
 from fpm_guard.core.jacobian import platform_points_in_base
+from fpm_guard.core.loading import COORDINATE_LIMIT  # noqa: F401 - API
+from fpm_guard.core.loading import default_geometry_path  # noqa: F401
+from fpm_guard.core.loading import geometry_dir  # noqa: F401 - API
+from fpm_guard.core.loading import GEOMETRY_FILE_LIMIT  # noqa: F401 - API
+from fpm_guard.core.loading import GeometryError
+from fpm_guard.core.loading import LENGTH_FACTORS
+from fpm_guard.core.loading import SIZE_LIMIT
 from fpm_guard.core.polynomial import build_coefficients
 from fpm_guard.core.polynomial import coefficient_bounds
 from fpm_guard.core.polynomial import SingularityPolynomial
 from fpm_guard.core.rotations import InvalidPoseError
 import numpy as np
+
+_points = _loading._points
+_vector = _loading._vector
 
 #: Joint centres closer than this fraction of the mechanism's size coincide.
 COINCIDENCE_TOLERANCE = 1e-6
@@ -47,220 +58,6 @@ POSITION_RANGE = 1e6
 _GE_COLUMN = 1.1e-13
 _POINT_ROUNDING = 4e-15
 _LEG_ROUNDING = 1e-14
-
-_UNITS = {'m': 1.0, 'cm': 0.01, 'mm': 0.001}
-
-#: Largest ``|coordinate|`` of a joint centre or of the home position,
-#: metres (after ``units``).  The degree-9 polynomial's coefficients grow
-#: as the ninth power of the coordinates: far beyond this bound they, and
-#: the bounds of :meth:`Mechanism.step_certified`, overflow.
-COORDINATE_LIMIT = 1e6
-
-#: Smallest size of a geometry file's mechanism (the larger radius of its
-#: base and platform joint centres), metres: a micrometre.
-SIZE_LIMIT = 1e-6
-
-#: ``characteristic_length`` in a geometry file lies within these factors
-#: of the mechanism's size.
-LENGTH_FACTORS = (1e-6, 1e6)
-
-#: Largest geometry file read, bytes (a geometry file is under 2 kB).
-GEOMETRY_FILE_LIMIT = 1_000_000
-
-#: Longest ``name`` in a geometry file, characters.
-NAME_LIMIT = 200
-
-#: Deepest nesting of a geometry file's YAML (a geometry file nests 3).
-YAML_DEPTH_LIMIT = 32
-
-DEMO_GEOMETRY = 'demo_hexapod.yaml'
-
-
-class GeometryError(ValueError):
-    """An invalid mechanism geometry; the message names the field."""
-
-
-def geometry_dir():
-    """Return the folder holding the bundled geometry files."""
-    here = Path(__file__).resolve().parents[2] / 'config' / 'geometry'
-    candidates = [here,
-                  Path(sys.prefix) / 'share' / 'fpm_guard' / 'config'
-                  / 'geometry']
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        candidates.append(Path(get_package_share_directory('fpm_guard'))
-                          / 'config' / 'geometry')
-    except Exception:  # noqa: BLE001 - ament index absent or no package
-        pass
-    for c in candidates:
-        if (c / DEMO_GEOMETRY).is_file():
-            return c
-    raise GeometryError('cannot find the bundled geometry files (looked in '
-                        + ', '.join(str(c) for c in candidates) + ')')
-
-
-def default_geometry_path():
-    """Path of the bundled demo hexapod."""
-    return geometry_dir() / DEMO_GEOMETRY
-
-
-#: Types of a number in a parsed geometry (YAML, numpy arrays).
-_REAL = (int, float, np.integer, np.floating)
-
-
-def _brief(value, limit=40):
-    """Describe ``value`` briefly for a message, never expanding it.
-
-    Containers are described by their length (a structure of YAML aliases
-    would be huge as text), strings cut to ``limit`` characters.
-    """
-    if isinstance(value, (list, tuple, dict, set)):
-        return f'a {type(value).__name__} of {len(value)} items'
-    if isinstance(value, int) and not isinstance(value, bool) and \
-            value.bit_length() > 64:
-        return f'an integer of about {round(value.bit_length() * 0.30103)} ' \
-            'digits'
-    if isinstance(value, (str, bytes)) and len(value) > limit:
-        return repr(value[:limit]) + '...'
-    text = repr(value)
-    return text if len(text) <= limit else text[:limit - 3] + '...'
-
-
-def _number(value, name):
-    """One number of a geometry file as a float.
-
-    Strings are parsed (YAML 1.1 reads ``1e-3`` as a string); booleans,
-    dates, lists and mappings are refused, and so are integers too large
-    for a float.
-    """
-    if isinstance(value, bool) or not isinstance(
-            value, _REAL + (str,)):
-        raise GeometryError(f'{name}: expected a number, got '
-                            f'{_brief(value)}')
-    try:
-        return float(value)
-    except ValueError:
-        raise GeometryError(f'{name}: expected a number, got '
-                            f'{_brief(value)}') from None
-    except OverflowError:
-        raise GeometryError(f'{name}: number too large, got '
-                            f'{_brief(value)}') from None
-
-
-def _numbers(value, size, name):
-    """Return a list of ``size`` numbers of a geometry file as floats.
-
-    Checks the nesting in plain Python before numpy sees it, so that a
-    structure built of YAML aliases is refused without being expanded.
-    """
-    if not isinstance(value, (list, tuple)):
-        raise GeometryError(f'{name}: expected a list of {size} numbers, got '
-                            f'{_brief(value)}')
-    if len(value) != size:
-        raise GeometryError(f'Expected `{name}` to have shape ({size},), got '
-                            f'({len(value)},).')
-    return [_number(v, f'{name}[{i}]') for i, v in enumerate(value)]
-
-
-def _rows(value, name):
-    """Six rows of three numbers (or 18 numbers) in plain Python."""
-    if len(value) == 18 and not any(isinstance(v, (list, tuple))
-                                    for v in value):
-        return [_number(v, f'{name}[{i}]') for i, v in enumerate(value)]
-    if len(value) != 6:
-        raise GeometryError(f'{name}: expected shape (6, 3) (six rows of '
-                            f'[x, y, z]), got {len(value)} rows')
-    out = []
-    for i, row in enumerate(value):
-        if not isinstance(row, (list, tuple)) or len(row) != 3:
-            raise GeometryError(f'{name}: expected shape (6, 3) (six rows of '
-                                f'[x, y, z]), got row {i + 1} '
-                                f'{_brief(row)}')
-        out += [_number(v, f'{name}[{i}][{j}]') for j, v in enumerate(row)]
-    return out
-
-
-def _points(value, name, scale=1.0):
-    """Six joint centres as an array (6, 3), times ``scale``, checked.
-
-    Lists and tuples (a parsed file) are checked in plain Python first;
-    the coordinates must be finite and within :data:`COORDINATE_LIMIT`
-    after scaling.
-    """
-    try:
-        if isinstance(value, (list, tuple)):
-            value = _rows(value, name)
-        arr = np.asarray(value, dtype=float)
-    except GeometryError:
-        raise
-    except (TypeError, ValueError):
-        raise GeometryError(f'{name}: expected 6 rows of 3 numbers') from None
-    except OverflowError:
-        raise GeometryError(f'{name}: number too large for a float') from None
-    if arr.shape == (18,):
-        arr = arr.reshape(6, 3)
-    if arr.shape != (6, 3):
-        raise GeometryError(f'{name}: expected shape (6, 3) (six rows of '
-                            f'[x, y, z]), got {arr.shape}')
-    if not np.all(np.isfinite(arr)):
-        raise GeometryError(f'{name}: expected finite numbers, got NaN or '
-                            'infinity')
-    arr = arr * scale
-    largest = float(np.max(np.abs(arr)))
-    if largest > COORDINATE_LIMIT:
-        raise GeometryError(f'{name}: expected |coordinate| <= '
-                            f'{COORDINATE_LIMIT:g} m, got {largest:g} m')
-    return arr
-
-
-def _yaml_too_deep(text, limit):
-    """Tell whether YAML ``text`` nests deeper than ``limit`` collections.
-
-    Reads the parser's events (no recursion, nothing built), so that a
-    deeply nested file is refused quickly, before the composer recurses.
-    """
-    import yaml
-    depth = 0
-    for event in yaml.parse(text, Loader=yaml.SafeLoader):
-        if isinstance(event, yaml.CollectionStartEvent):
-            depth += 1
-            if depth > limit:
-                return True
-        elif isinstance(event, yaml.CollectionEndEvent):
-            depth -= 1
-    return False
-
-
-def _radius(points):
-    """Largest distance of a point from the points' centroid."""
-    return float(np.max(np.linalg.norm(points - points.mean(0), axis=1)))
-
-
-def _name(value):
-    """Check the ``name`` of a geometry file: printable, not too long."""
-    if value is None:
-        return 'mechanism'
-    if isinstance(value, bool) or not isinstance(value, (str,) + _REAL):
-        raise GeometryError(f'name: expected a string, got {_brief(value)}')
-    text = str(value)
-    if len(text) > NAME_LIMIT or not text.isprintable():
-        raise GeometryError(f'name: expected printable text of at most '
-                            f'{NAME_LIMIT} characters, got {_brief(text)}')
-    return text
-
-
-def _vector(value, size, name):
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError, OverflowError):
-        raise ValueError(f'{name}: expected {size} numbers') from None
-    if arr.shape != (size,):
-        raise ValueError(f'Expected `{name}` to have shape ({size},), got '
-                         f'{arr.shape}.')
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f'{name}: expected finite numbers, got NaN or '
-                         'infinity')
-    return arr
 
 
 def _floats(value, size, name):
@@ -294,177 +91,6 @@ def _clusters(points, tol):
     return labels
 
 
-@dataclass
-class PoseEvaluation:
-    """Everything known about one pose (see :meth:`Mechanism.evaluate`).
-
-    ``t``, ``q`` and ``x`` are the position, the unit quaternion and the
-    Rodrigues parameters as plain floats.  The arrays (``position``,
-    ``orientation``, ``rodrigues``, ``points``, ``leg_lengths``), the
-    ``gradient``, ``distance``, ``rank``, ``conditions``,
-    ``condition_details``, ``twist`` and ``min_singular_value`` are
-    computed on first access: the guard needs only ``det_normalized`` or
-    ``det_j`` before it forwards a command.
-    """
-
-    mechanism: 'Mechanism' = field(repr=False)
-    t: tuple
-    q: tuple
-    x: tuple
-    polynomial: float
-    det_j: float
-    det_normalized: float
-    lengths: tuple = field(repr=False)
-    #: Bound on ``|polynomial - N|`` from rounding (docs/safety.md): the
-    #: sign of ``N`` (and of ``det J``) is proved when ``|polynomial|``
-    #: exceeds it.
-    polynomial_error: float = 0.0
-    #: ``|polynomial| > polynomial_error``: ``det J != 0`` here is proved
-    #: despite rounding.
-    certain: bool = True
-
-    @cached_property
-    def position(self):
-        """Platform-frame origin in the base frame, (3,)."""
-        return np.array(self.t)
-
-    @cached_property
-    def orientation(self):
-        """Orientation as a unit quaternion ``(qx, qy, qz, qw)``, (4,)."""
-        return np.array(self.q)
-
-    @cached_property
-    def rodrigues(self):
-        """Rodrigues parameters measured from home, (3,)."""
-        return np.array(self.x)
-
-    @cached_property
-    def leg_lengths(self):
-        """``|P_i - B_i|``, (6,)."""
-        return np.array(self.lengths)
-
-    @cached_property
-    def points(self):
-        """Platform joint centres ``P_i`` in the base frame, (6, 3)."""
-        return self.mechanism.points(self.position, self.orientation)
-
-    @cached_property
-    def terms(self):
-        """Monomial vectors of the polynomial at this pose, (20,), (84,)."""
-        return self.mechanism.polynomial._single_terms(self.t, self.x)
-
-    @cached_property
-    def gradient(self):
-        """``(dN/dt, dN/dx)``, shape (6,)."""
-        gt, gx = self.mechanism.polynomial._single_gradient(*self.terms)
-        return np.concatenate([gt, gx])
-
-    @cached_property
-    def distance(self):
-        """First-order distance ``|N| / |grad N|_W`` to the locus, metres."""
-        g = self.gradient
-        length = self.mechanism.characteristic_length
-        norm = math.sqrt(g[:3] @ g[:3] + (g[3:] @ g[3:]) / (length * length))
-        if norm > 0.0:
-            return abs(self.polynomial) / norm
-        return 0.0 if self.polynomial == 0.0 else math.inf
-
-    @property
-    def mechanism_type(self):
-        """Return the m-n type, e.g. ``6-6``."""
-        return self.mechanism.mechanism_type
-
-    @cached_property
-    def jacobian(self):
-        """``J`` with moments about the platform-frame origin, (6, 6)."""
-        return _jacobian(self.points, self.mechanism.base_points,
-                         self.position)
-
-    @cached_property
-    def _classification(self):
-        return _classify_pose(self.points, self.mechanism.base_points,
-                              self.position,
-                              self.mechanism.characteristic_length)
-
-    @property
-    def rank(self):
-        """Numerical rank of the normalized Jacobian."""
-        return self._classification['rank']
-
-    @property
-    def conditions(self):
-        """Names of the paper's geometric conditions that hold."""
-        return self._classification['conditions']
-
-    @property
-    def condition_details(self):
-        """Legs (zero-based) or points involved in each condition."""
-        return self._classification['details']
-
-    @property
-    def twist(self):
-        """Uncontrolled twist ``(v, w)`` when singular, else None."""
-        return self._classification['twist']
-
-    @property
-    def min_singular_value(self):
-        """Smallest singular value of the normalized Jacobian."""
-        sv = self._classification['singular_values']
-        return 0.0 if sv is None else float(sv[-1])
-
-    def as_dict(self):
-        """Plain JSON-ready dict of the ``check`` fields."""
-        twist = self.twist
-        return {
-            'position': self.position.tolist(),
-            'orientation': self.orientation.tolist(),
-            'det_j': float(self.det_j),
-            'det_normalized': float(self.det_normalized),
-            'distance': float(self.distance),
-            'polynomial': float(self.polynomial),
-            'gradient': self.gradient.tolist(),
-            'rodrigues': self.rodrigues.tolist(),
-            'leg_lengths': self.leg_lengths.tolist(),
-            'mechanism_type': self.mechanism_type,
-            'rank': self.rank,
-            'min_singular_value': self.min_singular_value,
-            'conditions': list(self.conditions),
-            'twist': None if twist is None else twist.tolist(),
-        }
-
-
-@dataclass
-class SegmentCheck:
-    """The exact check of a straight segment between two poses."""
-
-    coefficients: np.ndarray
-    crossings: np.ndarray
-    on_locus: bool
-    min_abs_det_normalized: float
-    #: :class:`fpm_guard.core.segment.SignCheck` status: ``clear`` is the
-    #: only safe answer.
-    status: str = 'clear'
-    touches: np.ndarray = field(default_factory=lambda: np.empty(0))
-
-    @property
-    def crosses(self):
-        """Tell whether the segment crosses or touches ``det J = 0``.
-
-        True for every status but ``clear``: a segment that cannot be
-        proved free of the locus counts as crossing it (fail closed).
-        """
-        return self.status != 'clear'
-
-    def as_dict(self):
-        """Plain JSON-ready dict."""
-        return {'status': self.status,
-                'crossings': self.crossings.tolist(),
-                'touches': self.touches.tolist(),
-                'coefficients': self.coefficients.tolist(),
-                'on_locus': self.on_locus,
-                'min_abs_det_normalized': float(self.min_abs_det_normalized)}
-
-
 class Mechanism:
     """A 6-6 fully-parallel mechanism or one of its m-n variants.
 
@@ -484,6 +110,9 @@ class Mechanism:
         largest distance of a platform joint centre from their centroid),
         or the base radius for a platform of one point.
     name : str, optional
+    limits : fpm_guard.core.limits.Limits, optional
+        Leg strokes, joint angles, workspace and step limits; None: only
+        singularities are guarded.
 
     Raises
     ------
@@ -498,8 +127,10 @@ class Mechanism:
 
     def __init__(self, base_points, platform_points, home_position=None,
                  home_orientation=None, characteristic_length=None,
-                 name='mechanism'):
+                 name='mechanism', limits=None):
         self.name = str(name)
+        #: The admissible motion (:mod:`fpm_guard.core.limits`), or None.
+        self.limits = limits
         self.base_points = _points(base_points, 'base_points')
         self.platform_points = _points(platform_points, 'platform_points')
         size = max(np.max(np.linalg.norm(
@@ -563,12 +194,10 @@ class Mechanism:
         if short.size:
             raise GeometryError(f'leg {short[0] + 1} has zero length at the '
                                 'home pose')
-        self._box = None          # cached bounds of step_certified
         # Plain-float geometry of the per-pose path (evaluate).
         self._legs = tuple(zip(map(tuple, self.platform_points.tolist()),
                                map(tuple, self.base_points.tolist())))
         self._length_cubed = length ** 3
-        self._box_pad = [0.002 * length] * 3 + [0.002] * 3
         self.size = float(size)
         self.position_limit = POSITION_RANGE * max(size, length)
         self._short_leg = tol
@@ -609,77 +238,10 @@ class Mechanism:
     def from_dict(cls, data, source='geometry'):
         """Build from a parsed geometry mapping (see :meth:`from_file`).
 
-        Every value is checked before the mechanism is built: numbers (not
-        booleans; strings that parse as numbers), coordinates within
-        :data:`COORDINATE_LIMIT` metres after ``units``, a mechanism of at
-        least :data:`SIZE_LIMIT` metres, and a ``characteristic_length``
-        within :data:`LENGTH_FACTORS` of its size.
+        Every value is checked before the mechanism is built
+        (:func:`fpm_guard.core.loading.mechanism_from_dict`).
         """
-        if not isinstance(data, dict):
-            raise GeometryError(f'{source}: expected a mapping with '
-                                'base_points and platform_points')
-        known = {'name', 'base_points', 'platform_points', 'home',
-                 'characteristic_length', 'units'}
-        unknown = [k for k in data if k not in known]
-        if unknown:
-            raise GeometryError(f'{source}: unknown key {_brief(unknown[0])} '
-                                f'(expected {", ".join(sorted(known))})')
-        for key in ('base_points', 'platform_points'):
-            if key not in data:
-                raise GeometryError(f'{source}: missing {key}')
-        units = data.get('units', 'm')
-        if not isinstance(units, str) or units not in _UNITS:
-            raise GeometryError(f'{source}: units: expected one of '
-                                f'{", ".join(_UNITS)}, got {_brief(units)}')
-        scale = _UNITS[units]
-        home = data.get('home')
-        home = {} if home is None else home
-        if not isinstance(home, dict):
-            raise GeometryError(f'{source}: home: expected a mapping with '
-                                'position and orientation')
-        extra = [k for k in home if k not in ('position', 'orientation')]
-        if extra:
-            raise GeometryError(f'{source}: home: unknown key '
-                                f'{_brief(extra[0])} (expected orientation, '
-                                'position)')
-        try:
-            base = _points(data['base_points'], 'base_points', scale)
-            platform = _points(data['platform_points'], 'platform_points',
-                               scale)
-            size = max(_radius(base), _radius(platform))
-            if not size >= SIZE_LIMIT:
-                raise GeometryError(
-                    f'base_points, platform_points: the joint centres lie '
-                    f'within {size:g} m of their centroids, less than '
-                    f'{SIZE_LIMIT:g} m')
-            position = home.get('position')
-            if position is not None:
-                position = np.array(_numbers(position, 3, 'home.position'))
-                position = _vector(position * scale, 3, 'home.position')
-                largest = float(np.max(np.abs(position)))
-                if largest > COORDINATE_LIMIT:
-                    raise GeometryError(
-                        f'home.position: expected |coordinate| <= '
-                        f'{COORDINATE_LIMIT:g} m, got {largest:g} m')
-            orientation = home.get('orientation')
-            if orientation is not None:
-                orientation = _numbers(orientation, 4, 'home.orientation')
-            length = data.get('characteristic_length')
-            if length is not None:
-                length = _scaled(length, scale)
-                low, high = LENGTH_FACTORS
-                if not low * size <= length <= high * size:
-                    raise GeometryError(
-                        f'characteristic_length: expected {low:g} to '
-                        f'{high:g} times the size of the mechanism '
-                        f'({size:g} m), got {length:g} m')
-            return cls(base, platform, position, orientation, length,
-                       _name(data.get('name')))
-        except ValueError as e:          # GeometryError included
-            raise GeometryError(f'{source}: {e}') from None
-        except ArithmeticError as e:
-            raise GeometryError(f'{source}: cannot build this mechanism '
-                                f'({type(e).__name__}: {e})') from None
+        return _loading.mechanism_from_dict(cls, data, source)
 
     @classmethod
     def from_file(cls, path=None):
@@ -688,47 +250,10 @@ class Mechanism:
         Keys: ``name``, ``base_points`` (6 rows), ``platform_points`` (6
         rows), optional ``home`` (``position``, ``orientation``),
         ``characteristic_length`` and ``units`` (``m``, ``cm`` or ``mm``;
-        converted to metres).  The file is UTF-8 text of at most
-        :data:`GEOMETRY_FILE_LIMIT` bytes; see :meth:`from_dict` for the
-        checks of the values.
+        converted to metres); the limits of a file are in
+        :mod:`fpm_guard.core.loading`.
         """
-        import yaml
-        path = Path(default_geometry_path() if path is None else path)
-        try:
-            raw = _read_regular_file(path, GEOMETRY_FILE_LIMIT + 1)
-        except OSError as e:
-            raise GeometryError(f'{path}: cannot read: '
-                                f'{e.strerror or e}') from None
-        except ValueError as e:          # e.g. a NUL in the name
-            raise GeometryError(f'{str(path)!r}: cannot read: {e}') from None
-        if len(raw) > GEOMETRY_FILE_LIMIT:
-            raise GeometryError(f'{path}: larger than {GEOMETRY_FILE_LIMIT} '
-                                'bytes: not a geometry file')
-        try:
-            text = raw.decode('utf-8-sig')
-        except UnicodeDecodeError as e:
-            line = raw.count(b'\n', 0, e.start) + 1
-            raise GeometryError(f'{path}:{line}: not UTF-8 text (byte '
-                                f'0x{raw[e.start]:02x})') from None
-        try:
-            if _yaml_too_deep(text, YAML_DEPTH_LIMIT):
-                raise GeometryError(f'{path}: invalid YAML: nested deeper '
-                                    f'than {YAML_DEPTH_LIMIT} levels (a '
-                                    'geometry file nests 3)')
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as e:
-            mark = getattr(e, 'problem_mark', None)
-            where = f':{mark.line + 1}' if mark is not None else ''
-            problem = getattr(e, 'problem', None) or (
-                str(e).splitlines() or [type(e).__name__])[0]
-            raise GeometryError(f'{path}{where}: invalid YAML: '
-                                f'{problem}') from None
-        except RecursionError:
-            raise GeometryError(f'{path}: invalid YAML: nested too deeply '
-                                '(a geometry file nests 3 levels)') from None
-        except ValueError as e:          # an integer of over 4300 digits
-            raise GeometryError(f'{path}: invalid YAML: {e}') from None
-        return cls.from_dict(data, str(path))
+        return cls.from_dict(*_loading.read_geometry(path))
 
     def _check_architecture(self):
         rng = np.random.default_rng(12345)
@@ -964,7 +489,7 @@ class Mechanism:
                             float(np.min(np.abs(det_n))), check.status,
                             touches)
 
-    def check_step(self, start, end, first_only=True):
+    def check_step(self, start, end, first_only=True, certificate=None):
         """Prove the straight step between two evaluated poses safe, or not.
 
         The guard's check, the same for the node, ``segment`` and
@@ -977,6 +502,9 @@ class Mechanism:
         start, end : PoseEvaluation
         first_only : bool
             Stop at the first unsafe place (the guard) or list them all.
+        certificate : StepCertificate, optional
+            The caller's (with its cache of box bounds); default: a
+            one-off one.
 
         Returns
         -------
@@ -985,11 +513,13 @@ class Mechanism:
             strict sign along the whole segment.
         """
         a, b = start.polynomial, end.polynomial
+        if certificate is None:
+            certificate = StepCertificate(self.polynomial,
+                                          self.characteristic_length)
         if start.certain and end.certain and (a > 0.0) == (b > 0.0) and \
-                self.step_certified(
-                    start.t, start.x, end.t, end.x,
-                    max(abs(a) - start.polynomial_error,
-                        abs(b) - end.polynomial_error)):
+                certificate(start.t, start.x, end.t, end.x,
+                            max(abs(a) - start.polynomial_error,
+                                abs(b) - end.polynomial_error)):
             return _seg.CLEAR_POSITIVE if b > 0.0 else _seg.CLEAR_NEGATIVE
         return self.crossings(start.t, start.x, end.t, end.x, first_only)[1]
 
@@ -1017,48 +547,12 @@ class Mechanism:
     def step_certified(self, ta, xa, tb, xb, anchor):
         """Prove cheaply that ``N`` has no zero on a short segment.
 
-        With ``G_k`` bounding ``|dN/dv_k|`` over the box that holds the
-        segment (:meth:`SingularityPolynomial.box_bounds`, coefficient
-        rounding included), ``|N(s) - N(e)| <= sum_k |v_k(1) - v_k(0)| G_k``
-        for either end ``e``, so ``|N(e)|`` larger than that sum rules out
-        every crossing and touch.  Far cheaper than :meth:`crossings` for
-        the small steps of a command stream; when it fails, use
-        :meth:`crossings`.
-
-        Parameters
-        ----------
-        ta, xa, tb, xb : sequences of 3 floats
-            Ends of the segment (position, Rodrigues parameters); plain
-            floats (:attr:`PoseEvaluation.t`, ``.x``) are fastest.
-        anchor : float
-            A lower bound of ``max(|N(a)|, |N(b)|)`` for the exact ``N``
-            (:attr:`PoseEvaluation.polynomial` less its
-            ``polynomial_error``).
-
-        Returns
-        -------
-        bool
+        A one-off :class:`fpm_guard.core.certificate.StepCertificate` (no
+        cache); a stream of steps should keep one of its own (the guard
+        does).  True only when no zero is possible.
         """
-        # Six numbers: plain floats are faster here than numpy calls.
-        a = [*ta, *xa]
-        b = [*tb, *xb]
-        corner = [max(abs(u), abs(v)) for u, v in zip(a, b)]
-        box = self._box
-        pad = self._box_pad
-        if box is None or any(c > o or o > 1.2 * c + 4.0 * p
-                              for c, o, p in zip(corner, box[0], pad)):
-            # Bounds over a box a little larger than needed, reused by the
-            # next steps while they stay inside it (and it stays tight).
-            outer = [1.05 * c + p for c, p in zip(corner, pad)]
-            value, partials = self.polynomial.box_bounds(outer[:3],
-                                                         outer[3:])
-            partials = partials.tolist()
-            if not all(map(math.isfinite, partials)):
-                return False        # never cache a useless box
-            box = self._box = (outer, value, partials)
-        _, value, partials = box
-        slope = sum(abs(v - u) * g for u, v, g in zip(a, b, partials))
-        return anchor > 1.001 * slope
+        return StepCertificate(self.polynomial, self.characteristic_length)(
+            ta, xa, tb, xb, anchor)
 
     def _det_normalized_line(self, coeffs, ta, tb, xa, xb, s):
         """``det J_n`` along the segment from ``N(s)`` (no factorization)."""
@@ -1080,36 +574,3 @@ class Mechanism:
                          'orientation': self.home_orientation.tolist()},
                 'polynomial_terms': len(self.polynomial.terms(1e-12)),
                 'degrees': {'position': 3, 'rodrigues': 6, 'total': 9}}
-
-
-def _read_regular_file(path, limit):
-    """Read at most ``limit`` bytes of a regular file.
-
-    Opened without blocking and checked before reading, so that a FIFO or
-    a device given as a geometry file is refused instead of waiting for a
-    writer forever.
-    """
-    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
-    try:
-        mode = os.fstat(fd).st_mode
-        if stat.S_ISDIR(mode):
-            raise OSError(errno.EISDIR, 'Is a directory')
-        if not stat.S_ISREG(mode):
-            raise OSError(errno.EINVAL, 'not a regular file (a FIFO, a '
-                          'socket or a device)')
-        os.set_blocking(fd, True)
-        with os.fdopen(fd, 'rb') as f:
-            fd = None
-            return f.read(limit)
-    finally:
-        if fd is not None:
-            os.close(fd)
-
-
-def _scaled(value, scale):
-    """``characteristic_length`` in metres: a positive finite number."""
-    length = _number(value, 'characteristic_length') * scale
-    if not 0.0 < length < math.inf:
-        raise GeometryError('characteristic_length: expected a positive '
-                            f'number, got {_brief(value)}')
-    return length
