@@ -191,8 +191,12 @@ def test_trajectory_command(tmp_path, capsys):
     lines = [json.loads(ln) for ln in out.strip().splitlines()]
     assert code == 1                              # it crosses the locus
     segments, summary = lines[:-1], lines[-1]['summary']
-    assert [len(s['crossings']) for s in segments] == [0, 0, 1, 1]
-    assert segments[2]['lines'] == [4, 5]
+    # only the segments that cross or touch are reported
+    assert [s['segment'] for s in segments] == [2, 3]
+    assert [len(s['crossings']) for s in segments] == [1, 1]
+    assert segments[0]['lines'] == [4, 5]
+    assert segments[0]['end']['orientation'][2] == pytest.approx(
+        np.sin(np.radians(50)))
     assert summary['crossing_segments'] == 2 and summary['poses'] == 5
     f.write_text('\n'.join(rows[:4]) + '\n')       # 0, 30, 60 deg: clear
     code, out, _ = run(capsys, 'trajectory', '--poses', str(f))

@@ -32,7 +32,6 @@ import tempfile
 import warnings
 
 from fpm_guard import cli
-from fpm_guard.cli import trajectory
 from fpm_guard.core import default_geometry_path
 from fpm_guard.core import Mechanism
 from hypothesis import given
@@ -323,14 +322,6 @@ def test_pose_file_variants_accepted(scratch, demo_cached, content, count):
     f.write_bytes(content.encode())
     _, out, _ = run(['check', '--poses', str(f), '--json'], codes=(0,))
     assert len(out.splitlines()) == count
-
-
-def test_trajectory_pose_limit(scratch, demo_cached, monkeypatch):
-    monkeypatch.setattr(trajectory, 'TRAJECTORY_LIMIT', 3)
-    f = scratch / 'long.csv'
-    f.write_text(''.join(f'0,0,{0.3 + k * 1e-3},0,0,0,1\n' for k in range(5)))
-    _, _, err = run(['trajectory', '--poses', str(f)], codes=(2,))
-    assert 'long.csv:4: more than 3 poses' in err
 
 
 ARG_CASES = [

@@ -1,8 +1,36 @@
-"""``fpm-guard check``: evaluate one pose or a file of poses."""
+"""``fpm-guard check``: evaluate one pose or a file of poses.
+
+Poses are read in chunks and evaluated in batches
+(:mod:`fpm_guard.core.batch`): the same figures as
+:meth:`PoseEvaluation.as_dict` pose by pose (``det_j``,
+``det_normalized``, ``polynomial``, ``polynomial_error`` and ``certain``
+bit for bit; the gradient, the distance and the smallest singular value
+to rounding), and the classification of :func:`classify` itself for every
+pose that its batched screen cannot call plain (rank 6, no condition).
+"""
 
 from fpm_guard.cli import common
 from fpm_guard.cli import poses as pose_files
+from fpm_guard.cli import progress
 from fpm_guard.cli.common import InputError
+
+#: Every field of a pose, in output order (``line``: only with --poses).
+FIELDS = ('line', 'position', 'orientation', 'det_j', 'det_normalized',
+          'distance', 'polynomial', 'polynomial_error', 'certain',
+          'gradient', 'rodrigues', 'leg_lengths', 'mechanism_type', 'rank',
+          'min_singular_value', 'conditions', 'twist')
+
+#: CSV columns of the fields that are vectors.
+COLUMNS = {
+    'position': ('x', 'y', 'z'),
+    'orientation': ('qx', 'qy', 'qz', 'qw'),
+    'gradient': tuple(f'dN_d{v}' for v in ('t1', 't2', 't3', 'x1', 'x2',
+                                            'x3')),
+    'rodrigues': ('x1', 'x2', 'x3'),
+    'leg_lengths': tuple(f'leg_{i}' for i in range(1, 7)),
+    'twist': ('twist_vx', 'twist_vy', 'twist_vz', 'twist_wx', 'twist_wy',
+              'twist_wz'),
+}
 
 
 def register(command):
@@ -12,38 +40,179 @@ def register(command):
     g.add_argument('--pose', nargs=7, type=common.number, metavar='V',
                    help=common.POSE_HELP)
     g.add_argument('--poses', metavar='FILE', help=pose_files.POSES_HELP)
+    p.add_argument('--fields', metavar='LIST', type=_fields,
+                   help='comma-separated fields to print (--json, --csv; '
+                   'default all): ' + ', '.join(FIELDS))
+    p.add_argument('--csv', action='store_true',
+                   help='print a CSV table (one row per pose, a header '
+                   'first; vectors as one column per component)')
+    progress.add_argument(p)
     p.set_defaults(func=cmd_check)
+
+
+def _fields(text):
+    import argparse
+    names = [n.strip() for n in text.split(',') if n.strip()]
+    bad = [n for n in names if n not in FIELDS]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(
+            f'unknown field {common.brief(bad[0]) if bad else "(none)"} '
+            f'(fields: {", ".join(FIELDS)})')
+    return [n for n in FIELDS if n in names]
+
+
+def _dumps():
+    """One line of strict JSON per dict: orjson when installed."""
+    try:
+        import orjson
+    except ImportError:
+        return common.json_line
+    option = orjson.OPT_APPEND_NEWLINE
+
+    def dumps(obj):
+        return orjson.dumps(obj, option=option).decode()
+    return dumps
+
+
+def _rows(mech, ev, lines, path):
+    """Yield the field dicts of a chunk's poses, in order."""
+    import numpy as np
+
+    from fpm_guard.core import batch
+    n = len(ev)
+    plain, sigma = batch.classify_screen(ev, np.arange(n))
+    value, grad = mech.polynomial.value_and_gradient(ev.t, ev.x)
+    length = mech.characteristic_length
+    with np.errstate(all='ignore'):
+        gt, gx = grad[:, :3], grad[:, 3:]
+        norm = np.sqrt(np.einsum('ni,ni->n', gt, gt)
+                       + np.einsum('ni,ni->n', gx, gx) / (length * length))
+        distance = np.where(norm > 0.0, np.abs(ev.polynomial) / norm,
+                            np.where(ev.polynomial == 0.0, 0.0, np.inf))
+    kind = mech.mechanism_type
+    cols = zip(ev.raw_t.tolist(), ev.q.tolist(), ev.det_j.tolist(),
+               ev.det_normalized.tolist(), distance.tolist(),
+               ev.polynomial.tolist(), ev.polynomial_error.tolist(),
+               ev.certain.tolist(), grad.tolist(), ev.x.tolist(),
+               ev.lengths.tolist(), sigma.tolist(), plain.tolist())
+    for i, (t, q, dj, dn, di, po, pe, ce, gr, x, le, sv, pl) in \
+            enumerate(cols):
+        if pl:
+            row = {'position': t, 'orientation': q, 'det_j': dj,
+                   'det_normalized': dn, 'distance': di, 'polynomial': po,
+                   'polynomial_error': pe, 'certain': ce, 'gradient': gr,
+                   'rodrigues': x, 'leg_lengths': le,
+                   'mechanism_type': kind, 'rank': 6,
+                   'min_singular_value': sv, 'conditions': [],
+                   'twist': None}
+        else:
+            e = ev.pose_evaluation(i)
+            try:
+                row = e.as_dict()
+            except (ValueError, ArithmeticError) as exc:
+                where = '--pose' if lines is None else f'{path}:{lines[i]}'
+                raise InputError(f'{where}: {exc}') from None
+            row['polynomial_error'] = e.polynomial_error
+            row['certain'] = e.certain
+        if lines is not None:
+            row['line'] = lines[i]
+        yield row
+
+
+def _text(where, result):
+    out = [f'pose {where}: position {result["position"]}, '
+           f'orientation {result["orientation"]}\n']
+    for key in ('det_j', 'det_normalized', 'distance', 'polynomial'):
+        out.append(f'  {key:<16}{common.fmt(result[key])}\n')
+    for key in ('gradient', 'rodrigues', 'leg_lengths'):
+        out.append(f'  {key:<16}' + ' '.join(common.fmt(v)
+                                             for v in result[key]) + '\n')
+    out.append(f'  {"type":<16}{result["mechanism_type"]}\n'
+               f'  {"rank":<16}{result["rank"]}\n'
+               f'  {"certain":<16}{"yes" if result["certain"] else "no"}\n'
+               f'  {"conditions":<16}'
+               f'{", ".join(result["conditions"]) or "none"}\n')
+    if result['twist'] is not None:
+        out.append(f'  {"twist":<16}'
+                   + ' '.join(common.fmt(v) for v in result['twist']) + '\n')
+    return ''.join(out)
+
+
+def _csv_header(fields):
+    names = []
+    for f in fields:
+        names += COLUMNS.get(f, (f,))
+    return ','.join(names) + '\n'
+
+
+def _csv_cell(v):
+    if v is None:
+        return ''
+    if isinstance(v, bool):
+        return 'true' if v else 'false'
+    if isinstance(v, float):
+        return repr(v) if v == v and abs(v) != float('inf') else ''
+    return str(v)
+
+
+def _csv_row(row, fields):
+    cells = []
+    for f in fields:
+        v = row[f]
+        if f in COLUMNS:
+            cells += [''] * len(COLUMNS[f]) if v is None else \
+                [_csv_cell(c) for c in v]
+        elif f == 'conditions':
+            cells.append(';'.join(v))
+        else:
+            cells.append(_csv_cell(v))
+    return ','.join(cells) + '\n'
 
 
 def cmd_check(args, out):
     """Evaluate one pose or a file of poses."""
+    import numpy as np
+
+    from fpm_guard.core import batch
     mech = common.load_mechanism(args)
     if args.pose is not None:
-        items = [('--pose', *common.pose(args.pose))]
+        p, q = common.pose(args.pose)
+        chunks = [pose_files.PoseChunk(None, np.array([p]), np.array([q]))]
     else:
-        items = ((f'{args.poses}:{n}', p, q) for n, p, q in
-                 pose_files.read_poses(args.poses))
+        chunks = pose_files.read_chunks(args.poses)
+    fields = list(args.fields or FIELDS)
+    if args.pose is not None and 'line' in fields:
+        fields.remove('line')
+    dumps = _dumps()
+    if args.csv:
+        out.write(_csv_header(fields))
+    bar = progress.Bar(args)
     count = 0
-    for where, position, orientation in items:
-        count += 1
-        result = common.evaluate(mech, position, orientation, where, fields=True)
-        if args.json:
-            out.write(common.json_line(result))
-            continue
-        out.write(f'pose {where}: position {result["position"]}, '
-                  f'orientation {result["orientation"]}\n')
-        for key in ('det_j', 'det_normalized', 'distance', 'polynomial'):
-            out.write(f'  {key:<16}{common.fmt(result[key])}\n')
-        for key in ('gradient', 'rodrigues', 'leg_lengths'):
-            out.write(f'  {key:<16}' + ' '.join(common.fmt(v) for v in result[key])
-                      + '\n')
-        out.write(f'  {"type":<16}{result["mechanism_type"]}\n'
-                  f'  {"rank":<16}{result["rank"]}\n'
-                  f'  {"conditions":<16}'
-                  f'{", ".join(result["conditions"]) or "none"}\n')
-        if result['twist'] is not None:
-            out.write(f'  {"twist":<16}'
-                      + ' '.join(common.fmt(v) for v in result['twist']) + '\n')
+    for chunk in chunks:
+        ev = batch.evaluate(mech, chunk.positions, chunk.orientations)
+        lines = None if chunk.lines is None else chunk.lines.tolist()
+        error = None
+        if ev.errors:
+            stop = min(ev.errors)
+            where = '--pose' if lines is None else f'{args.poses}:{lines[stop]}'
+            error = f'{where}: {ev.errors[stop]}'
+            ev = batch.evaluate(mech, chunk.positions[:stop],
+                                chunk.orientations[:stop])
+        text = []
+        for row in _rows(mech, ev, lines, args.poses):
+            if args.csv:
+                text.append(_csv_row(row, fields))
+            elif args.json:
+                text.append(dumps({f: row[f] for f in fields}))
+            else:
+                text.append(_text('--pose' if lines is None else
+                                  f'{args.poses}:{row["line"]}', row))
+        out.write(''.join(text))
+        count += len(ev)
+        if error is not None:
+            raise InputError(error)
+        bar.update(len(ev))
+    bar.close()
     if not count:
         raise InputError(f'{args.poses}: no poses')
     return 0

@@ -7,7 +7,7 @@ from fpm_guard.cli import common
 from fpm_guard.cli.common import InputError
 
 #: Longest line of a pose file, bytes (newline included); files are read
-#: line by line, so ``check`` holds one pose at a time.
+#: in blocks of complete lines (:func:`read_chunks`).
 POSE_LINE_LIMIT = 1 << 16
 
 
@@ -99,62 +99,240 @@ def _pose_from_csv(text, where, header_allowed):
     return common.pose(values)
 
 
+#: Bytes read at a time after the first block (complete lines are parsed
+#: together; memory stays bounded whatever the file's size).
+BLOCK = 1 << 22
+
+#: The first block, read line by line (format, header, comments).
+FIRST_BLOCK = 1 << 16
+
+#: Most poses in one chunk of :func:`read_chunks`.
+CHUNK = 1 << 16
+
+#: Bytes a block of plain numeric CSV may hold for the fast parser: digits,
+#: signs, points, exponents, nan/inf/infinity, commas, spaces, newlines.
+_NUMERIC = b'0123456789+-.eEnNaAiIfFtTyY, \n'
+
+
+class PoseChunk:
+    """Poses read together: line numbers (k,), positions (k, 3), quats (k, 4)."""
+
+    def __init__(self, lines, positions, orientations):
+        self.lines = lines
+        self.positions = positions
+        self.orientations = orientations
+
+    def __len__(self):
+        """Return the number of poses."""
+        return len(self.lines)
+
+
+def _open(path):
+    try:
+        return open(path, 'rb')
+    except OSError as e:
+        raise InputError(f'{path}: cannot read: {e.strerror or e}') from None
+    except ValueError as e:              # e.g. a NUL in the name
+        raise InputError(f'{common.brief(path)}: cannot read: {e}') from None
+
+
+class _LineReader:
+    """The per-line rules (format, header, comments, limits, messages)."""
+
+    def __init__(self, path):
+        self.path = path
+        self.fmt = None
+        self.first = False
+
+    def pose(self, raw, number):
+        """``(position, orientation)`` of one line, or None (skipped)."""
+        where = f'{self.path}:{number}'
+        if len(raw) > POSE_LINE_LIMIT:
+            raise InputError(f'{where}: line longer than '
+                             f'{POSE_LINE_LIMIT} bytes')
+        try:
+            text = raw.decode('utf-8-sig' if number == 1 else 'utf-8')
+        except UnicodeDecodeError as e:
+            raise InputError(f'{where}: not UTF-8 text (byte '
+                             f'0x{raw[e.start]:02x} at column '
+                             f'{e.start + 1})') from None
+        text = text.strip()
+        if not text or text.startswith('#'):
+            return None
+        if self.fmt is None:
+            self.fmt = 'json' if text.startswith('{') else 'csv'
+            self.first = True
+        if self.fmt == 'json':
+            pose = _pose_from_json(text, where)
+        else:
+            pose = _pose_from_csv(text, where, self.first)
+        self.first = False
+        return pose
+
+
+def _fast_csv(block, count):
+    """Parse ``count`` complete lines of plain numeric CSV, or None."""
+    import io
+
+    import numpy as np
+    if b'\r' in block:
+        block = block.replace(b'\r\n', b'\n')
+        if b'\r' in block:
+            return None
+    if block.translate(None, _NUMERIC):
+        return None
+    try:
+        values = np.loadtxt(io.BytesIO(block), delimiter=',', comments=None,
+                            dtype=float, ndmin=2, quotechar=None)
+    except ValueError:
+        return None
+    if values.shape != (count, 7):
+        return None                      # blank lines, other counts
+    return values
+
+
+def read_chunks(path, size=CHUNK):
+    """Yield :class:`PoseChunk` of at most ``size`` poses, in file order.
+
+    The same poses, line numbers and errors as reading line by line
+    (:func:`read_poses`): the first block and any block that is not plain
+    numeric CSV are read line by line; other blocks of complete lines go
+    through ``numpy.loadtxt``, whose accepted numbers are a subset of
+    Python's ``float`` (a block it refuses is read line by line, for the
+    message).  A bad line raises :class:`InputError` after the poses
+    before it have been yielded.
+    """
+    import numpy as np
+    f = _open(path)
+    reader = _LineReader(path)
+    with f:
+        number = 0                       # lines consumed so far
+        rest = b''
+        lines, values = [], []
+        held = 0
+        block_size = FIRST_BLOCK
+        while True:
+            try:
+                data = f.read(block_size)
+            except OSError as e:
+                raise InputError(f'{path}: cannot read: '
+                                 f'{e.strerror or e}') from None
+            block_size = BLOCK
+            block = rest + data
+            if data:
+                cut = block.rfind(b'\n') + 1
+                if not cut and len(block) > POSE_LINE_LIMIT:
+                    cut = len(block)     # one long line: refused below
+                block, rest = block[:cut], block[cut:]
+            else:
+                rest = b''
+            if block:
+                count = block.count(b'\n') + (not block.endswith(b'\n'))
+                parsed = None
+                if reader.fmt == 'csv' and not reader.first and \
+                        number > 0 and count * 8 <= len(block) and \
+                        len(block) <= count * POSE_LINE_LIMIT:
+                    parsed = _longest_ok(block, count) and \
+                        _fast_csv(block, count)
+                if parsed is not None and parsed is not False:
+                    lines.append(np.arange(number + 1, number + count + 1))
+                    values.append(parsed)
+                    held += count
+                    number += count
+                else:
+                    poses = []
+                    error = None
+                    parts = block.split(b'\n')
+                    if not parts[-1]:
+                        parts.pop()
+                    for k, raw in enumerate(parts):
+                        number += 1
+                        if k < len(parts) - 1 or block.endswith(b'\n'):
+                            raw += b'\n'
+                        try:
+                            pose = reader.pose(raw, number)
+                        except InputError as e:
+                            error = e
+                            break
+                        if pose is not None:
+                            poses.append((number, *pose[0], *pose[1]))
+                    if poses:
+                        arr = np.array(poses, dtype=float)
+                        lines.append(arr[:, 0].astype(np.int64))
+                        values.append(arr[:, 1:])
+                        held += len(poses)
+                    if error is not None:
+                        yield from _flush(lines, values, size)
+                        raise error
+            while held >= size or (not data and held):
+                out, held = _take(lines, values, size)
+                yield out
+            if not data:
+                return
+
+
+def _longest_ok(block, count):
+    """Tell whether no line of ``block`` exceeds :data:`POSE_LINE_LIMIT`."""
+    if len(block) <= POSE_LINE_LIMIT:
+        return True
+    import numpy as np
+    ends = np.flatnonzero(np.frombuffer(block, dtype=np.uint8) == 10)
+    return bool(np.max(np.diff(ends, prepend=-1)) <= POSE_LINE_LIMIT) and \
+        len(block) - 1 - ends[-1] <= POSE_LINE_LIMIT
+
+
+def _take(lines, values, size):
+    """Up to ``size`` poses off the front of the pending lists."""
+    import numpy as np
+    line = np.concatenate(lines)
+    value = np.concatenate(values)
+    lines.clear()
+    values.clear()
+    if len(line) > size:
+        lines.append(line[size:])
+        values.append(value[size:])
+        line, value = line[:size], value[:size]
+    return (PoseChunk(line, value[:, :3], value[:, 3:]),
+            sum(len(v) for v in values))
+
+
+def _flush(lines, values, size):
+    held = sum(len(v) for v in values)
+    while held:
+        out, held = _take(lines, values, size)
+        yield out
+
+
+def file_size(path):
+    """Size of ``path`` in bytes, or None (for progress bars only)."""
+    import os
+    try:
+        return os.stat(path).st_size
+    except (OSError, ValueError):
+        return None
+
+
 def read_poses(path):
     """Yield ``(line number, position, orientation)`` from JSON lines or CSV.
 
     The format is that of the first line that is neither blank nor a
     ``#`` comment: JSON when it starts with ``{``.  A CSV file may start
-    with a header line (no numbers in it).  Read line by line, each at
-    most :data:`POSE_LINE_LIMIT` bytes of UTF-8.
+    with a header line (no numbers in it).  Lines are at most
+    :data:`POSE_LINE_LIMIT` bytes of UTF-8.  Read in chunks
+    (:func:`read_chunks`), yielded one pose at a time.
     """
-    try:
-        f = open(path, 'rb')
-    except OSError as e:
-        raise InputError(f'{path}: cannot read: {e.strerror or e}') from None
-    except ValueError as e:              # e.g. a NUL in the name
-        raise InputError(f'{common.brief(path)}: cannot read: {e}') from None
-    with f:
-        fmt = None
-        number = 0
-        while True:
-            try:
-                raw = f.readline(POSE_LINE_LIMIT + 1)
-            except OSError as e:
-                raise InputError(f'{path}: cannot read: '
-                                 f'{e.strerror or e}') from None
-            if not raw:
-                return
-            number += 1
-            where = f'{path}:{number}'
-            if len(raw) > POSE_LINE_LIMIT:
-                raise InputError(f'{where}: line longer than '
-                                 f'{POSE_LINE_LIMIT} bytes')
-            try:
-                text = raw.decode('utf-8-sig' if number == 1 else 'utf-8')
-            except UnicodeDecodeError as e:
-                raise InputError(f'{where}: not UTF-8 text (byte '
-                                 f'0x{raw[e.start]:02x} at column '
-                                 f'{e.start + 1})') from None
-            text = text.strip()
-            if not text or text.startswith('#'):
-                continue
-            if fmt is None:
-                fmt = 'json' if text.startswith('{') else 'csv'
-                first = True
-            if fmt == 'json':
-                pose = _pose_from_json(text, where)
-            else:
-                pose = _pose_from_csv(text, where, first)
-            first = False
-            if pose is not None:
-                yield number, *pose
+    for chunk in read_chunks(path):
+        for n, v in zip(chunk.lines.tolist(),
+                        zip(chunk.positions.tolist(),
+                            chunk.orientations.tolist())):
+            yield n, tuple(v[0]), tuple(v[1])
 
 
 #: ``--poses`` help shared by the commands that read pose files.
-POSES_HELP = (f'JSON lines or CSV of poses, read line by line (lines at '
+POSES_HELP = (f'JSON lines or CSV of poses, read in chunks (lines at '
               f'most {POSE_LINE_LIMIT:,} bytes)')
 
 #: This module's lines of the ``--help`` limits.
-LIMITS = f"""  pose files       UTF-8 JSON lines or CSV, read line by line; lines at
+LIMITS = f"""  pose files       UTF-8 JSON lines or CSV, read in chunks; lines at
                    most {POSE_LINE_LIMIT:,} bytes, JSON nested at most \
 {JSON_DEPTH_LIMIT} deep;"""

@@ -203,7 +203,8 @@ def evaluate(mech, positions, orientations):
         rho = base + (elim * lengths.max(axis=1) + per_metre * reach
                       + per_leg) / short
         rho2 = 2.02 * rho
-        good = np.isfinite(rho2)
+        good = rho2 <= 1.0          # beyond: error = inf (the pose decides)
+        refer |= ~good
         grown = np.full(n, np.nan)
         grown[good] = list(map(math.expm1, rho2[good].tolist()))
         error = (scale * prod * grown + 1.1e-15 * np.abs(det)) * s3
