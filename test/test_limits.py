@@ -490,3 +490,39 @@ def test_clamped_pose_and_its_subsegment_admissible(mech):
         ta, xa = tc, xc
     # The platform has slid to the edge of the position box and stopped.
     assert 0.35 - 1e-6 < ta[2] < 0.35
+
+
+def test_small_steps_take_the_fast_proof_and_are_sound(mech):
+    """Small steps near home: proved (cheaply) and admissible by sampling.
+
+    Near a limit the cheap test must give way to the exact one: steps that
+    end just past a limit are never proved.
+    """
+    limits = Limits.from_mechanism(DEMO, mech)
+    rng = np.random.default_rng(21)
+    proved = 0
+    while proved < 40:
+        ta, xa = random_pose(rng, mech, 0.02, 0.05)
+        if max(excess(mech, limits, ta, xa).values()) > -0.002:
+            continue
+        tb = ta + rng.normal(size=3) * 1e-3
+        xb = xa + rng.normal(size=3) * 1e-3
+        result = limits.check_segment(ta, xa, tb, xb)
+        assert first_violation(mech, limits, ta, xa, tb, xb, n=65) > 1.0
+        assert result.admissible
+        assert limits._clear(ta, xa, tb, xb)         # the cheap proof did it
+        proved += 1
+    # Just past the top of the box, and just past the stroke of the legs.
+    ta, xa = np.array([0.0, 0.0, 0.349]), np.zeros(3)
+    for tb in (np.array([0.0, 0.0, 0.35 + 1e-9]),
+               np.array([0.0, 0.0, 0.3499999])):
+        result = limits.check_segment(ta, xa, tb, xa)
+        expected = first_violation(mech, limits, ta, xa, tb, xa, n=65)
+        assert result.admissible == (expected > 1.0)
+    lim = Limits.from_mechanism({'leg_length': [0.28, 0.343]}, mech)
+    start = mech.home_position
+    top = np.array([0.0, 0.0, 0.3002])                  # legs 0.343026
+    assert first_violation(mech, lim, start, xa, top, xa) < 1.0
+    assert not lim.check_segment(start, xa, top, xa).admissible
+    assert lim.violations(top, xa)
+    assert lim.check_segment(start, xa, start + [0, 0, 1e-6], xa).admissible

@@ -551,6 +551,37 @@ class Limits:
                 object.__setattr__(self, f'{side}_joint_angle', _angles(
                     list(np.ravel(angle)) if np.size(angle) > 1
                     else float(np.ravel(angle)[0]), f'{side}_joint_angle'))
+        self._set_leg_length()
+        object.__setattr__(self, '_constants', self._fast_constants())
+
+    def _fast_constants(self):
+        """Plain floats for :meth:`_clear` (radian limits less 1e-12)."""
+        def rad(angle):
+            return None if angle is None else math.radians(angle) - 1e-12
+        legs = []
+        if self.leg_length is not None or self.base_joint_angle is not None \
+                or self.platform_joint_angle is not None:
+            for i in range(6):
+                a = tuple(map(float, self.platform_points[i]))
+                b = tuple(map(float, self.base_points[i]))
+                legs.append((
+                    a, b, math.sqrt(sum(v * v for v in a)),
+                    sum(map(abs, a)) + sum(map(abs, b)),
+                    None if self.base_joint_angle is None else (
+                        tuple(map(float, self.base_joint_axes[i])),
+                        rad(self.base_joint_angle[i])),
+                    None if self.platform_joint_angle is None else (
+                        tuple(map(float, self.platform_joint_axes[i])),
+                        rad(self.platform_joint_angle[i])),
+                    None if self.leg_length is None else
+                    tuple(map(float, self.leg_length[i]))))
+        return {'rotation': rad(self.rotation),
+                'step_rotation': rad(self.step_rotation),
+                'home': tuple(tuple(map(float, row))
+                              for row in self.home_rotation),
+                'legs': legs}
+
+    def _set_leg_length(self):
         if self.leg_length is not None:
             legs = np.asarray(self.leg_length, dtype=float)
             if legs.shape != (6, 2) or not np.all(np.isfinite(legs)) or \
@@ -816,6 +847,100 @@ class Limits:
             else:
                 codes.append((code, [[first[i], third[i]]]))
 
+    # -- the fast sufficient test -----------------------------------------
+    def _clear(self, ta, xa, tb=None, xb=None):
+        """Tell whether every limit provably holds with room to spare.
+
+        A cheap sufficient test, tried before the exact one: ``True`` only
+        when every limit holds along the whole segment (at the pose when
+        no end ``b`` is given) by more than a margin that covers the
+        rounding of this float computation; otherwise the exact test
+        decides.  Every ``s`` lies within half the segment of an end, and
+        over half the segment
+
+        * the position moves by at most ``|t_b - t_a| / 2``,
+        * the rotation turns by at most ``|x_b - x_a|`` (the angular
+          velocity of ``R(x(s))`` is ``2 (x' + x x x') / (1 + x.x)``,
+          of norm at most ``2 |x'|``: ``x'`` and ``x x x'`` are
+          orthogonal),
+
+        so ``u_i`` moves by at most ``D_i = |dt| / 2 + |a_i| |dx|`` and
+        turns by at most ``asin(D_i / |u_i|) <= pi D_i / (2 |u_i|)``, and
+        the platform axis turns by at most ``|dx|``.  The rotation from
+        home (``|x(s)|^2`` is convex), the position (linear) and the step
+        translation (monotone) are decided by the ends.  Margins: ``1e-12``
+        of the magnitudes that enter each figure (the rounding of these
+        few operations is below ``50 u ~ 5.6e-15`` of them) and ``1e-12``
+        rad.
+        """
+        ends = ((ta, xa), (tb, xb)) if tb is not None else ((ta, xa),)
+        try:
+            ends = [(tuple(map(float, t)), tuple(map(float, x)))
+                    for t, x in ends]
+        except (TypeError, ValueError, OverflowError):
+            return False
+        (t0, x0), (t1, x1) = ends[0], ends[-1]
+        dt = math.sqrt(sum((p - q) * (p - q) for p, q in zip(t1, t0)))
+        dx = math.sqrt(sum((p - q) * (p - q) for p, q in zip(x1, x0)))
+        if not dt + dx < 1e300:
+            return False
+        k = self._constants
+        for t, x in ends:
+            big = abs(t[0]) + abs(t[1]) + abs(t[2])
+            if not big < 1e300:
+                return False
+            xx = x[0] * x[0] + x[1] * x[1] + x[2] * x[2]
+            if k['rotation'] is not None and not (
+                    2.0 * math.atan(math.sqrt(xx)) * (1.0 + 1e-12)
+                    < k['rotation']):
+                return False
+            for bound, sign in ((self.position_max, 1.0),
+                                (self.position_min, -1.0)):
+                if bound is None:
+                    continue
+                for j in range(3):
+                    b = float(bound[j])
+                    if not sign * (b - t[j]) > 1e-12 * (abs(b) + big):
+                        return False
+            if len(ends) > 1 and self.step_translation is not None and \
+                    not dt * (1.0 + 1e-12) + 1e-12 * big < \
+                    self.step_translation:
+                return False
+            if len(ends) > 1 and k['step_rotation'] is not None and \
+                    not 2.0 * dx * (1.0 + 1e-12) < k['step_rotation']:
+                return False
+            if not k['legs']:
+                continue
+            if not xx < 1e12:
+                return False
+            r = _rodrigues_rows(x, xx, k['home'])
+            for i, (a, b, a_norm, ab_one, base, plat, lim) in enumerate(
+                    k['legs']):
+                u = [t[p] + r[p][0] * a[0] + r[p][1] * a[1] + r[p][2] * a[2]
+                     - b[p] for p in range(3)]
+                length = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+                move = 0.5 * dt + a_norm * dx                     # D_i
+                slack = 1e-12 * (big + ab_one + move)
+                if not length > 2.0 * (move + slack):
+                    return False
+                if lim is not None and not (
+                        lim[0] < length - move - slack
+                        and length + move + slack < lim[1]):
+                    return False
+                turn = 0.5 * math.pi * (move + slack) / length + 1e-12
+                if base is not None:
+                    n, alpha = base
+                    if not _angle_of(u, n) + turn < alpha:
+                        return False
+                if plat is not None:
+                    n, alpha = plat
+                    m = [-(r[p][0] * n[0] + r[p][1] * n[1] + r[p][2] * n[2])
+                         for p in range(3)]
+                    if not _angle_of(u, m) + turn + dx * (1.0 + 1e-12) \
+                            + 1e-12 < alpha:
+                        return False
+        return True
+
     # -- at a pose --------------------------------------------------------
     def violations(self, t, x, previous=None):
         """Limits not proved at a pose (and on the step from ``previous``).
@@ -836,15 +961,18 @@ class Limits:
             rounding of its bound is listed too.  Codes as in
             :data:`CODES`, legs numbered from 1.
         """
+        if self.empty or (previous is None and self._clear(t, x)):
+            return []
         t = np.asarray(t, dtype=float)
         x = np.asarray(x, dtype=float)
-        if self.empty:
-            return []
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(x))):
             raise ValueError('violations: expected a finite pose')
-        codes, b, e = self._conditions(t, x, steps=False)
-        found = [code for code, clauses in codes
-                 if _state(b[:, :1], e[:, :1], clauses) != 1]
+        if self._clear(t, x):
+            found = []
+        else:
+            codes, b, e = self._conditions(t, x, steps=False)
+            found = [code for code, clauses in codes
+                     if _state(b[:, :1], e[:, :1], clauses) != 1]
         with np.errstate(all='ignore'):
             out = [Violation(code, *self._figures(code, t, x))
                    for code in found]
@@ -909,7 +1037,7 @@ class Limits:
         -------
         SegmentLimits
         """
-        if self.empty:
+        if self.empty or self._clear(ta, xa, tb, xb):
             return SegmentLimits(1.0)
         ends = [np.asarray(v, dtype=float) for v in (ta, xa, tb, xb)]
         if not all(np.all(np.isfinite(v)) for v in ends):
@@ -965,6 +1093,27 @@ def _rodrigues_matrix(x):
                      [-x[1], x[0], 0.0]])
     return (2.0 * (np.outer(x, x) + skew) + (1.0 - xx) * np.eye(3)) / \
         (1.0 + xx)
+
+
+def _rodrigues_rows(x, xx, home):
+    """Rows of ``R_home R(x)`` in plain floats."""
+    a, b, c = x
+    d = 1.0 + xx
+    e = 1.0 - xx
+    rx = ((e + 2 * a * a, 2 * (a * b - c), 2 * (a * c + b)),
+          (2 * (a * b + c), e + 2 * b * b, 2 * (b * c - a)),
+          (2 * (a * c - b), 2 * (b * c + a), e + 2 * c * c))
+    return [[sum(home[p][q] * rx[q][j] for q in range(3)) / d
+             for j in range(3)] for p in range(3)]
+
+
+def _angle_of(u, n):
+    """Angle between two 3-vectors of plain floats, radians (atan2)."""
+    cx = u[1] * n[2] - u[2] * n[1]
+    cy = u[2] * n[0] - u[0] * n[2]
+    cz = u[0] * n[1] - u[1] * n[0]
+    return math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz),
+                      u[0] * n[0] + u[1] * n[1] + u[2] * n[2])
 
 
 def _angle_between(a, b):
