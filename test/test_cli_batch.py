@@ -1,0 +1,322 @@
+"""The batched designer tools give the per-pose answers (issue 8).
+
+Each batched path is compared with a pose-by-pose loop written here: the
+core's own per-pose calls (``Mechanism.evaluate``, ``Mechanism.segment``,
+``Guard.step``), and for the figures a det J from numpy's own Jacobian.
+At least 10,000 poses each, crossing segments and rejected commands
+included.
+"""
+
+import csv
+import io
+import json
+import math
+
+from fpm_guard.cli import main
+from fpm_guard.cli import poses as pose_files
+from fpm_guard.core import batch
+from fpm_guard.core import Guard
+from fpm_guard.core import GuardConfig
+from fpm_guard.core import Mechanism
+import numpy as np
+import pytest
+
+
+@pytest.fixture(scope='module')
+def mech():
+    return Mechanism.from_file()
+
+
+def _stream(n, seed=2):
+    """Twists about z sweeping across 90 degrees (singular), with noise."""
+    rng = np.random.default_rng(seed)
+    s = np.linspace(0.0, 6.0 * np.pi, n)
+    deg = 60.0 + 40.0 * np.sin(s) + rng.normal(0.0, 0.3, n)
+    h = np.radians(deg) / 2.0
+    t = np.c_[rng.normal(0.0, 1e-4, (n, 2)), 0.3 + 0.01 * np.sin(3 * s)]
+    q = np.c_[np.zeros((n, 2)), np.sin(h), np.cos(h)] * rng.uniform(
+        0.5, 2.0, (n, 1))
+    q[100] = [0.0, 0.0, 0.0, 0.0]           # invalid: zero quaternion
+    t[200] = [np.nan, 0.0, 0.0]             # invalid: not finite
+    q[300] = [0.0, 0.0, 1.0, 1e-9]          # invalid: half turn
+    return t, q
+
+
+def _random(n, seed=1):
+    rng = np.random.default_rng(seed)
+    t = np.c_[rng.uniform(-0.05, 0.05, (n, 2)), rng.uniform(0.2, 0.4, n)]
+    axis = rng.normal(size=(n, 3))
+    axis[:, 2] += 3.0
+    axis /= np.linalg.norm(axis, axis=1)[:, None]
+    angle = rng.uniform(-2.0, 2.0, n)
+    q = np.c_[axis * np.sin(angle / 2)[:, None], np.cos(angle / 2)]
+    return t, q * rng.uniform(0.5, 2.0, (n, 1))
+
+
+def _det_numpy(mech, t, q):
+    """det J from numpy: rotation from the quaternion, J = [u; (P - t) x u]."""
+    x, y, z, w = np.asarray(q) / np.linalg.norm(q)
+    r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w),
+                   2 * (x * z + y * w)],
+                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z),
+                   2 * (y * z - x * w)],
+                  [2 * (x * z - y * w), 2 * (y * z + x * w),
+                   1 - 2 * (x * x + y * y)]])
+    p = np.asarray(t) + mech.platform_points @ r.T
+    u = p - mech.base_points
+    return np.linalg.det(np.c_[u, np.cross(p - t, u)].T)
+
+
+def test_batched_evaluation_is_the_per_pose_one_bit_for_bit(mech):
+    t, q = _random(12000)
+    t[9] = [0.0, 0.0, 1e300]
+    q[5] = [0.0, 0.0, 0.0, 0.0]
+    t[11] = [0.149784, 0.071495, 0.0]
+    q[11] = [0.0, 0.0, 0.0, 1.0]               # leg 1 of zero length
+    ev = batch.evaluate(mech, t, q)
+    refused = 0
+    for i in range(len(t)):
+        try:
+            e = mech.evaluate(tuple(t[i].tolist()), tuple(q[i].tolist()))
+        except ValueError as exc:
+            refused += 1
+            assert not ev.ok[i] and ev.errors[i] == str(exc)
+            continue
+        assert ev.ok[i]
+        assert (e.polynomial, e.det_j, e.det_normalized, e.polynomial_error,
+                e.certain) == (ev.polynomial[i], ev.det_j[i],
+                               ev.det_normalized[i], ev.polynomial_error[i],
+                               ev.certain[i]), i
+        assert e.x == tuple(ev.x[i]) and e.q == tuple(ev.q[i])
+        assert e.lengths == tuple(ev.lengths[i])
+    assert refused == 3
+    for i in range(0, len(t), 997):            # against numpy's own det J
+        if ev.ok[i]:
+            assert ev.det_j[i] == pytest.approx(_det_numpy(mech, t[i], q[i]),
+                                                rel=1e-9, abs=1e-18)
+
+
+def _write_csv(path, t, q, header=True):
+    rows = np.c_[t, q].tolist()
+    with open(path, 'w') as f:
+        if header:
+            f.write('x,y,z,qx,qy,qz,qw\n')
+        f.write(''.join(','.join(map(repr, r)) + '\n' for r in rows))
+
+
+def _reference_poses(path):
+    """Poses of a plain CSV pose file, read here with csv and float."""
+    out = []
+    with open(path, newline='') as f:
+        for number, row in enumerate(csv.reader(f), 1):
+            try:
+                values = [float(c) for c in row]
+            except ValueError:
+                continue                        # the header
+            out.append((number, values))
+    return out
+
+
+def test_chunked_reader_gives_the_lines_and_values(tmp_path, monkeypatch):
+    monkeypatch.setattr(pose_files, 'BLOCK', 4096)
+    monkeypatch.setattr(pose_files, 'FIRST_BLOCK', 512)
+    t, q = _random(3000, seed=5)
+    path = tmp_path / 'p.csv'
+    _write_csv(path, t, q)
+    chunks = list(pose_files.read_chunks(path, size=700))
+    assert max(len(c) for c in chunks) <= 700
+    lines = np.concatenate([c.lines for c in chunks])
+    values = np.concatenate([np.c_[c.positions, c.orientations]
+                             for c in chunks])
+    ref = _reference_poses(path)
+    assert lines.tolist() == [n for n, _ in ref]
+    assert values.tolist() == [v for _, v in ref]
+    # a bad line far into the file: the poses before it, then file:line
+    text = path.read_text().splitlines()
+    text[2500] = '0,0,0.3,0,0,x,1'
+    text[2700] = ''
+    path.write_text('\n'.join(text) + '\n')
+    seen = []
+    with pytest.raises(pose_files.InputError, match=r'p\.csv:2501: '
+                       'expected 7 numbers'):
+        for c in pose_files.read_chunks(path, size=700):
+            seen.extend(c.lines.tolist())
+    assert seen == list(range(2, 2501))
+
+
+def test_check_poses_json_is_the_per_pose_as_dict(mech, tmp_path, capsys):
+    t, q = _random(10000, seed=7)
+    h = math.sin(math.radians(45))
+    t[17], q[17] = [0.0, 0.0, 0.3], [0.0, 0.0, h, h]       # singular
+    path = tmp_path / 'p.csv'
+    _write_csv(path, t, q)
+    assert main(['check', '--poses', str(path), '--json', '--quiet']) == 0
+    rows = [json.loads(ln) for ln in capsys.readouterr().out.splitlines()]
+    assert len(rows) == 10000
+    for i in list(range(0, 10000, 41)) + [17]:
+        e = mech.evaluate(tuple(t[i].tolist()), tuple(q[i].tolist()))
+        ref = e.as_dict()
+        row = rows[i]
+        assert row['line'] == i + 2
+        for key in ('position', 'orientation', 'det_j', 'det_normalized',
+                    'polynomial', 'rodrigues', 'leg_lengths', 'rank',
+                    'conditions', 'mechanism_type'):
+            assert row[key] == ref[key], (i, key)
+        assert row['certain'] == e.certain
+        assert row['polynomial_error'] == e.polynomial_error
+        scale = np.max(np.abs(ref['gradient']))
+        assert np.allclose(row['gradient'], ref['gradient'], rtol=1e-9,
+                           atol=1e-12 * scale)
+        assert row['distance'] == pytest.approx(ref['distance'], rel=1e-9,
+                                                abs=1e-15)
+        assert row['min_singular_value'] == pytest.approx(
+            ref['min_singular_value'], rel=1e-9, abs=1e-12)
+        assert (row['twist'] is None) == (ref['twist'] is None)
+    assert rows[17]['rank'] == 5 and rows[17]['twist'] is not None
+
+
+def test_check_fields_and_csv(tmp_path, capsys):
+    t, q = _random(50, seed=3)
+    path = tmp_path / 'p.csv'
+    _write_csv(path, t, q, header=False)
+    assert main(['check', '--poses', str(path), '--json', '--fields',
+                 'det_normalized,line']) == 0
+    rows = [json.loads(ln) for ln in capsys.readouterr().out.splitlines()]
+    assert all(set(r) == {'line', 'det_normalized'} for r in rows)
+    assert main(['check', '--poses', str(path), '--csv', '--fields',
+                 'position,det_j,twist,conditions']) == 0
+    table = list(csv.DictReader(io.StringIO(capsys.readouterr().out)))
+    assert len(table) == 50 and float(table[3]['y']) == t[3, 1]
+    assert list(table[0]) == ['x', 'y', 'z', 'det_j', 'conditions',
+                              'twist_vx', 'twist_vy', 'twist_vz',
+                              'twist_wx', 'twist_wy', 'twist_wz']
+    assert float(table[3]['det_j']) == pytest.approx(
+        _det_numpy(Mechanism.from_file(), t[3], q[3]), rel=1e-9)
+    code = main(['check', '--poses', str(path), '--fields', 'volume'])
+    assert code == 2 and "unknown field 'volume'" in capsys.readouterr().err
+
+
+def test_trajectory_is_the_per_pose_segment_loop(mech, tmp_path, capsys):
+    t, q = _stream(10000)
+    keep = np.ones(len(t), dtype=bool)
+    keep[[100, 200, 300]] = False              # trajectory refuses them
+    t, q = t[keep], q[keep]
+    path = tmp_path / 'traj.csv'
+    _write_csv(path, t, q)
+    code = main(['trajectory', '--poses', str(path), '--json', '--quiet'])
+    lines = [json.loads(ln) for ln in capsys.readouterr().out.splitlines()]
+    reported, summary = lines[:-1], lines[-1]['summary']
+    ref = {}
+    for k in range(len(t) - 1):
+        check = mech.segment((t[k], q[k]), (t[k + 1], q[k + 1]))
+        if check.crosses:
+            ref[k] = check
+    assert code == 1 and len(ref) > 10
+    assert [r['segment'] for r in reported] == sorted(ref)
+    for r in reported:
+        check = ref[r['segment']]
+        assert r['status'] == check.status
+        assert r['crossings'] == check.crossings.tolist()
+        assert r['lines'] == [r['segment'] + 2, r['segment'] + 3]
+        assert r['start']['position'] == t[r['segment']].tolist()
+    assert summary['crossing_segments'] == len(ref)
+    assert summary['poses'] == len(t)
+    worst = min(abs(mech.evaluate(a, b).det_normalized) for a, b in zip(t, q))
+    assert summary['min_abs_det_normalized'] <= worst
+
+
+CONFIGS = [GuardConfig(), GuardConfig(mode='flag_only'),
+           GuardConfig(on_reject='hold'),
+           GuardConfig(metric='det_raw', reject_band=1e-7, warn_band=2e-6),
+           GuardConfig(allow_escape=False, check_segment=False),
+           GuardConfig(reject_band=0.1, warn_band=0.5, leave_factor=1.5)]
+
+
+@pytest.mark.parametrize('config', CONFIGS)
+def test_replay_is_guard_step_pose_by_pose(config):
+    t, q = _stream(10000)
+    g = Guard(Mechanism.from_file(), config)
+    ref = [g.step(tuple(a.tolist()), tuple(b.tolist())) for a, b in zip(t, q)]
+    mech = Mechanism.from_file()
+    replay = batch.Replay(mech, config)
+    got = []
+    for lo in range(0, len(t), 3000):
+        ev = batch.evaluate(mech, t[lo:lo + 3000], q[lo:lo + 3000])
+        chunk = replay.feed(ev)
+        for i in range(len(ev)):
+            v = chunk.details.get(i)
+            if v is None:
+                got.append((batch.VERDICTS[chunk.verdict[i]],
+                            chunk.metric[i], 'forward',
+                            (tuple(ev.raw_t[i]), tuple(ev.raw_q[i]))))
+            else:
+                got.append((v.verdict, v.metric,
+                            ('forward', 'hold', 'drop')[chunk.action[i]],
+                            v.forwarded))
+    verdicts = [v.verdict for v in ref]
+    assert {'reject_band', 'reject_crossing'} & set(verdicts)
+    assert 'reject_crossing' in verdicts or config != GuardConfig()
+    assert verdicts.count('reject_invalid') == 3
+    assert replay.bulk > 1000
+    for k, (v, (verdict, metric, action, sent)) in enumerate(zip(ref, got)):
+        assert verdict == v.verdict, k
+        assert metric == v.metric or (math.isnan(metric)
+                                      and math.isnan(v.metric)), k
+        want = 'drop' if v.forwarded is None else (
+            'hold' if v.held else 'forward')
+        assert action == want, k
+        assert sent == v.forwarded, k
+
+
+def _write_bag(path, t, q, frame='base'):
+    from fpm_guard.client import pose_msg
+    from rclpy.serialization import serialize_message
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import get_typestore, Stores
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection('/pose_cmd', 'geometry_msgs/msg/PoseStamped',
+                                typestore=typestore)
+        for k, (a, b) in enumerate(zip(t.tolist(), q.tolist())):
+            f = frame if k % 7 else 'base_link_long_name'
+            w.write(conn, 1000 + k, serialize_message(pose_msg(a, b, f,
+                                                               1000 + k)))
+
+
+def test_cdr_decoding_is_the_deserializer(tmp_path):
+    pytest.importorskip('rosbags')
+    from fpm_guard.cli import bag
+    t, q = _random(300, seed=9)
+    path = tmp_path / 'run'
+    _write_bag(path, t, q)
+    fast = list(bag._read_bag(path, '/pose_cmd'))
+    slow = list(bag._read_bag(path, '/pose_cmd', fast=False))
+    assert len(fast) == len(slow) == 1
+    for a, b in zip(fast[0], slow[0]):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+    assert fast[0][1][0] == 'base_link_long_name' and fast[0][1][1] == 'base'
+
+
+def test_bag_command_is_guard_step(tmp_path, capsys):
+    pytest.importorskip('rosbags')
+    t, q = _stream(10000, seed=4)
+    path = tmp_path / 'run'
+    _write_bag(path, t, q)
+    argv = ['bag', str(path), '--json', '--quiet', '--on-reject', 'hold',
+            '--expected-frame-id', 'base']
+    code = main(argv)
+    lines = [json.loads(ln) for ln in capsys.readouterr().out.splitlines()]
+    g = Guard(Mechanism.from_file(), GuardConfig(on_reject='hold',
+                                                 expected_frame_id='base'))
+    for k, (a, b) in enumerate(zip(t.tolist(), q.tolist())):
+        frame = 'base' if k % 7 else 'base_link_long_name'
+        v = g.step(tuple(a), tuple(b), frame)
+        line = lines[k]
+        assert (line['verdict'], line['reason']) == (v.verdict, v.reason), k
+        sent = line['forwarded']
+        assert (sent is None) == (v.forwarded is None), k
+        if sent is not None:
+            assert (tuple(sent['position']), tuple(sent['orientation'])) \
+                == v.forwarded
+    assert code == 1 and lines[-1]['summary']['messages'] == 10000
+    assert lines[-1]['summary']['counts']['reject_invalid'] >= 1428
