@@ -54,7 +54,7 @@ def _random(n, seed=1):
 
 
 def _det_numpy(mech, t, q):
-    """det J from numpy: rotation from the quaternion, J = [u; (P - t) x u]."""
+    """Return det J from numpy: rotation from the quaternion, J = [u; (P - t) x u]."""
     x, y, z, w = np.asarray(q) / np.linalg.norm(q)
     r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w),
                    2 * (x * z + y * w)],

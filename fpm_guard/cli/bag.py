@@ -236,7 +236,7 @@ def cmd_bag(args, out):
 
 
 def _write(out, args, base, stamps, result, ev, replay, names):
-    """The per-message lines of one chunk (JSON, or text for non-passes)."""
+    """Write the per-message lines of a chunk (JSON, or text: non-passes)."""
     from fpm_guard.core import batch
     text = []
     metric = result.metric.tolist()

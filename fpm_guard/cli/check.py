@@ -24,8 +24,8 @@ FIELDS = ('line', 'position', 'orientation', 'det_j', 'det_normalized',
 COLUMNS = {
     'position': ('x', 'y', 'z'),
     'orientation': ('qx', 'qy', 'qz', 'qw'),
-    'gradient': tuple(f'dN_d{v}' for v in ('t1', 't2', 't3', 'x1', 'x2',
-                                            'x3')),
+    'gradient': tuple(f'dN_d{v}'
+                      for v in ('t1', 't2', 't3', 'x1', 'x2', 'x3')),
     'rodrigues': ('x1', 'x2', 'x3'),
     'leg_lengths': tuple(f'leg_{i}' for i in range(1, 7)),
     'twist': ('twist_vx', 'twist_vy', 'twist_vz', 'twist_wx', 'twist_wy',

@@ -36,8 +36,9 @@ import numpy as np
 #: Steps that share one box of :func:`step_certified`.
 WINDOW = 256
 
+
 def _model(mech):
-    """The per-pose rounding model of :meth:`Mechanism.evaluate`.
+    """Return the per-pose rounding model of :meth:`Mechanism.evaluate`.
 
     Read from the mechanism (its attributes are the bound's constants,
     docs/safety.md), so that the batched bound is the per-pose one bit for
@@ -79,7 +80,7 @@ class Evaluated:
         return len(self.ok)
 
     def pose_evaluation(self, i):
-        """The :class:`PoseEvaluation` of row ``i`` (None if refused)."""
+        """Return the :class:`PoseEvaluation` of row ``i`` (None: refused)."""
         if not self.ok[i]:
             return None
         return PoseEvaluation(
@@ -304,7 +305,7 @@ def step_slopes(mech, v0, v1, window=WINDOW):
 
 
 def certified(ev, a, b, slopes):
-    """Steps ``a[k] -> b[k]`` that every per-pose box certificate proves.
+    """Tell which steps ``a[k] -> b[k]`` every per-pose certificate proves.
 
     ``a``, ``b``: row indices of ``ev``; ``slopes`` from
     :func:`step_slopes`.
@@ -544,7 +545,7 @@ class Replay:
         self.bulk = 0
 
     def metric(self, ev):
-        """The configured metric of every row (the guard's metric_of)."""
+        """Return the configured metric of every row (``metric_of``)."""
         m = self.config.metric
         if m == 'det_normalized':
             return np.abs(ev.det_normalized)
