@@ -5,6 +5,7 @@ import math
 from fpm_guard.core import Mechanism
 from fpm_guard.core.guard import Guard
 from fpm_guard.core.guard import GuardConfig
+import numpy as np
 import pytest
 
 
@@ -192,3 +193,93 @@ def test_two_guards_on_one_mechanism_keep_their_own_certificates():
         c = lone.step(*twist(0.5 * k))
         assert a.verdict == c.verdict and a.codes == c.codes
         assert b.accepted
+
+
+# -- limits and clamp (issue 9) ---------------------------------------------
+
+def _limited_mechanism():
+    import yaml
+    from fpm_guard.core import default_geometry_path
+    data = yaml.safe_load(default_geometry_path().read_text())
+    data['limits'] = {'leg_length': [0.28, 0.36],
+                      'position': {'min': [-0.05, -0.05, 0.25],
+                                   'max': [0.05, 0.05, 0.35]},
+                      'step': {'translation': 0.05}}
+    return Mechanism.from_dict(data)
+
+
+def _legs(mech, position, orientation):
+    """Leg lengths from the quaternion, written here (not the core's)."""
+    x, y, z, w = np.asarray(orientation, dtype=float) / np.linalg.norm(
+        orientation)
+    r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w),
+                   2 * (x * z + y * w)],
+                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z),
+                   2 * (y * z - x * w)],
+                  [2 * (x * z - y * w), 2 * (y * z + x * w),
+                   1 - 2 * (x * x + y * y)]])
+    p = np.asarray(position) + mech.platform_points @ r.T
+    return np.linalg.norm(p - mech.base_points, axis=1)
+
+
+def test_reject_limits_at_the_pose_and_along_the_step():
+    from fpm_guard.core.guard import GuardConfig
+    mech = _limited_mechanism()
+    guard = Guard(mech, GuardConfig())
+    q = (0.0, 0.0, 0.0, 1.0)
+    assert guard.step((0.0, 0.0, 0.30), q).verdict == 'pass'
+    v = guard.step((0.0, 0.0, 0.36), q)             # legs 0.39, z 0.36
+    assert v.verdict == 'reject_limits' and v.forwarded is None
+    assert 'position_max:z' in v.codes and 'step_translation' in v.codes
+    assert all(c.startswith('leg_length_max:') or c.startswith('position')
+               or c.startswith('step') for c in v.codes)
+    v = guard.step((0.0, 0.0, 0.24), q)             # step 0.06 too
+    assert 'step_translation' in v.codes and 'position_min:z' in v.codes
+    assert np.all(_legs(mech, (0.0, 0.0, 0.315), q) < 0.36)
+    assert guard.step((0.0, 0.0, 0.315), q).verdict == 'pass'
+
+
+def test_clamp_slides_to_the_limit_and_stops():
+    from fpm_guard.core.guard import GuardConfig
+    mech = _limited_mechanism()
+    guard = Guard(mech, GuardConfig(on_reject='clamp'))
+    q = (0.0, 0.0, 0.0, 1.0)
+    guard.step((0.0, 0.0, 0.30), q)
+    sent = []
+    for _ in range(8):
+        v = guard.step((0.0, 0.0, 0.33), q)          # legs 0.369 > 0.36
+        assert v.forwarded is not None
+        sent.append(v)
+    first = sent[0]
+    assert first.verdict == 'clamp' and first.clamped
+    assert 0.0 < first.executable_fraction < 1.0
+    assert any(c.startswith('leg_length_max:') for c in first.codes)
+    for v in sent:
+        legs = _legs(mech, *v.forwarded)
+        assert np.all(legs < 0.36), legs            # the test's own legs
+    z = [v.forwarded[0][2] for v in sent]
+    assert z == sorted(z)                           # it slides, never back
+    top = max(_legs(mech, *sent[-1].forwarded))
+    assert 0.36 - 1e-4 < top < 0.36                 # and stops at the edge
+    assert sent[-1].verdict in ('clamp', 'reject_limits')
+    if sent[-1].verdict == 'reject_limits':          # a hold: fraction 0
+        assert sent[-1].held and sent[-1].executable_fraction == 0.0
+
+
+def test_clamp_on_a_band_rejection_forwards_only_accepted_poses():
+    from fpm_guard.core.guard import GuardConfig
+    mech = Mechanism.from_file()
+    guard = Guard(mech, GuardConfig(on_reject='clamp', reject_band=0.3,
+                                    warn_band=0.4))
+    start = ((0.0, 0.0, 0.30), (0.0, 0.0, 0.0, 1.0))
+    assert guard.step(*start).accepted
+    # Towards the Fichter twist about z: the band rejects the end.
+    angle = np.radians(80)
+    end = ((0.0, 0.0, 0.30), (0.0, 0.0, np.sin(angle / 2),
+                              np.cos(angle / 2)))
+    v = guard.step(*end)
+    assert v.verdict == 'clamp', v.reason
+    assert abs(mech.evaluate(*v.forwarded).det_normalized) > 0.3
+    check = Guard(mech, GuardConfig(reject_band=0.3, warn_band=0.4))
+    check.step(*start)
+    assert check.step(*v.forwarded).accepted          # the unclamped check

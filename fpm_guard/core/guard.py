@@ -8,6 +8,13 @@ Verdicts, checked in this order (the guarantee: docs/safety.md):
     out of range, figures that overflow, a wrong frame, or an internal
     error (the last-resort catch of :meth:`Guard.step`); ``reason`` says
     which.
+``reject_limits``
+    the pose violates a limit of the mechanism's admissible motion (leg
+    stroke, joint angle, position box, rotation from home, step from the
+    last forwarded pose), or the straight segment from the last forwarded
+    pose leaves the admissible set somewhere (exact check with rounding
+    bounds, fail closed: :mod:`fpm_guard.core.limits`); the codes name the
+    limits (``leg_length_max:3``, ``step_translation``, ...).
 ``escape``
     inside the reject band but the metric grows from the last forwarded
     pose and the segment from it is proved free of the locus: accepted when
@@ -25,6 +32,11 @@ Verdicts, checked in this order (the guarantee: docs/safety.md):
     accepted, inside / outside the warning band.  Once flagged, a pose stays
     flagged until the metric exceeds ``warn_band * leave_factor``
     (hysteresis, so the flag does not chatter).
+``clamp``
+    with ``on_reject: clamp`` (filter mode), a rejected command whose step
+    from the last forwarded pose is admissible over a first part: the
+    farthest pose of that part, less a margin, goes out instead, after
+    passing the whole check itself (:meth:`Guard.step`).
 """
 
 from dataclasses import dataclass
@@ -33,19 +45,29 @@ from dataclasses import replace
 import math
 
 from fpm_guard.core.certificate import StepCertificate
+from fpm_guard.core.limits import clamp_fraction
+from fpm_guard.core.limits import interpolate
 
 METRICS = ('det_normalized', 'det_raw', 'distance')
 MODES = ('filter', 'flag_only')
-ON_REJECT = ('drop', 'hold')
+ON_REJECT = ('drop', 'hold', 'clamp')
 VERDICTS = ('pass', 'flag', 'escape', 'reject_band', 'reject_crossing',
-            'reject_invalid')
+            'reject_invalid', 'reject_limits', 'clamp')
 ACCEPTED = ('pass', 'flag', 'escape')
 
 #: Families of :attr:`Verdict.codes`: ``invalid:<kind>`` (the kind of
 #: :class:`InvalidPoseError`, or ``frame``, ``shape``, ``internal``),
 #: ``band``, ``uncertain`` (det J cannot be told from 0 at the pose),
-#: ``crossing:<status>`` (the segment check's status) and ``escape``.
-CODES = ('invalid', 'band', 'uncertain', 'crossing', 'escape')
+#: ``crossing:<status>`` (the segment check's status), ``escape``, and
+#: the limits' codes (:data:`fpm_guard.core.limits.CODES`, with the leg or
+#: axis after the colon: ``leg_length_max:3``, ``position_min:z``).
+CODES = ('invalid', 'band', 'uncertain', 'crossing', 'escape',
+         'leg_length_max', 'leg_length_min', 'base_joint_angle',
+         'platform_joint_angle', 'position_max', 'position_min', 'rotation',
+         'step_translation', 'step_rotation')
+
+#: Bisection steps of a clamp when the first candidate fails the check.
+CLAMP_TRIES = 12
 
 #: Reasons of ``reject_crossing`` by the segment check's status.
 _STEP_REASONS = {
@@ -165,6 +187,16 @@ class Verdict:
     #: ``family:detail`` (``invalid:non_finite``); the family is the part
     #: before the colon.
     codes: tuple = ()
+    #: Certified lower bound of the admissible part of the step from the
+    #: last forwarded pose (limits), where it was computed; for ``clamp``
+    #: the fraction of the step that went out.  None otherwise.
+    executable_fraction: float = None
+    #: True for ``clamp``: :attr:`forwarded` is a pose part way along the
+    #: step, not the command.
+    clamped: bool = False
+    #: The limits not proved at the pose: ``(code, value, bound)`` tuples
+    #: (metres, degrees); for ``reject_limits``.
+    limits: tuple = ()
 
     @property
     def accepted(self):
@@ -211,7 +243,12 @@ class Guard:
           mode: the guard could not tell where it would send the platform;
         * a command that does not go out goes nowhere with ``on_reject:
           drop``, and the last forwarded pose goes out again
-          (:attr:`Verdict.held`) with ``on_reject: hold``.
+          (:attr:`Verdict.held`) with ``on_reject: hold``;
+        * with ``on_reject: clamp`` (filter mode) a rejected command whose
+          step has an admissible first part sends the farthest checked pose
+          of it instead (verdict ``clamp``, :meth:`_clamp`); with none, or
+          an invalid command, the last forwarded pose goes out again (a
+          hold, ``executable_fraction`` 0).
 
         Never raises: the inputs are read as floats first, and any
         exception becomes ``reject_invalid`` with its type in the reason.
@@ -241,6 +278,20 @@ class Guard:
             verdict.forwarded = pose
             self.commit(verdict)
             self.last_pose = pose
+        elif self.config.on_reject == 'clamp' and self.last is not None:
+            clamped = None
+            if verdict.evaluation is not None:
+                try:
+                    clamped = self._clamp(verdict)
+                except Exception as exc:  # noqa: BLE001 - a hold instead
+                    verdict.reason += (f'; clamp failed ({type(exc).__name__}'
+                                       f': {exc}): held')
+            if clamped is not None:
+                verdict = clamped
+            else:                       # a fraction of 0 is a hold
+                verdict.forwarded = self.last_pose
+                verdict.held = True
+                verdict.executable_fraction = 0.0
         elif self.config.on_reject == 'hold' and self.last is not None:
             verdict.forwarded = self.last_pose
             verdict.held = True
@@ -279,6 +330,11 @@ class Guard:
                 f'{cfg.metric} is not finite ({metric}) at the commanded '
                 'pose'), codes=('invalid:non_finite_metric',))
         last = self.last
+        limits = getattr(self.mechanism, 'limits', None)
+        if limits is not None and not limits.empty:
+            verdict = self._limits(limits, e, metric, last)
+            if verdict is not None:
+                return verdict
         unsafe = False
         crossing = []
         codes = ()
@@ -312,6 +368,94 @@ class Guard:
         if metric <= limit:
             return Verdict('flag', metric, evaluation=e)
         return Verdict('pass', metric, evaluation=e)
+
+    def _limits(self, limits, e, metric, last):
+        """Return ``reject_limits`` when a limit is not proved, else None.
+
+        At the pose (and the step limits from the last forwarded pose),
+        then along the segment from it when ``check_segment``.
+        """
+        previous = None if last is None else (last.t, last.x)
+        found = limits.violations(e.t, e.x, previous=previous)
+        segment = self.config.check_segment and last is not None
+        if found:
+            fraction = None
+            if segment:
+                fraction = limits.check_segment(
+                    last.t, last.x, e.t, e.x).executable_fraction
+            v = found[0]
+            more = f' (and {len(found) - 1} more)' if len(found) > 1 else ''
+            return Verdict('reject_limits', metric, (
+                f'limit {v.code}: {v.value:.6g} against the bound '
+                f'{v.bound:.6g}{more}'), e, codes=tuple(
+                    x.code for x in found), executable_fraction=fraction,
+                limits=tuple(tuple(x) for x in found))
+        if segment:
+            check = limits.check_segment(last.t, last.x, e.t, e.x)
+            if not check.admissible:
+                f = check.executable_fraction
+                why = ('the arithmetic overflows' if check.reason
+                       else f'{check.stopped_by} is not proved beyond '
+                            f's = {f:.6g}')
+                return Verdict('reject_limits', metric, (
+                    'segment from the last forwarded pose leaves the '
+                    f'limits: {why}'), e, [f], codes=(check.stopped_by,),
+                    executable_fraction=f)
+        return None
+
+    def _clamp(self, verdict):
+        """Forward the farthest checked pose along a rejected step, or None.
+
+        The candidate is :func:`fpm_guard.core.limits.clamp_fraction` of
+        the step's admissible part (the limits' certified fraction, the
+        first unsafe place of the singularity check); a band rejection
+        starts one margin short of the command.  Each candidate pose is
+        judged by :meth:`assess` from the last forwarded pose like any
+        command, and only an accepted one goes out; if the first is not,
+        a bisection between the last forwarded pose and it
+        (:data:`CLAMP_TRIES` steps) keeps the farthest accepted one.  So
+        a clamp never forwards what the unclamped check would reject.
+        """
+        from fpm_guard.core.rotations import quaternion_multiply
+        last, e = self.last, verdict.evaluation
+        f = 1.0
+        if verdict.executable_fraction is not None:
+            f = min(f, verdict.executable_fraction)
+        if verdict.crossing_s:
+            f = min(f, min(verdict.crossing_s))
+        hi = clamp_fraction(f) if f < 1.0 else clamp_fraction(0.999)
+        home = self.mechanism.home_orientation
+
+        def judge(s):
+            t, x = interpolate(last.t, last.x, e.t, e.x, s)
+            q = quaternion_multiply(home, [x[0], x[1], x[2], 1.0])
+            pose = tuple(map(float, t)), tuple(map(float, q))
+            return pose, self.assess(*pose)
+
+        best = None
+        if hi > 0.0:
+            pose, inner = judge(hi)
+            if inner.accepted:
+                best = hi, pose, inner
+            else:
+                lo = 0.0
+                for _ in range(CLAMP_TRIES):
+                    mid = 0.5 * (lo + hi)
+                    pose, inner = judge(mid)
+                    if inner.accepted:
+                        lo, best = mid, (mid, pose, inner)
+                    else:
+                        hi = mid
+        if best is None:
+            return None
+        s, pose, inner = best
+        self.commit(inner)
+        self.last_pose = pose
+        return Verdict('clamp', inner.metric, (
+            f'{verdict.reason}; clamped to s = {s:.6g} of the step'),
+            inner.evaluation, list(verdict.crossing_s), forwarded=pose,
+            codes=verdict.codes, executable_fraction=s, clamped=True,
+            limits=verdict.limits)
 
     def commit(self, verdict):
         """Record a forwarded pose as the platform's last forwarded pose."""

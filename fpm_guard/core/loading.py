@@ -275,7 +275,7 @@ def mechanism_from_dict(cls, data, source='geometry'):
         raise GeometryError(f'{source}: expected a mapping with '
                             'base_points and platform_points')
     known = {'name', 'base_points', 'platform_points', 'home',
-             'characteristic_length', 'units'}
+             'characteristic_length', 'units', 'limits'}
     unknown = [k for k in data if k not in known]
     if unknown:
         raise GeometryError(f'{source}: unknown key {_brief(unknown[0])} '
@@ -329,8 +329,15 @@ def mechanism_from_dict(cls, data, source='geometry'):
                     f'characteristic_length: expected {low:g} to '
                     f'{high:g} times the size of the mechanism '
                     f'({size:g} m), got {length:g} m')
-        return cls(base, platform, position, orientation, length,
-                   _name(data.get('name')))
+        mechanism = cls(base, platform, position, orientation, length,
+                        _name(data.get('name')))
+        if data.get('limits') is not None:
+            # Parsed against the built mechanism (its joint centres, home
+            # rotation and home position, which must lie inside).
+            from fpm_guard.core.limits import Limits
+            mechanism.limits = Limits.from_mechanism(data['limits'],
+                                                     mechanism, scale)
+        return mechanism
     except ValueError as e:          # GeometryError included
         raise GeometryError(f'{source}: {e}') from None
     except ArithmeticError as e:
