@@ -45,6 +45,7 @@ from functools import cached_property
 import math
 import weakref
 
+from fpm_guard.core.certificate import StepCertificate
 from fpm_guard.core.classify import normalized_jacobian
 from fpm_guard.core.polynomial import SingularityPolynomial
 from fpm_guard.core.rotations import matrix_from_quaternion
@@ -114,6 +115,15 @@ class _Geometry:
             EVALUATION_ROUNDING * np.abs(c) + 1.01 * e)
         #: ``|C| + error``: its partials at ``|v|`` bound ``|dN/dv|``.
         self.absolute = SingularityPolynomial(np.abs(c) + e)
+        #: The Newton step of one pose, compiled for these joint centres.
+        self.step = _compile(_step_source(self.legs), 'step')
+        #: The box certificate of :meth:`Mechanism.check_step` with its
+        #: own cache of box bounds (the forward kinematics' own, shared by
+        #: no guard): a box is kept while the next segments fit in it.
+        #: Its cache is one tuple, replaced whole, so concurrent callers
+        #: see an old or a new box, never half of one.
+        self.certificate = StepCertificate(mech.polynomial,
+                                           mech.characteristic_length)
 
 
 def _geometry(mech):
@@ -305,135 +315,156 @@ class ForwardResult:
 
 
 # -- one pose, plain floats ---------------------------------------------------
+#
+# The Newton step of one pose is Python arithmetic on plain floats (numpy's
+# per-call overhead is larger than the work on 42 numbers), written out by
+# a code generator: every loop unrolled, every matrix entry a local
+# variable, the joint centres as literals (``repr`` of a float reads back
+# exactly).  Compiled once per mechanism, on first use.
 
-def _rows(t, r, legs, target):
-    """Rows ``(n_i, r_i x n_i, l_i - d_i)`` and ``sum (l_i - d_i)^2``."""
-    t1, t2, t3 = t
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r
-    rows = []
-    total = 0.0
-    worst = 0.0
-    for ((ax, ay, az), (bx, by, bz)), li in zip(legs, target):
-        px = r00 * ax + r01 * ay + r02 * az
-        py = r10 * ax + r11 * ay + r12 * az
-        pz = r20 * ax + r21 * ay + r22 * az
-        ux = t1 + px - bx
-        uy = t2 + py - by
-        uz = t3 + pz - bz
-        d = math.sqrt(ux * ux + uy * uy + uz * uz)
-        if d == 0.0:
-            return None, math.inf, math.inf
-        ux /= d
-        uy /= d
-        uz /= d
-        e = li - d
-        total += e * e
-        if abs(e) > worst:
-            worst = abs(e)
-        rows.append([ux, uy, uz, py * uz - pz * uy, pz * ux - px * uz,
-                     px * uy - py * ux, e])
-    return rows, total, worst
+def _elimination(add, fail):
+    """Lines of the pivoted elimination of locals ``a{i}{j}`` (6 x 7).
 
-
-def _solve(rows):
-    """Solve the 6x7 augmented system in place; ``(x, det)``.
-
-    Gaussian elimination with partial pivoting; ``det`` is the product of
-    the pivots with the permutation's sign (0.0 for a zero pivot column).
+    Gaussian elimination with partial pivoting (the first largest pivot of
+    each column), the rows swapped as tuples of locals, then back
+    substitution; leaves ``x0 .. x5`` and ``det`` (the pivots' product with
+    the permutation's sign).  ``fail`` is the statement run on a zero pivot
+    column.
     """
-    det = 1.0
+    add('det = 1.0')
     for k in range(6):
-        pivot, size = k, abs(rows[k][k])
+        add(f'p = {k}')
+        add(f's = abs(a{k}{k})')
         for i in range(k + 1, 6):
-            v = abs(rows[i][k])
-            if v > size:
-                pivot, size = i, v
-        if size == 0.0:
-            return None, 0.0
-        if pivot != k:
-            rows[k], rows[pivot] = rows[pivot], rows[k]
-            det = -det
-        top = rows[k]
-        p = top[k]
-        det *= p
+            add(f'v = abs(a{i}{k})')
+            add('if v > s:')
+            add(f'    p = {i}')
+            add('    s = v')
+        add('if s == 0.0:')
+        add(f'    {fail}')
+        if k < 5:
+            add(f'if p != {k}:')
+            add('    det = -det')
+            for n, i in enumerate(range(k + 1, 6)):
+                add(f'    {"if" if n == 0 else "elif"} p == {i}:')
+                mine = ', '.join(f'a{k}{j}' for j in range(k, 7))
+                other = ', '.join(f'a{i}{j}' for j in range(k, 7))
+                add(f'        {mine}, {other} = {other}, {mine}')
+        add(f'det *= a{k}{k}')
         for i in range(k + 1, 6):
-            row = rows[i]
-            f = row[k] / p
-            if f != 0.0:
-                for j in range(k + 1, 7):
-                    row[j] -= f * top[j]
-    x = [0.0] * 6
-    for k in range(5, -1, -1):
-        row = rows[k]
-        s = row[6]
-        for j in range(k + 1, 6):
-            s -= row[j] * x[j]
-        x[k] = s / row[k]
-    return x, det
-
-
-def _unrolled_source():
-    """Source of :func:`_solve` with every loop unrolled (same arithmetic).
-
-    The same elimination, pivots and operations in the same order as the
-    loops of :func:`_solve`, written out: about twice as fast in CPython
-    (no range objects, constant indices).  Compiled on first use.
-    """
-    lines = ['def solve(rows):', '    det = 1.0']
-    add = lines.append
-    for k in range(6):
-        add(f'    pivot, size = {k}, abs(rows[{k}][{k}])')
-        for i in range(k + 1, 6):
-            add(f'    v = abs(rows[{i}][{k}])')
-            add('    if v > size:')
-            add(f'        pivot, size = {i}, v')
-        add('    if size == 0.0:')
-        add('        return None, 0.0')
-        add(f'    if pivot != {k}:')
-        add(f'        rows[{k}], rows[pivot] = rows[pivot], rows[{k}]')
-        add('        det = -det')
-        add(f'    top = rows[{k}]')
-        add(f'    p = top[{k}]')
-        add('    det *= p')
-        add('    ' + ', '.join(f't{j}' for j in range(k + 1, 7))
-            + f', = top[{k + 1}:]')
-        for i in range(k + 1, 6):
-            add(f'    row = rows[{i}]')
-            add(f'    f = row[{k}] / p')
-            add('    if f != 0.0:')
+            add(f'f = a{i}{k} / a{k}{k}')
+            add('if f != 0.0:')
             for j in range(k + 1, 7):
-                add(f'        row[{j}] -= f * t{j}')
+                add(f'    a{i}{j} -= f * a{k}{j}')
     for k in range(5, -1, -1):
-        add(f'    row = rows[{k}]')
-        add('    s = row[6]')
+        add(f's = a{k}6')
         for j in range(k + 1, 6):
-            add(f'    s -= row[{j}] * x{j}')
-        add(f'    x{k} = s / row[{k}]')
-    add('    return [x0, x1, x2, x3, x4, x5], det')
+            add(f's -= a{k}{j} * x{j}')
+        add(f'x{k} = s / a{k}{k}')
+
+
+def _solve_source():
+    """Source of ``solve(m)``: a 6x7 augmented system, ``(x, det)``."""
+    lines = ['def solve(m):']
+
+    def add(line):
+        lines.append('    ' + line)
+    add('(' + ', '.join(f'a{i}{j}' for i in range(6) for j in range(7))
+        + ',) = [v for row in m for v in row]')
+    _elimination(add, 'return None, 0.0')
+    add('return [x0, x1, x2, x3, x4, x5], det')
     return '\n'.join(lines) + '\n'
 
 
-_FAST = []
+def _step_source(legs):
+    """Source of ``step(t, q, target, tol)``: one Newton step of one pose.
+
+    At the pose ``(t, q)`` (``q`` a unit quaternion): the rows
+    ``(n_i, r_i x n_i)`` of ``D^-1 J^T`` with the right-hand side
+    ``e_i = l_i - d_i``, ``norm = sum e_i^2`` and ``worst = max |e_i|``;
+    when ``worst > tol``, the solution of the system and the determinant
+    of its matrix.  Returns ``(norm, worst, step, det)``: ``step`` None
+    and ``det`` None at a leg of zero length (``norm = worst = inf``) or
+    when ``worst <= tol`` (not solved); ``step`` None and ``det`` 0.0 at a
+    zero pivot column.
+    """
+    lines = ['def step(t, q, target, tol):']
+
+    def add(line):
+        lines.append('    ' + line)
+    add('t1, t2, t3 = t')
+    add('x, y, z, w = q')
+    add('r00 = 1 - 2 * (y * y + z * z)')
+    add('r01 = 2 * (x * y - z * w)')
+    add('r02 = 2 * (x * z + y * w)')
+    add('r10 = 2 * (x * y + z * w)')
+    add('r11 = 1 - 2 * (x * x + z * z)')
+    add('r12 = 2 * (y * z - x * w)')
+    add('r20 = 2 * (x * z - y * w)')
+    add('r21 = 2 * (y * z + x * w)')
+    add('r22 = 1 - 2 * (x * x + y * y)')
+    add('l0, l1, l2, l3, l4, l5 = target')
+    for i, ((ax, ay, az), (bx, by, bz)) in enumerate(legs):
+        ax, ay, az, bx, by, bz = map(repr, (ax, ay, az, bx, by, bz))
+        add(f'px = r00 * {ax} + r01 * {ay} + r02 * {az}')
+        add(f'py = r10 * {ax} + r11 * {ay} + r12 * {az}')
+        add(f'pz = r20 * {ax} + r21 * {ay} + r22 * {az}')
+        add(f'ux = t1 + px - {bx}')
+        add(f'uy = t2 + py - {by}')
+        add(f'uz = t3 + pz - {bz}')
+        add('d = sqrt(ux * ux + uy * uy + uz * uz)')
+        add('if d == 0.0:')
+        add('    return inf, inf, None, None')
+        add('ux /= d')
+        add('uy /= d')
+        add('uz /= d')
+        add(f'a{i}0 = ux')
+        add(f'a{i}1 = uy')
+        add(f'a{i}2 = uz')
+        add(f'a{i}3 = py * uz - pz * uy')
+        add(f'a{i}4 = pz * ux - px * uz')
+        add(f'a{i}5 = px * uy - py * ux')
+        add(f'a{i}6 = l{i} - d')
+    add('norm = ' + ' + '.join(f'a{i}6 * a{i}6' for i in range(6)))
+    add('worst = max(' + ', '.join(f'abs(a{i}6)' for i in range(6)) + ')')
+    add('if worst <= tol:')
+    add('    return norm, worst, None, None')
+    _elimination(add, 'return norm, worst, None, 0.0')
+    add('return norm, worst, (x0, x1, x2, x3, x4, x5), det')
+    return '\n'.join(lines) + '\n'
 
 
-def _solve_fast(rows):
-    """:func:`_solve`, unrolled (:func:`_unrolled_source`)."""
-    if not _FAST:
-        namespace = {}
-        exec(compile(_unrolled_source(), '<fpm_guard.core.forward>',
-                     'exec'), namespace)
-        _FAST.append(namespace['solve'])
-    return _FAST[0](rows)
+def _compile(source, name):
+    namespace = {'sqrt': math.sqrt, 'inf': math.inf}
+    exec(compile(source, f'<fpm_guard.core.forward.{name}>', 'exec'),
+         namespace)
+    return namespace[name]
 
 
-def _matrix(q):
-    x, y, z, w = q
-    return ((1 - 2 * (y * y + z * z), 2 * (x * y - z * w),
-             2 * (x * z + y * w)),
-            (2 * (x * y + z * w), 1 - 2 * (x * x + z * z),
-             2 * (y * z - x * w)),
-            (2 * (x * z - y * w), 2 * (y * z + x * w),
-             1 - 2 * (x * x + y * y)))
+_SOLVE = []
+
+
+def solve6(matrix):
+    """Solve a 6x7 augmented system ``[A | b]`` in plain floats.
+
+    Gaussian elimination with partial pivoting, unrolled (the single-pose
+    Newton step's own elimination, :func:`_elimination`).
+
+    Parameters
+    ----------
+    matrix : 6 sequences of 7 floats
+        The rows of ``A`` with ``b`` appended.
+
+    Returns
+    -------
+    (list of 6 floats or None, float)
+        ``x`` with ``A x = b`` (None at a zero pivot column) and ``det A``
+        as the product of the pivots with the permutation's sign (0.0 at
+        a zero pivot column).
+    """
+    if not _SOLVE:
+        _SOLVE.append(_compile(_solve_source(), 'solve'))
+    return _SOLVE[0](matrix)
 
 
 def _apply(t, q, step, lam):
@@ -552,14 +583,14 @@ def _forward(mech, geo, target, start, tol, max_iterations):
         return _failure(mech, 0, 'the start pose cannot be told from '
                         'det J = 0: its branch is unknown')
     positive = start.polynomial > 0.0
-    legs = geo.legs
+    kernel = geo.step
     # A step this small (squared, position plus L times rotation) leaves a
     # residual far below tol (the legs' curvature is about 1 / d): its end
     # is evaluated at once, and its residual checked there.
     small = 0.01 * tol * geo.shortest
     scale2 = geo.scale * geo.scale
     t, q = start.t, start.q
-    rows, norm, worst = _rows(t, _matrix(q), legs, target)
+    norm, worst, step, det = kernel(t, q, target, tol)
     base = None             # last accepted iterate: (t, q, step, norm)
     lam = 1.0
     halvings = 0
@@ -573,17 +604,14 @@ def _forward(mech, geo, target, start, tol, max_iterations):
             residual = max(abs(d - li) for d, li in zip(end.lengths, target))
             if residual <= tol:
                 break
+            # Not within tol after all: the step is needed.
+            norm, worst, step, det = kernel(t, q, target, -1.0)
         if it >= max_iterations:
             return _failure(mech, it, f'no convergence in {it} iterations '
                             f'(residual {worst:.3g} m)', worst, math.nan,
                             (t, q))
-        accept = False
-        if rows is not None:
-            step, det = _solve_fast(rows)
-            if step is not None and (det > 0.0) == positive and (
-                    base is None or norm < base[3]):
-                accept = True
-        if accept:
+        if step is not None and (det > 0.0) == positive and (
+                base is None or norm < base[3]):
             # Cap the step (a trust region): translation and rotation.
             move = step[0] * step[0] + step[1] * step[1] + step[2] * step[2]
             turn = step[3] * step[3] + step[4] * step[4] + step[5] * step[5]
@@ -605,13 +633,13 @@ def _forward(mech, geo, target, start, tol, max_iterations):
                                for d, li in zip(end.lengths, target))
                 if residual <= tol:
                     break
-                rows, norm, worst = _rows(t, _matrix(q), legs, target)
+                norm, worst, step, det = kernel(t, q, target, tol)
                 continue
         else:
             if base is None:
-                reason = ('the Jacobian is singular at the start pose'
-                          if rows is not None else 'a leg of zero length '
-                          'at the start pose')
+                reason = ('a leg of zero length at the start pose'
+                          if det is None else 'the Jacobian is singular at '
+                          'the start pose')
                 return _failure(mech, it, reason, worst, math.nan, (t, q))
             halvings += 1
             lam *= 0.5
@@ -623,7 +651,7 @@ def _forward(mech, geo, target, start, tol, max_iterations):
                     math.nan, (base[0], base[1]))
         t, q = _apply(base[0], base[1], base[2], lam)
         it += 1
-        rows, norm, worst = _rows(t, _matrix(q), legs, target)
+        norm, worst, step, det = kernel(t, q, target, tol)
     if not end.certain:
         return _failure(mech, it, 'the solution cannot be told from '
                         'det J = 0', residual, end.det_normalized, (t, q))
@@ -631,7 +659,7 @@ def _forward(mech, geo, target, start, tol, max_iterations):
         return _failure(mech, it, 'the solution lies across det J = 0 from '
                         'the start (another assembly mode)', residual,
                         end.det_normalized, (t, q))
-    check = mech.check_step(start, end)
+    check = mech.check_step(start, end, certificate=geo.certificate)
     if not check.clear:
         return _failure(mech, it, 'the segment from the start to the '
                         f'solution is not proved clear of det J = 0 '
