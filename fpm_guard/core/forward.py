@@ -45,6 +45,7 @@ from functools import cached_property
 import math
 import weakref
 
+from fpm_guard.core.batch import step_slopes
 from fpm_guard.core.certificate import StepCertificate
 from fpm_guard.core.classify import normalized_jacobian
 from fpm_guard.core.polynomial import SingularityPolynomial
@@ -81,8 +82,21 @@ REACH_SLACK = 1e-12
 #: margin of about 8.
 EVALUATION_ROUNDING = 1e-13
 
+#: Margin of the batched box certificates over the slope bound: the
+#: rounding of the six-term sums and of the partials' evaluation (sums of
+#: non-negative terms, relative error below ``gamma_115 ~ 1.3e-14``).
+SLOPE_MARGIN = 1.001
+
 #: Poses per chunk of :func:`forward_batch` for a recording.
 CHUNK = 512
+
+#: Poses of a recording whose answers are checked together (the proofs'
+#: polynomial evaluations amortized over one numpy call each).
+BLOCK = 8192
+
+#: Chord iterations of a recording's first pass (a predictor, see
+#: :func:`_predict`).
+PREDICTOR_ITERATIONS = 12
 
 _CACHE = weakref.WeakKeyDictionary()
 
@@ -737,10 +751,64 @@ _REASONS = {
 }
 
 
+def solve_batch(a):
+    """Solve many 6x7 augmented systems at once, vectorized across them.
+
+    Gaussian elimination with partial pivoting (the first largest pivot of
+    each column, as :func:`solve6`), every operation one numpy call over
+    all systems: the system axis is the last, so that each matrix entry
+    is one contiguous vector.  One call replaces ``np.linalg.det`` and
+    ``np.linalg.solve`` on stacked (n, 6, 6) arrays (two LAPACK
+    factorizations per system, one at a time).
+
+    Parameters
+    ----------
+    a : ndarray, shape (6, 7, n)
+        ``a[i, j, k]``: row ``i``, column ``j`` of system ``k``, the
+        right-hand side as column 6; overwritten.
+
+    Returns
+    -------
+    (ndarray (n, 6), ndarray (n,))
+        The solutions and ``det`` of each matrix (the pivots' product with
+        the permutation's sign); 0.0 where a pivot column is zero, and
+        then the solution is not finite.
+    """
+    n = a.shape[2]
+    det = np.ones(n)
+    zero = np.zeros(n, dtype=bool)
+    with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
+        for k in range(6):
+            column = np.abs(a[k:, k])
+            pivot = np.argmax(column, axis=0)
+            zero |= ~(np.take_along_axis(column, pivot[None], 0)[0] > 0.0)
+            if k < 5:
+                swap = np.flatnonzero(pivot)
+                if swap.size:
+                    other = pivot[swap] + k
+                    top = a[k, k:, swap]
+                    a[k, k:, swap] = a[other, k:, swap]
+                    a[other, k:, swap] = top
+                    det[swap] = -det[swap]
+            p = a[k, k]
+            det *= p
+            if k < 5:
+                f = a[k + 1:, k] / p
+                a[k + 1:, k + 1:] -= f[:, None] * a[k, None, k + 1:]
+        x = np.empty((6, n))
+        for k in range(5, -1, -1):
+            s = a[k, 6].copy()
+            for j in range(k + 1, 6):
+                s -= a[k, j] * x[j]
+            x[k] = s / a[k, k]
+    det[zero] = 0.0
+    return x.T, det
+
+
 def _legs_batch(mech, t, q):
     """``u`` (n, 6, 3), ``r = R a`` (n, 6, 3), ``d`` (n, 6)."""
-    r = np.einsum('npq,iq->nip', matrix_from_quaternion(q),
-                  mech.platform_points)
+    # (R a_i) for all legs as one stacked product (3x3 by 3x6 per pose).
+    r = (matrix_from_quaternion(q) @ mech.platform_points.T).swapaxes(1, 2)
     u = t[:, None, :] + r - mech.base_points
     d = np.sqrt(np.einsum('nij,nij->ni', u, u))
     return u, r, d
@@ -792,13 +860,12 @@ def _newton_batch(mech, geo, t, q, positive, target, tol, max_iterations):
         u, r, d, e = u[keep], r[keep], d[keep], e[keep]
         norm = np.einsum('ni,ni->n', e, e)
         unit = u / d[:, :, None]
-        m = np.empty((active.size, 6, 6))
-        m[:, :, :3] = unit
-        m[:, :, 3:] = np.cross(r, unit)
-        det = np.linalg.det(m)
+        a = np.empty((6, 7, active.size))
+        a[:, :3] = unit.transpose(1, 2, 0)
+        a[:, 3:6] = np.cross(r, unit).transpose(1, 2, 0)
+        a[:, 6] = e.T
+        step, det = solve_batch(a)
         ok = np.isfinite(det) & (det != 0.0)
-        m[~ok] = np.eye(6)
-        step = np.linalg.solve(m, e[:, :, None])[:, :, 0]
         accept = ok & ((det > 0.0) == positive[active]) & (
             norm < base_norm[active]) & np.all(np.isfinite(step), axis=1)
         # Accepted: the new base of the iteration, the step capped.
@@ -832,6 +899,21 @@ def _newton_batch(mech, geo, t, q, positive, target, tol, max_iterations):
     return t, q, iterations, code
 
 
+#: Poses per call of a polynomial evaluation (its monomial tables stay
+#: in the cache).
+POLYNOMIAL_CHUNK = 2048
+
+
+def _chunked(polynomial, t, x):
+    """``polynomial(t, x)`` for (n, 3) arrays, :data:`POLYNOMIAL_CHUNK` rows
+    at a time."""
+    out = np.empty(len(t))
+    for lo in range(0, len(t), POLYNOMIAL_CHUNK):
+        hi = lo + POLYNOMIAL_CHUNK
+        out[lo:hi] = polynomial(t[lo:hi], x[lo:hi])
+    return out
+
+
 def _terms_batch(mech, geo, t, q):
     """``x``, ``N``, its rounding bound, ``d`` and ``det_n`` per pose.
 
@@ -844,8 +926,8 @@ def _terms_batch(mech, geo, t, q):
     valid = w >= REPRESENTATION_TOLERANCE
     x = rel[:, :3] * (sign / np.where(valid, w, 1.0))[:, None]
     x[~valid] = np.nan
-    value = mech.polynomial(t, x)
-    bound = geo.bound(np.abs(t), np.abs(x)) * (1.0 + 1e-12)
+    value = _chunked(mech.polynomial, t, x)
+    bound = _chunked(geo.bound, np.abs(t), np.abs(x)) * (1.0 + 1e-12)
     _, _, d = _legs_batch(mech, t, q)
     s = 1.0 + np.einsum('ni,ni->n', x, x)
     det_n = value / (s * s * s * np.prod(d, axis=1)
@@ -857,23 +939,29 @@ def _certify(mech, geo, ta, xa, na, ea, tb, xb, nb, eb):
     """Prove ``det J`` of one strict sign on each segment ``a -> b``.
 
     Both ends proved non-zero and of one sign, then the box certificate of
-    :meth:`Mechanism.step_certified` per segment, over the segment's own
-    box (partials of the polynomial with absolute coefficients at the
-    box's corner); where it fails, the exact test
-    (:meth:`Mechanism.crossings`).  Returns a boolean array.
+    :meth:`Mechanism.step_certified`: first over one box per window of
+    consecutive segments (:func:`fpm_guard.core.batch.step_slopes`), then
+    over each remaining segment's own box (partials of the polynomial
+    with absolute coefficients at the box's corner); where both fail, the
+    exact test (:meth:`Mechanism.crossings`).  Returns a boolean array.
     """
     va = np.concatenate([ta, xa], axis=1)
     vb = np.concatenate([tb, xb], axis=1)
     same = (np.abs(na) > ea) & (np.abs(nb) > eb) & ((na > 0) == (nb > 0))
     corner = np.maximum(np.abs(va), np.abs(vb))
-    ok = np.zeros(len(va), dtype=bool)
-    if np.any(same):
-        c = corner[same]
+    anchor = np.maximum(np.abs(na) - ea, np.abs(nb) - eb)
+    # First over one box per window of consecutive segments (one
+    # box_bounds call per window: consecutive answers of a recording are
+    # close), then over each remaining segment's own box.
+    with np.errstate(invalid='ignore'):
+        ok = same & (anchor > SLOPE_MARGIN * step_slopes(mech, va, vb))
+    same_left = same & ~ok
+    if np.any(same_left):
+        c = corner[same_left]
         _, grad = geo.absolute.value_and_gradient(c[:, :3], c[:, 3:])
-        slope = np.einsum('ni,ni->n', np.abs(vb[same] - va[same]), grad)
-        anchor = np.maximum(np.abs(na[same]) - ea[same],
-                            np.abs(nb[same]) - eb[same])
-        ok[same] = anchor > 1.001 * slope
+        slope = np.einsum('ni,ni->n', np.abs(vb[same_left]
+                                             - va[same_left]), grad)
+        ok[same_left] = anchor[same_left] > SLOPE_MARGIN * slope
     for i in np.flatnonzero(same & ~ok):
         ok[i] = mech.crossings(ta[i].tolist(), xa[i].tolist(),
                                tb[i].tolist(), xb[i].tolist(),
@@ -1035,6 +1123,93 @@ def _store(out, where, t, q, iterations, residual, det_n, code):
         out.reason[i] = None if c == 0 else _REASONS.get(int(c), 'failed')
 
 
+def _predict(mech, seed_t, seed_q, target, tol):
+    """Pass 1 of a recording: every pose of a chunk from the chunk's seed.
+
+    Chord iterations: the Newton matrix of the seed, inverted once, for
+    every pose and every iteration (linear convergence, at a rate of about
+    the distance from the seed over the legs' length: fast within a
+    chunk of a smooth recording, and cheap, no factorization per pose).
+    Only a predictor: its answers are pass 2's starting points, compared
+    with pass 2's answers, never reported.  Returns ``(t, q, code)``,
+    ``code`` 0 where the residual reached ``tol``, else 1.
+    """
+    m = len(target)
+    t = np.repeat(seed_t[None], m, 0)
+    q = np.repeat(seed_q[None], m, 0)
+    code = np.ones(m, dtype=np.int64)
+    u, r, d = _legs_batch(mech, t[:1], q[:1])
+    unit = u[0] / d[0][:, None]
+    try:
+        inverse = np.linalg.inv(np.concatenate([unit, np.cross(r[0], unit)],
+                                               axis=1))
+    except np.linalg.LinAlgError:
+        return t, q, code
+    if not np.all(np.isfinite(inverse)):
+        return t, q, code
+    with np.errstate(all='ignore'):
+        for i in range(PREDICTOR_ITERATIONS + 1):
+            _, _, d = _legs_batch(mech, t, q)
+            e = target - d
+            done = np.max(np.abs(e), axis=1) <= tol
+            if i == PREDICTOR_ITERATIONS or np.all(done):
+                break
+            t, q = _apply_batch(t, q, np.einsum('ij,nj->ni', inverse, e),
+                                np.where(done, 0.0, 1.0))
+    code[done] = 0
+    return t, q, code
+
+
+def _chain(mech, geo, target, seed_t, seed_q, positive0, tol,
+           max_iterations, chunk, size):
+    """The Newton passes of a recording, a chunk at a time (no proofs).
+
+    Returns ``(t, q, iterations, code, size)`` for every pose (``code`` of
+    :func:`_newton_batch`) and the chunk size to go on with.  Pose ``j``
+    starts from (a pass-1 answer that agrees with) the answer of the last
+    pose before it whose iteration converged, or from the seed.
+    """
+    n = len(target)
+    t_out = np.empty((n, 3))
+    q_out = np.empty((n, 4))
+    it_out = np.zeros(n, dtype=np.int64)
+    code_out = np.zeros(n, dtype=np.int64)
+    lo = 0
+    while lo < n:
+        hi = min(n, lo + size)
+        m = hi - lo
+        tgt = target[lo:hi]
+        positive = np.full(m, positive0)
+        t1, q1, c1 = _predict(mech, seed_t, seed_q, tgt, tol)
+        # Pass 2: pose j from pass 1's answer j - 1 (a failed one: the
+        # pose counts as a break below).
+        st = np.concatenate([seed_t[None], t1[:-1]])
+        sq = np.concatenate([seed_q[None], q1[:-1]])
+        t2, q2, it2, c2 = _newton_batch(mech, geo, st, sq, positive, tgt,
+                                        tol, max_iterations)
+        with np.errstate(invalid='ignore'):
+            dq = np.minimum(np.linalg.norm(q2 - q1, axis=1),
+                            np.linalg.norm(q2 + q1, axis=1))
+            agree = (c1 == 0) & (np.linalg.norm(t2 - t1, axis=1)
+                                 + geo.scale * dq <= max(1e4 * tol,
+                                                         1e-6 * geo.scale))
+        # While every earlier pose agrees, pose j's pass-2 start (pass 1's
+        # answer j - 1) agrees with the sequential answer j - 1.  Up to
+        # the first pose that fails or disagrees, included: its pass 2
+        # started from the sequential answer before it.
+        bad = np.flatnonzero((c2 != 0) | ~agree)
+        stop = m if not bad.size else int(bad[0]) + 1
+        where = slice(lo, lo + stop)
+        t_out[where], q_out[where] = t2[:stop], q2[:stop]
+        it_out[where], code_out[where] = it2[:stop], c2[:stop]
+        conv = np.flatnonzero(c2[:stop] == 0)
+        if conv.size:
+            seed_t, seed_q = t2[conv[-1]], q2[conv[-1]]
+        lo += stop
+        size = min(chunk, 2 * size) if not bad.size else max(1, stop // 2)
+    return t_out, q_out, it_out, code_out, size
+
+
 def _recording(mech, geo, target, start, tol, max_iterations, chunk):
     n = len(target)
     out = _pack(mech, n)
@@ -1043,60 +1218,48 @@ def _recording(mech, geo, target, start, tol, max_iterations, chunk):
             out.reason[i] = _REASONS[7]
         return out
     positive0 = start.polynomial > 0.0
-    seed_t = np.array(start.t)
-    seed_q = np.array(start.q)
-    seed_x = np.array(start.x)
-    seed_n, seed_e = start.polynomial, start.polynomial_error
+    seed = (np.array(start.t), np.array(start.q), np.array(start.x),
+            start.polynomial, start.polynomial_error)
     lo = 0
     size = chunk
+    block = max(BLOCK, chunk)
     while lo < n:
-        hi = min(n, lo + size)
+        hi = min(n, lo + block)
         m = hi - lo
         tgt = target[lo:hi]
-        positive = np.full(m, positive0)
-        # Pass 1: every pose from the chunk's start.
-        t1, q1, _, c1 = _newton_batch(
-            mech, geo, np.repeat(seed_t[None], m, 0),
-            np.repeat(seed_q[None], m, 0), positive, tgt, tol,
-            max_iterations)
-        # Pass 2: pose j from pass 1's answer j - 1 (a failed one: the
-        # chunk's start, and the pose counts as a break below).
-        st = np.concatenate([seed_t[None], t1[:-1]])
-        sq = np.concatenate([seed_q[None], q1[:-1]])
-        t2, q2, it2, c2 = _newton_batch(mech, geo, st, sq, positive, tgt,
-                                        tol, max_iterations)
-        x, value, bound, residual, det_n, c2 = _finish(
-            mech, geo, t2, q2, c2, tgt, tol, positive)
-        dq = np.minimum(np.linalg.norm(q2 - q1, axis=1),
-                        np.linalg.norm(q2 + q1, axis=1))
-        agree = (c1 == 0) & (np.linalg.norm(t2 - t1, axis=1)
-                             + geo.scale * dq <= max(1e4 * tol,
-                                                     1e-6 * geo.scale))
-        # Segments between consecutive answers of pass 2, from the seed.
-        # While every earlier pose is ok, pose j's pass-2 start (pass 1's
-        # answer j - 1) agrees with the sequential answer j - 1.
-        good = c2 == 0
-        ta = np.concatenate([seed_t[None], t2[:-1]])
-        xa = np.concatenate([seed_x[None], x[:-1]])
-        na = np.concatenate([[seed_n], value[:-1]])
-        ea = np.concatenate([[seed_e], bound[:-1]])
-        cert = np.zeros(m, dtype=bool)
-        g = np.flatnonzero(good)
-        cert[g] = _certify(mech, geo, ta[g], xa[g], na[g], ea[g], t2[g],
-                           x[g], value[g], bound[g])
-        c2[good & ~cert] = 8
-        bad = np.flatnonzero((c2 != 0) | ~agree)
-        # Up to the first bad pose, included: its pass 2 started from the
-        # sequential answer before it, so it is the sequential result (a
-        # failure, or an answer where only the two passes disagree).
-        stop = m if not bad.size else int(bad[0]) + 1
-        _store(out, slice(lo, lo + stop), t2[:stop], q2[:stop], it2[:stop],
-               residual[:stop], det_n[:stop], c2[:stop])
-        conv = np.flatnonzero(c2[:stop] == 0)
+        t, q, it, code, size = _chain(mech, geo, tgt, seed[0], seed[1],
+                                      positive0, tol, max_iterations, chunk,
+                                      size)
+        newton = code == 0
+        x, value, bound, residual, det_n, code = _finish(
+            mech, geo, t, q, code, tgt, tol, np.full(m, positive0))
+        # Each pose started from the last pose before it whose iteration
+        # converged (or the seed): its segment starts there.
+        last = np.maximum.accumulate(np.where(newton, np.arange(m), -1))
+        prev = np.concatenate([[-1], last[:-1]])
+        good = np.flatnonzero(code == 0)
+        p = prev[good]
+        first = p < 0
+        p = np.where(first, 0, p)
+        ta, xa = t[p], x[p]
+        na, ea = value[p], bound[p]
+        ta[first], xa[first] = seed[0], seed[2]
+        na[first], ea[first] = seed[3], seed[4]
+        cert = _certify(mech, geo, ta, xa, na, ea, t[good], x[good],
+                        value[good], bound[good])
+        code[good[~cert]] = 8
+        # A pose whose iteration converged but whose answer was not proved
+        # was the next pose's start: the poses after it are solved again,
+        # from the last proved answer (the sequential result).
+        late = np.flatnonzero(newton & (code != 0))
+        stop = m if not late.size else int(late[0]) + 1
+        _store(out, slice(lo, lo + stop), t[:stop], q[:stop], it[:stop],
+               residual[:stop], det_n[:stop], code[:stop])
+        conv = np.flatnonzero(code[:stop] == 0)
         if conv.size:
             j = int(conv[-1])
-            seed_t, seed_q, seed_x = t2[j], q2[j], x[j]
-            seed_n, seed_e = value[j], bound[j]
+            seed = (t[j], q[j], x[j], value[j], bound[j])
         lo += stop
-        size = min(chunk, 2 * size) if not bad.size else max(1, stop // 2)
+        block = min(max(BLOCK, chunk), 2 * block) if not late.size \
+            else max(1, stop // 2)
     return out
