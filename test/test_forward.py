@@ -412,6 +412,159 @@ def test_batch_independent_starts_and_failures():
             assert np.all(np.isnan(across.position[i]))
 
 
+def test_recording_across_the_locus_matches_repeated_calls(monkeypatch):
+    """Poses that fail mid-recording: the batch is the sequential result.
+
+    A twist towards the Fichter pose and on across it, then back: the
+    answers beyond the locus fail (or are mirror solutions on the start's
+    side), and every pose after a failure starts from the last converged
+    answer.  Small blocks and chunks make the proofs of a block fail in its
+    middle, so that the poses after it are solved again.
+    """
+    from fpm_guard.core import forward as module
+    monkeypatch.setattr(module, 'BLOCK', 40)
+    mech = Mechanism.from_file(GEOMETRIES[0])
+    t, qa, qb = _twist_path(mech)
+    s0 = _singular_point(mech, (t, qa), (t, qb))
+    s = np.concatenate([np.linspace(s0 - 0.05, s0 + 0.03, 70),
+                        np.linspace(s0 + 0.03, s0 - 0.05, 50)])
+    q = qa + s[:, None] * (qb - qa)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    lengths = np.array([ik(mech, t, v) for v in q])
+    start = (t, q[0])
+    batch = forward_batch(mech, lengths, near=start, chunk=16)
+    prev = start
+    sign = np.sign(det_n(mech, *start))
+    for i in range(len(s)):
+        single = forward(mech, lengths[i], near=prev)
+        assert batch.converged[i] == single.converged, i
+        if single.converged:
+            assert np.allclose(batch.position[i], single.position,
+                               atol=1e-12)
+            assert rotation_gap(batch.orientation[i],
+                                single.orientation) < 1e-10
+            assert np.sign(det_n(mech, single.position,
+                                 single.orientation)) == sign
+            prev = single
+        else:
+            assert batch.reason[i] and np.all(np.isnan(batch.position[i]))
+
+
+def test_recording_after_an_unproved_answer(monkeypatch):
+    """A pose whose proof fails mid-block: the next starts from the last.
+
+    The proof of one answer is made to fail (the certificate wrapped
+    here); the batch must report that pose as not converged and solve the
+    poses after it again, from the last proved answer, as repeated
+    :func:`forward` calls that skip that pose do.
+    """
+    from fpm_guard.core import forward as module
+    monkeypatch.setattr(module, 'BLOCK', 40)
+    mech = Mechanism.from_file(GEOMETRIES[0])
+    t, q, lengths = _recording(mech, 200)
+    unproved = (57, 58, 131)
+    original = module._certify
+
+    def certify(mech_, geo, ta, xa, na, ea, tb, xb, nb, eb):
+        ok = original(mech_, geo, ta, xa, na, ea, tb, xb, nb, eb)
+        for k in unproved:
+            ok &= np.linalg.norm(tb - t[k], axis=1) > 1e-7
+        return ok
+    monkeypatch.setattr(module, '_certify', certify)
+    batch = forward_batch(mech, lengths, near=(t[0], q[0]), chunk=16)
+    prev = (t[0], q[0])
+    for i in range(len(t)):
+        if i in unproved:
+            assert not batch.converged[i]
+            assert 'not proved clear' in batch.reason[i]
+            continue
+        assert batch.converged[i], (i, batch.reason[i])
+        single = forward(mech, lengths[i], near=prev)
+        assert np.allclose(batch.position[i], single.position, atol=1e-12)
+        assert batch.iterations[i] == single.iterations, i
+        prev = single
+
+
+# -- the eliminations -------------------------------------------------------------
+
+def test_solve6_against_numpy():
+    from fpm_guard.core.forward import solve6
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        a = rng.normal(size=(6, 6))
+        b = rng.normal(size=6)
+        x, det = solve6(np.column_stack([a, b]).tolist())
+        assert np.allclose(a @ np.array(x), b, atol=1e-9 * np.abs(a).sum())
+        assert det == pytest.approx(np.linalg.det(a), rel=1e-9)
+    # A zero pivot column (a zero column, and two equal rows after a
+    # step): no solution, det 0.
+    a = rng.normal(size=(6, 6))
+    a[:, 2] = 0.0
+    assert solve6(np.column_stack([a, np.ones(6)]).tolist()) == (None, 0.0)
+    a = np.ones((6, 6))
+    assert solve6(np.column_stack([a, np.ones(6)]).tolist()) == (None, 0.0)
+
+
+def test_solve_batch_against_numpy_and_solve6():
+    from fpm_guard.core.forward import solve6
+    from fpm_guard.core.forward import solve_batch
+    rng = np.random.default_rng(12)
+    n = 300
+    a = rng.normal(size=(n, 6, 6))
+    # Scaled rows and columns (pivoting matters), and singular systems.
+    a *= np.exp(rng.normal(scale=2.0, size=(n, 6, 1)))
+    a[:3, :, 4] = 0.0
+    a[3:6] = 1.0
+    b = rng.normal(size=(n, 6))
+    packed = np.empty((6, 7, n))
+    packed[:, :6] = a.transpose(1, 2, 0)
+    packed[:, 6] = b.T
+    x, det = solve_batch(packed)
+    assert np.all(det[:6] == 0.0)
+    good = slice(6, None)
+    scale = np.abs(a[good]).sum(axis=2)
+    assert np.all(np.abs(np.einsum('nij,nj->ni', a[good], x[good])
+                         - b[good]) <= 1e-9 * scale * (
+        1.0 + np.abs(x[good]).max(axis=1, keepdims=True)))
+    assert np.allclose(det[good] / np.linalg.det(a[good]), 1.0, atol=1e-9)
+    for i in range(6, n, 29):
+        xs, ds = solve6(np.column_stack([a[i], b[i]]).tolist())
+        assert np.allclose(xs, x[i], rtol=1e-12, atol=1e-12 * max(
+            1.0, np.abs(x[i]).max()))
+        assert ds == pytest.approx(det[i], rel=1e-12)
+
+
+def test_newton_step_against_the_definition():
+    """One Newton step of the plain-float path, against numpy's solve."""
+    from fpm_guard.core.forward import _geometry
+    rng = np.random.default_rng(13)
+    for path in GEOMETRIES:
+        mech = Mechanism.from_file(path)
+        step = _geometry(mech).step
+        for _ in range(20):
+            t = mech.home_position + rng.normal(scale=0.02, size=3)
+            q = random_quaternion(rng, 0.5)
+            q = np.asarray(q) / np.linalg.norm(q)
+            target = ik(mech, t, q) + rng.normal(scale=1e-3, size=6)
+            p = np.asarray(t) + mech.platform_points @ rot(q).T
+            u = p - mech.base_points
+            d = np.linalg.norm(u, axis=1)
+            n = u / d[:, None]
+            m = np.hstack([n, np.cross(p - t, n)])
+            e = target - d
+            norm, worst, s, det = step(tuple(map(float, t)),
+                                       tuple(q.tolist()), target.tolist(),
+                                       -1.0)
+            assert worst == pytest.approx(np.max(np.abs(e)), rel=1e-9)
+            assert norm == pytest.approx(e @ e, rel=1e-9)
+            assert np.allclose(s, np.linalg.solve(m, e), rtol=1e-7,
+                               atol=1e-12)
+            assert det == pytest.approx(np.linalg.det(m), rel=1e-7)
+            # Within tol: not solved.
+            assert step(tuple(map(float, t)), tuple(q.tolist()),
+                        target.tolist(), 1.0)[2:] == (None, None)
+
+
 # -- input ------------------------------------------------------------------------
 
 @pytest.fixture(scope='module')

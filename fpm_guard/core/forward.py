@@ -905,8 +905,7 @@ POLYNOMIAL_CHUNK = 2048
 
 
 def _chunked(polynomial, t, x):
-    """``polynomial(t, x)`` for (n, 3) arrays, :data:`POLYNOMIAL_CHUNK` rows
-    at a time."""
+    """Evaluate ``polynomial(t, x)``, :data:`POLYNOMIAL_CHUNK` rows a call."""
     out = np.empty(len(t))
     for lo in range(0, len(t), POLYNOMIAL_CHUNK):
         hi = lo + POLYNOMIAL_CHUNK
@@ -1162,7 +1161,7 @@ def _predict(mech, seed_t, seed_q, target, tol):
 
 def _chain(mech, geo, target, seed_t, seed_q, positive0, tol,
            max_iterations, chunk, size):
-    """The Newton passes of a recording, a chunk at a time (no proofs).
+    """Run the Newton passes of a recording, a chunk at a time (no proofs).
 
     Returns ``(t, q, iterations, code, size)`` for every pose (``code`` of
     :func:`_newton_batch`) and the chunk size to go on with.  Pose ``j``
