@@ -14,6 +14,9 @@ from fpm_guard.cli import poses as pose_files
 from fpm_guard.cli import progress
 from fpm_guard.cli.common import InputError
 
+#: Poses evaluated together (bounds the memory of the classification).
+CHUNK = 1 << 14
+
 #: Every field of a pose, in output order (``line``: only with --poses).
 FIELDS = ('line', 'position', 'orientation', 'det_j', 'det_normalized',
           'distance', 'polynomial', 'polynomial_error', 'certain',
@@ -179,7 +182,7 @@ def cmd_check(args, out):
         p, q = common.pose(args.pose)
         chunks = [pose_files.PoseChunk(None, np.array([p]), np.array([q]))]
     else:
-        chunks = pose_files.read_chunks(args.poses)
+        chunks = pose_files.read_chunks(args.poses, CHUNK)
     fields = list(args.fields or FIELDS)
     if args.pose is not None and 'line' in fields:
         fields.remove('line')

@@ -411,7 +411,8 @@ def classify_screen(ev, rows, tolerance=DEFAULT_TOLERANCE):
     if not k:
         return np.zeros(0, dtype=bool), np.zeros(0)
     with np.errstate(all='ignore'):
-        p = t[:, None, :] + np.einsum('npq,iq->nip', r, mech.platform_points)
+        p = t[:, None, :] + np.matmul(r, mech.platform_points.T).transpose(
+            0, 2, 1)
         u = p - mech.base_points
         d = np.sqrt(np.einsum('nij,nij->ni', u, u))
         unit = u / d[:, :, None]
@@ -423,7 +424,7 @@ def classify_screen(ev, rows, tolerance=DEFAULT_TOLERANCE):
         plain = good & (d.min(axis=1) > 2.0 * tolerance * length)
         plain &= sigma[:, -1] > 2.0 * tolerance * sigma[:, 0]
         # parallel_to_plane: sigma_3(unit)^2 >= det G / 9 (trace G = 6)
-        g = np.einsum('nij,nik->njk', unit, unit)
+        g = np.matmul(unit.transpose(0, 2, 1), unit)
         plain &= _det3(g) / 9.0 > 16.0 * tolerance * tolerance
         # through_point: |det J_n| <= 20 (sqrt(6) tolerance)^3 there
         plain &= np.abs(ev.det_normalized[rows]) > 1e3 * 20.0 * (
@@ -432,9 +433,14 @@ def classify_screen(ev, rows, tolerance=DEFAULT_TOLERANCE):
         # perpendicular_to_normals: some leg's triple products all small
         triples = _triples()
         tp = np.empty((k, len(triples)))
+        ux, uy, uz = unit[:, :, 0], unit[:, :, 1], unit[:, :, 2]
         for c, (i, j, m) in enumerate(triples):
-            tp[:, c] = np.abs(np.einsum('ni,ni->n', unit[:, i], np.cross(
-                unit[:, j], unit[:, m])))
+            tp[:, c] = np.abs(ux[:, i] * (uy[:, j] * uz[:, m]
+                                          - uz[:, j] * uy[:, m])
+                              + uy[:, i] * (uz[:, j] * ux[:, m]
+                                            - ux[:, j] * uz[:, m])
+                              + uz[:, i] * (ux[:, j] * uy[:, m]
+                                            - uy[:, j] * ux[:, m]))
         for leg in range(6):
             cols = [c for c, s in enumerate(triples) if leg in s]
             plain &= tp[:, cols].max(axis=1) > 4.0 * tolerance
@@ -446,7 +452,7 @@ def classify_screen(ev, rows, tolerance=DEFAULT_TOLERANCE):
                                   np.broadcast_to(base[list(four)],
                                                   (k, 4, 3))], axis=1)
             c = pts - pts.mean(axis=1, keepdims=True)
-            s = np.einsum('nij,nik->njk', c, c)
+            s = np.matmul(c.transpose(0, 2, 1), c)
             tr = s[:, 0, 0] + s[:, 1, 1] + s[:, 2, 2]
             plain &= 4.0 * _det3(s) / (tr * tr) > 8.0 * 16.0 * (
                 tolerance * length) ** 2
