@@ -581,7 +581,8 @@ def draw(mechanism, orientation, height, axis, det_n, segments,
         The figure and its artists: ``axes``, ``image``, ``colorbar``,
         ``locus`` (a LineCollection), ``region`` (a Rectangle or None),
         ``witness`` (a Line2D or None), ``witness_pair`` (Line2D list or
-        None), ``legend``, ``labels`` (the legend's texts).
+        None), ``legend``, ``labels`` (the legend's texts, before they
+        are wrapped into lines).
     """
     mpl = matplotlib_modules()
     axis = np.asarray(axis, dtype=float)
@@ -645,14 +646,14 @@ def draw(mechanism, orientation, height, axis, det_n, segments,
     ax.set_title(f'{_text(mechanism.name)}: det J_n on the slice z = '
                  f'{height:.6g} m\norientation (qx qy qz qw) = ({q}), '
                  f'{_angle(x):.3g} deg from home', fontsize=11)
+    labels = [h.get_label() for h in handles]
     for h in handles:
         h.set_label(textwrap.fill(h.get_label(), LEGEND_WIDTH,
                                   subsequent_indent='    '))
     legend = figure.legend(handles=handles, loc='outside lower center',
                            fontsize=9, ncols=1, frameon=False)
     artists['legend'] = legend
-    artists['labels'] = [t.get_text().replace('\n', ' ')
-                         for t in legend.get_texts()]
+    artists['labels'] = labels
     return figure, artists
 
 
