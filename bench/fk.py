@@ -9,11 +9,16 @@ numpy (Jacobian rows with numpy, ``np.linalg.solve`` per step, no branch
 check, no certificate) to the same tolerance from the same start.  The
 batched figures are poses per second of :func:`forward_batch` on a smooth
 recording (chained) and on independent starts 1 mm from the answers,
-medians of ``repeat`` runs.
+medians of ``repeat // 2`` runs, with a batched baseline in the same run:
+plain vectorized Newton (``np.linalg.solve`` on the stacked (n, 6, 6)
+systems per step, no branch check, no proofs) from the same independent
+starts.  The load average at the start and ``OPENBLAS_NUM_THREADS`` are
+printed too: the figures depend on both.
 """
 
 import argparse
 import json
+import os
 import statistics
 import time
 
@@ -72,6 +77,38 @@ def naive_forward(mech, lengths, t, q, tol, steps=50):
     return None
 
 
+def naive_batch(mech, lengths, t, q, tol, steps=50):
+    """Plain vectorized Newton with numpy: the batched baseline."""
+    t = np.array(t, dtype=float)
+    q = np.array(q, dtype=float)
+    a = mech.platform_points
+    for _ in range(steps):
+        x, y, z, w = q.T
+        r = np.empty((len(q), 3, 3))
+        r[:, 0] = np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w),
+                            2 * (x * z + y * w)], axis=1)
+        r[:, 1] = np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z),
+                            2 * (y * z - x * w)], axis=1)
+        r[:, 2] = np.stack([2 * (x * z - y * w), 2 * (y * z + x * w),
+                            1 - 2 * (x * x + y * y)], axis=1)
+        p = (r @ a.T).swapaxes(1, 2)
+        u = t[:, None] + p - mech.base_points
+        d = np.linalg.norm(u, axis=2)
+        e = lengths - d
+        if np.max(np.abs(e)) <= tol:
+            return t, q
+        unit = u / d[:, :, None]
+        s = np.linalg.solve(np.concatenate([unit, np.cross(p, unit)], 2),
+                            e[:, :, None])[:, :, 0]
+        t = t + s[:, :3]
+        h = s[:, 3:] / 2
+        v = q[:, :3] + q[:, 3:] * h + np.cross(h, q[:, :3])
+        q = np.concatenate([v, q[:, 3:] - np.einsum('ni,ni->n', h,
+                                                    q[:, :3])[:, None]], 1)
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return None
+
+
 def _recording(mech, n):
     s = np.linspace(0.0, 1.0, n)
     t = np.stack([0.03 * np.sin(6 * s), 0.02 * np.cos(4 * s),
@@ -91,7 +128,8 @@ def run(repeat=7, batch=100_000):
     lengths = list(mech.evaluate(t1, q1).lengths)
     prev = forward(mech, mech.evaluate(t0, q0).lengths, near=(t0, q0))
     tol = 1e-10 * max(mech.size, mech.characteristic_length)
-    res = {}
+    res = {'load_average': os.getloadavg()[0],
+           'openblas_threads': os.environ.get('OPENBLAS_NUM_THREADS', '')}
     res['naive_numpy_newton_us'] = _per_call(
         lambda: naive_forward(mech, np.array(lengths), t0, q0, tol),
         repeat) * 1e6
@@ -117,6 +155,12 @@ def run(repeat=7, batch=100_000):
         times.append(time.perf_counter() - start)
     res['batch_independent_poses_per_s'] = batch / statistics.median(times)
     res['batch_independent_converged'] = float(np.mean(out.converged))
+    times = []
+    for _ in range(max(1, repeat // 2)):
+        start = time.perf_counter()
+        naive_batch(mech, legs, starts, q, tol)
+        times.append(time.perf_counter() - start)
+    res['naive_batch_poses_per_s'] = batch / statistics.median(times)
     res['batch'] = batch
     return res
 
