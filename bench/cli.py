@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-_RUN = r'''
+_RUN = r"""
 import json, os, sys, time
 from fpm_guard.cli import main
 argv = json.loads(sys.argv[1])
@@ -38,11 +38,11 @@ for line in open('/proc/self/status'):      # VmHWM: reset by exec
     if line.startswith('VmHWM:'):
         rss = int(line.split()[1]) / 1024.0
 print(json.dumps({'code': code, 'wall': wall, 'rss_mb': rss}))
-'''
+"""
 
 
 def smooth_poses(n):
-    """A smooth trajectory: slow sweeps of position and orientation."""
+    """Return a smooth trajectory: slow sweeps of position and orientation."""
     s = np.linspace(0.0, 40.0 * np.pi, n)
     t = np.c_[0.02 * np.sin(s), 0.02 * np.cos(0.7 * s),
               0.3 + 0.02 * np.sin(0.3 * s)]
@@ -83,7 +83,7 @@ def write_bag(path, t, q):
 
 
 def baseline(path, mech):
-    """loadtxt of the CSV and a batched det J of the same poses."""
+    """Time loadtxt of the CSV and a batched det J of the same poses."""
     start = time.perf_counter()
     v = np.loadtxt(path, delimiter=',', skiprows=1)
     load = time.perf_counter() - start
