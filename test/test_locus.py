@@ -464,3 +464,33 @@ def test_overlay_and_png_paths(tmp_path, capsys, certified_json):
     code, _, err = _cli(capsys, 'locus', '--resolution', '5', '--png',
                         str(tmp_path / 'x.png'), '--overlay', 'a\nb')
     _one_line_error(code, err, "--overlay 'a\\nb': cannot read")
+
+
+def test_png_of_a_slice_on_the_locus_is_white(tmp_path, capsys):
+    # The Fichter twist (90 deg about z): the whole slice is singular; its
+    # round-off must not be drawn as a full-colour map.
+    png = tmp_path / 'twist.png'
+    code, out, err = _cli(capsys, 'locus', '--orientation', '0', '0',
+                          '0.7071067811865476', '0.7071067811865476',
+                          '--resolution', '41', '--png', str(png))
+    assert code == 0 and err == '' and 'lies on det J = 0' in out
+    from matplotlib.image import imread
+    rgb = imread(str(png))[..., :3]
+    strong = (np.abs(rgb[..., 0] - rgb[..., 2]) > 0.3)   # red or blue
+    colourbar = rgb.shape[1] * 3 // 4                    # its column on
+    assert not strong[:, :colourbar].any()
+    assert strong[:, colourbar:].sum() > 1000            # the bar itself
+
+
+def test_png_of_a_geometry_with_an_odd_name(tmp_path, capsys):
+    text = (ROOT / 'config' / 'geometry' / 'demo_hexapod.yaml').read_text()
+    odd = tmp_path / 'odd.yaml'
+    odd.write_text(text.replace('name: demo-hexapod',
+                                'name: "d$\\\\frac{a}{$ $x^2$ m\\u00f6 '
+                                '\\u4e2d"'),
+                   encoding='utf-8')
+    png = tmp_path / 'odd.png'
+    code, out, err = _cli(capsys, 'locus', '--geometry', str(odd),
+                          '--resolution', '11', '--png', str(png))
+    assert code == 0 and err == ''
+    assert _png_size(png.read_bytes()) == (900, 780)

@@ -148,6 +148,9 @@ def cmd_locus(args, out):
                           values, zero)
         det_n = det_normalized_grid(mech, args.orientation, args.z, axis,
                                     values)
+        # Round-off counts as zero, as for the segments (a slice on the
+        # locus is white, not noise at full colour).
+        det_n[np.abs(values) <= zero] = 0.0
         figure, _ = draw(mech, args.orientation, args.z, axis, det_n,
                          segments, overlay=overlay, on_locus=on_locus)
         _write(args.png, png_bytes(figure))
