@@ -21,6 +21,9 @@ setup(
         ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
     ],
     install_requires=['setuptools', 'numpy', 'PyYAML'],
+    # colcon runs pytest only when the package declares it for its tests
+    extras_require={'test': ['pytest']},
+    tests_require=['pytest'],
     zip_safe=True,
     maintainer='fpm_guard developers',
     maintainer_email='fpm-guard@example.com',

@@ -1,4 +1,4 @@
-"""``colcon build`` of the package installs a working ``guard``."""
+"""``colcon build`` installs a working ``guard``; ``colcon test`` runs pytest."""
 
 import os
 from pathlib import Path
@@ -77,3 +77,25 @@ def test_installed_guard_runs_from_the_install(workspace):
         rclpy.try_shutdown()
         rc, _, err = stop_node(proc)
     assert rc == 0, err
+
+
+def test_colcon_test_runs_the_suite_with_pytest(workspace):
+    # a subset (the whole suite would run this test again): colcon finds
+    # pytest through the package's test extra, runs it against the
+    # install, and test-result counts the tests
+    env = dict(os.environ)
+    proc = subprocess.run(
+        [str(COLCON), 'test', '--base-paths', 'src', '--pytest-args',
+         'test/test_core.py', 'test/test_guard.py', '-p',
+         'no:cacheprovider'],
+        cwd=workspace, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    result = subprocess.run(
+        [str(COLCON), 'test-result', '--test-result-base', 'build',
+         '--verbose'], cwd=workspace, capture_output=True, text=True,
+        timeout=60)
+    summary = result.stdout.strip().splitlines()[-1]
+    # "Summary: 80 tests, 0 errors, 0 failures, 0 skipped"
+    assert result.returncode == 0, result.stdout + result.stderr
+    tests, errors, failures = (int(summary.split()[k]) for k in (1, 3, 5))
+    assert tests >= 50 and errors == 0 and failures == 0, result.stdout
