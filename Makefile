@@ -18,7 +18,7 @@ $(STAMP): requirements.txt setup.py package.xml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m fpm_guard.demo
+	$(PY) -m fpm_guard.ros.demo
 
 # The whole suite, on 3 workers (each with a ROS domain of its own).
 test: $(STAMP)

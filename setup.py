@@ -32,7 +32,7 @@ setup(
     python_requires='>=3.10',
     entry_points={
         'console_scripts': [
-            'guard = fpm_guard.node:main',
+            'guard = fpm_guard.ros.start:main',
             'fpm-guard = fpm_guard.cli:main',
         ],
     },

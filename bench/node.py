@@ -26,12 +26,12 @@ import sys
 import tempfile
 import time
 
-from fpm_guard.client import ros_environment
-from fpm_guard.client import start_node
-from fpm_guard.client import stop_node
-from fpm_guard.node import waiting
-from fpm_guard.wire import read_pose_stamped
-from fpm_guard.wire import write_pose_stamped
+from fpm_guard.ros.client import ros_environment
+from fpm_guard.ros.client import start_node
+from fpm_guard.ros.client import stop_node
+from fpm_guard.ros.node import waiting
+from fpm_guard.ros.wire import read_pose_stamped
+from fpm_guard.ros.wire import write_pose_stamped
 from geometry_msgs.msg import PoseStamped
 import rclpy
 from rclpy.node import Node

@@ -20,9 +20,9 @@ import subprocess
 import sys
 import time
 
-from fpm_guard.client import ros_environment
-from fpm_guard.client import stop_node
-from fpm_guard.wire import write_pose_stamped
+from fpm_guard.ros.client import ros_environment
+from fpm_guard.ros.client import stop_node
+from fpm_guard.ros.wire import write_pose_stamped
 from geometry_msgs.msg import PoseStamped
 import rclpy
 from rclpy.node import Node
@@ -33,7 +33,7 @@ from rclpy.qos import ReliabilityPolicy
 
 def child():
     """Run the instrumented node; print the step medians at shutdown."""
-    from fpm_guard import node as guard_node
+    from fpm_guard.ros import node as guard_node
     from rclpy.executors import SingleThreadedExecutor
     times = defaultdict(list)
     clock = time.perf_counter_ns

@@ -17,7 +17,7 @@ def main():
     sys.meta_path[:] = [f for f in sys.meta_path
                         if 'editable' not in getattr(f, '__module__', '')]
     sys.path.insert(0, tree)
-    from fpm_guard.node import main as node_main
+    from fpm_guard.ros.node import main as node_main
     return node_main()
 
 

@@ -10,7 +10,7 @@ import math
 import re
 
 from fpm_guard.cli import main
-from fpm_guard.client import pose_msg
+from fpm_guard.ros.client import pose_msg
 import pytest
 from rclpy.serialization import serialize_message
 

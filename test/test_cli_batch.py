@@ -268,8 +268,117 @@ def test_replay_is_guard_step_pose_by_pose(config):
         assert sent == v.forwarded, k
 
 
+#: Limits that the twist stream of :func:`_stream` runs into: the stroke
+#: and the joint cones near the Fichter twist, the z box at the stream's
+#: peaks, the rotation from home past 97 degrees.
+TIGHT = {'leg_length': [0.30, 0.47], 'base_joint_angle': 50,
+         'platform_joint_angle': 52,
+         'position': {'min': [-0.01, -0.01, 0.292],
+                      'max': [0.01, 0.01, 0.308]},
+         'rotation': 97}
+
+
+def _limited(extra=None):
+    from fpm_guard.core.limits import Limits
+    m = Mechanism.from_file()
+    m.limits = Limits.from_mechanism(dict(TIGHT, **(extra or {})), m)
+    return m
+
+
+def _replayed(mech, config, t, q, size=3000):
+    """Return what :class:`batch.Replay` says of every command, in order."""
+    replay = batch.Replay(mech, config)
+    got = []
+    for lo in range(0, len(t), size):
+        ev = batch.evaluate(mech, t[lo:lo + size], q[lo:lo + size])
+        chunk = replay.feed(ev)
+        for i in range(len(ev)):
+            v = chunk.details.get(i)
+            action = ('forward', 'hold', 'drop')[chunk.action[i]]
+            if v is None:
+                got.append((batch.VERDICTS[chunk.verdict[i]],
+                            chunk.metric[i], action,
+                            (tuple(ev.raw_t[i]), tuple(ev.raw_q[i])), (),
+                            None))
+            else:
+                assert batch.VERDICTS[chunk.verdict[i]] == v.verdict
+                got.append((v.verdict, v.metric, action, v.forwarded,
+                            v.codes, v.executable_fraction))
+    return replay, got
+
+
+LIMIT_CONFIGS = [GuardConfig(), GuardConfig(on_reject='clamp'),
+                 GuardConfig(on_reject='hold'),
+                 GuardConfig(mode='flag_only'),
+                 GuardConfig(on_reject='clamp', check_segment=False),
+                 GuardConfig(on_reject='clamp', allow_escape=False)]
+
+
+@pytest.mark.parametrize('config', LIMIT_CONFIGS)
+def test_replay_with_limits_and_clamp_is_guard_step(config):
+    t, q = _stream(10000, seed=5)
+    g = Guard(_limited(), config)
+    ref = [g.step(tuple(a.tolist()), tuple(b.tolist())) for a, b in zip(t, q)]
+    replay, got = _replayed(_limited(), config, t, q)
+    verdicts = [v.verdict for v in ref]
+    if config.mode == 'filter':
+        assert 'reject_limits' in verdicts or 'clamp' in verdicts
+    if config.on_reject == 'clamp':
+        assert verdicts.count('clamp') > 50
+        codes = {c.partition(':')[0] for v in ref for c in v.codes}
+        assert {'leg_length_max', 'position_max', 'rotation'} <= codes
+    assert replay.bulk > 1000                # the bulk path is used
+    for k, (v, row) in enumerate(zip(ref, got)):
+        verdict, metric, action, sent, codes, fraction = row
+        assert verdict == v.verdict, k
+        assert metric == v.metric or (math.isnan(metric)
+                                      and math.isnan(v.metric)), k
+        want = 'drop' if v.forwarded is None else (
+            'hold' if v.held else 'forward')
+        assert action == want, k
+        assert sent == v.forwarded, k
+        if verdict not in ('pass', 'flag'):
+            assert (codes, fraction) == (v.codes, v.executable_fraction), k
+
+
+def test_replay_with_step_limits_is_guard_step():
+    t, q = _stream(1500, seed=6)
+    extra = {'step': {'translation': 0.004, 'rotation': 0.6}}
+    config = GuardConfig(on_reject='clamp')
+    g = Guard(_limited(extra), config)
+    ref = [g.step(tuple(a.tolist()), tuple(b.tolist())) for a, b in zip(t, q)]
+    _, got = _replayed(_limited(extra), config, t, q, size=500)
+    codes = {c for v in ref for c in v.codes}
+    assert 'step_rotation' in codes
+    assert [r[:4] for r in got] == [(v.verdict, v.metric,
+                                     'drop' if v.forwarded is None else
+                                     ('hold' if v.held else 'forward'),
+                                     v.forwarded) for v in ref]
+
+
+def test_clear_many_implies_the_per_pose_proof():
+    from fpm_guard.core.limits import Limits
+    m = Mechanism.from_file()
+    lim = Limits.from_mechanism(dict(TIGHT, rotation=60, step={
+        'translation': 0.05, 'rotation': 20}), m)
+    rng = np.random.default_rng(3)
+    n = 4000
+    ta = np.c_[rng.uniform(-0.012, 0.012, (n, 2)),
+               rng.uniform(0.29, 0.31, n)]
+    xa = rng.normal(0.0, 0.25, (n, 3))
+    tb = ta + rng.normal(0.0, 0.002, (n, 3))
+    xb = xa + rng.normal(0.0, 0.02, (n, 3))
+    for args in ((ta, xa), (ta, xa, tb, xb)):
+        fast = lim.clear_many(*args)
+        slow = np.array([lim._clear(*(a[i] for a in args))
+                         for i in range(n)])
+        assert not np.any(fast & ~slow)
+        assert 100 < fast.sum() < n and fast.sum() >= 0.99 * slow.sum()
+    assert not lim.clear_many([[np.nan, 0.0, 0.3]], [[0.0, 0.0, 0.0]])[0]
+
+
 def _write_bag(path, t, q, frame='base'):
-    from fpm_guard.client import pose_msg
+    from fpm_guard.ros.client import pose_msg
     from rclpy.serialization import serialize_message
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import get_typestore, Stores

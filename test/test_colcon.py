@@ -6,9 +6,9 @@ import shutil
 import subprocess
 import sys
 
-from fpm_guard.client import GuardClient
-from fpm_guard.client import stop_node
-from fpm_guard.client import z_twist
+from fpm_guard.ros.client import GuardClient
+from fpm_guard.ros.client import stop_node
+from fpm_guard.ros.client import z_twist
 import pytest
 import rclpy
 

@@ -8,15 +8,15 @@ import signal
 import threading
 import time
 
-from fpm_guard import wire
-from fpm_guard.client import GuardClient
-from fpm_guard.client import ros_environment
-from fpm_guard.client import start_node
-from fpm_guard.client import status_values
-from fpm_guard.client import stop_node
-from fpm_guard.client import z_twist
 from fpm_guard.core.guard import Verdict
-from fpm_guard.node import GuardNode
+from fpm_guard.ros import wire
+from fpm_guard.ros.client import GuardClient
+from fpm_guard.ros.client import ros_environment
+from fpm_guard.ros.client import start_node
+from fpm_guard.ros.client import status_values
+from fpm_guard.ros.client import stop_node
+from fpm_guard.ros.client import z_twist
+from fpm_guard.ros.node import GuardNode
 from geometry_msgs.msg import PoseStamped
 import pytest
 import rclpy
@@ -420,6 +420,18 @@ def test_invalid_start_exits_1_with_one_line(ros, bad_files, args, match):
     assert proc.returncode == 1, err
     lines = [ln for ln in err.splitlines() if ln.startswith('fpm_guard:')]
     assert len(lines) == 1 and match in lines[0], err
+    assert 'Traceback' not in err
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize('delay', [0.1, 0.25])
+def test_signal_during_start_up_exits_cleanly(ros, sig, delay):
+    # while Python imports rclpy, the messages and numpy (a few tenths of
+    # a second): no traceback, status 0, as later
+    proc = start_node()
+    time.sleep(delay)
+    rc, _, err = stop_node(proc, sig)
+    assert rc == 0, err
     assert 'Traceback' not in err
 
 

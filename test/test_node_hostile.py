@@ -26,12 +26,12 @@ import random
 import struct
 import time
 
-from fpm_guard import wire
-from fpm_guard.client import GuardClient
-from fpm_guard.client import ros_environment
-from fpm_guard.client import start_node
-from fpm_guard.client import status_values
-from fpm_guard.client import stop_node
+from fpm_guard.ros import wire
+from fpm_guard.ros.client import GuardClient
+from fpm_guard.ros.client import ros_environment
+from fpm_guard.ros.client import start_node
+from fpm_guard.ros.client import status_values
+from fpm_guard.ros.client import stop_node
 from geometry_msgs.msg import PoseStamped
 import pytest
 import rclpy

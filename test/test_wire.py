@@ -2,7 +2,7 @@
 
 import random
 
-from fpm_guard import wire
+from fpm_guard.ros import wire
 from geometry_msgs.msg import PoseStamped
 import pytest
 from rclpy.serialization import deserialize_message

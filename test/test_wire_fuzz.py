@@ -1,4 +1,4 @@
-"""Fuzz :func:`fpm_guard.wire.read_pose_stamped` (hypothesis).
+"""Fuzz :func:`fpm_guard.ros.wire.read_pose_stamped` (hypothesis).
 
 Random bytes, and truncations and mutations of valid serialized messages
 in all four encodings: the reader never raises, returns None or a
@@ -9,7 +9,7 @@ rclpy's deserializer (Fast CDR) wherever that reads the same bytes too.
 import math
 import struct
 
-from fpm_guard import wire
+from fpm_guard.ros import wire
 from geometry_msgs.msg import PoseStamped
 from hypothesis import given
 from hypothesis import settings

@@ -1,4 +1,4 @@
-"""The node's parameters, derived from :class:`GuardConfig` (no rclpy here).
+"""The node's parameters, derived from :class:`GuardConfig`.
 
 Every :class:`GuardConfig` field is a parameter of the same name, except
 the bands: each metric keeps its own pair, ``<metric>.reject_band`` and
@@ -14,6 +14,10 @@ from dataclasses import fields
 
 from fpm_guard.core.guard import GuardConfig
 from fpm_guard.core.guard import METRICS
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import ParameterNotDeclaredException
+from rclpy.parameter import Parameter
+from rclpy.parameter_service import ParameterService
 
 #: The band fields of :class:`GuardConfig`, kept per metric.
 BANDS = ('reject_band', 'warn_band')
@@ -103,3 +107,39 @@ def config(values):
     if chosen is None:          # metric not one of METRICS: its own error
         GuardConfig(**plain).validated()
     return chosen
+
+
+class OrderFreeParameterService(ParameterService):
+    """rclpy's parameter services, with SetParameters order-independent.
+
+    rclpy handles a SetParameters request holding several parameters one
+    at a time, each validated against the values before it; so a
+    consistent set (``ros2 param load``, a dump written in alphabetical
+    order) can fail on a band that only the next parameter makes valid.
+    Here the parameters that failed are tried again while any of the
+    others succeeded, so a consistent set loads in any order; each
+    parameter is still set alone and validated against the values of the
+    moment, so the node never holds an inconsistent set, and a single
+    parameter that leaves the bands inconsistent is refused.
+    """
+
+    def _set_parameters_callback(self, request, response):
+        node = self._get_node()
+        params = [Parameter.from_parameter_msg(p) for p in request.parameters]
+        results = [None] * len(params)
+        pending = list(range(len(params)))
+        while pending:
+            failed = []
+            for k in pending:
+                try:
+                    results[k] = node.set_parameters_atomically([params[k]])
+                except ParameterNotDeclaredException as e:
+                    results[k] = SetParametersResult(successful=False,
+                                                     reason=str(e))
+                if not results[k].successful:
+                    failed.append(k)
+            if len(failed) == len(pending):
+                break               # no progress: these stay refused
+            pending = failed
+        response.results = results
+        return response

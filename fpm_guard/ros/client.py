@@ -46,7 +46,7 @@ def ros_environment(domain_id=None):
     return dict(os.environ)
 
 
-def start_node(ros_args=(), env=None, module='fpm_guard.node', **kwargs):
+def start_node(ros_args=(), env=None, module='fpm_guard.ros', **kwargs):
     """Start the guard node in a child process; returns the Popen."""
     cmd = [sys.executable, '-m', module]
     if ros_args:

@@ -8,11 +8,10 @@ once a second.  The mathematics is in :mod:`fpm_guard.core`; this module
 only converts messages and parameters.
 
 Run: ``ros2 run fpm_guard guard --ros-args --params-file guard.yaml`` or
-``python -m fpm_guard.node --ros-args ...``.
+``python -m fpm_guard.ros.node --ros-args ...``.
 """
 
 from collections import Counter
-import gc
 import math
 import sys
 
@@ -25,35 +24,25 @@ from fpm_guard.core.guard import Guard
 from fpm_guard.core.guard import Verdict
 from fpm_guard.core.guard import VERDICTS
 from fpm_guard.ros import parameters
-from fpm_guard.wire import ENCAPSULATIONS
-from fpm_guard.wire import read_pose_stamped
-from fpm_guard.wire import restamp
+from fpm_guard.ros import transport
+from fpm_guard.ros.wire import restamp
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import FloatingPointRange
 from rcl_interfaces.msg import IntegerRange
 from rcl_interfaces.msg import ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
-from rclpy._rclpy_pybind11 import RCLError
-from rclpy._rclpy_pybind11 import UnknownROSArgsError
-from rclpy.exceptions import ParameterNotDeclaredException
-from rclpy.executors import ExternalShutdownException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
-from rclpy.parameter_service import ParameterService
 from rclpy.qos import HistoryPolicy
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
-from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64
 
 LEVEL = {'pass': DiagnosticStatus.OK, 'flag': DiagnosticStatus.WARN,
          'escape': DiagnosticStatus.WARN}
 BIG = 1e12
-#: Commands taken per executor wake-up beyond the first (see _on_pose).
-DRAIN = 50
 #: Throttled warnings remembered at most (see GuardNode._warn).
 WARNED = 256
 STATUS_KEYS = ('verdict', 'metric', 'det_j', 'det_normalized', 'distance',
@@ -66,86 +55,6 @@ def _kv(key, value):
 
 def _num(v):
     return f'{v:.9g}'
-
-
-def waiting(subscription, limit=DRAIN):
-    """Yield the messages already queued on a subscription, oldest first.
-
-    At most ``limit``; serialized bytes for a ``raw=True`` subscription.
-    Called from the subscription's callback, this serves a burst in one
-    executor wake-up.
-    """
-    handle = subscription.handle
-    for _ in range(limit):
-        with handle:
-            taken = handle.take_message(subscription.msg_type,
-                                        subscription.raw)
-        if taken is None:
-            return
-        yield taken[0]
-
-
-def _fields(data):
-    """Return :func:`read_pose_stamped`'s fields, or None if undecodable.
-
-    rclpy's deserializer reads the encodings that :mod:`fpm_guard.wire`
-    does not know; bytes in one that it knows and rejects are malformed
-    (rclpy would read some of them, e.g. a ``frame_id`` with a NUL inside,
-    as another message than the one the guard would judge).
-    """
-    fields = read_pose_stamped(data)
-    if fields is not None or data[:2] in ENCAPSULATIONS or len(data) < 4:
-        return fields
-    try:
-        msg = deserialize_message(data, PoseStamped)
-    except Exception:  # noqa: BLE001 - any failure is an undecodable input
-        return None
-    p, o = msg.pose.position, msg.pose.orientation
-    return (msg.header.stamp.sec, msg.header.stamp.nanosec,
-            msg.header.frame_id, (p.x, p.y, p.z, o.x, o.y, o.z, o.w))
-
-
-def _held_message(held, stamp):
-    """Build the held pose (serialized) as a message with a new stamp."""
-    msg = deserialize_message(held, PoseStamped)
-    msg.header.stamp.sec, msg.header.stamp.nanosec = stamp
-    return msg
-
-
-class _ParameterService(ParameterService):
-    """rclpy's parameter services, with SetParameters order-independent.
-
-    rclpy handles a SetParameters request holding several parameters one
-    at a time, each validated against the values before it; so a
-    consistent set (``ros2 param load``, a dump written in alphabetical
-    order) can fail on a band that only the next parameter makes valid.
-    Here the parameters that failed are tried again while any of the
-    others succeeded, so a consistent set loads in any order; each
-    parameter is still set alone and validated against the values of the
-    moment, so the node never holds an inconsistent set, and a single
-    parameter that leaves the bands inconsistent is refused.
-    """
-
-    def _set_parameters_callback(self, request, response):
-        node = self._get_node()
-        params = [Parameter.from_parameter_msg(p) for p in request.parameters]
-        results = [None] * len(params)
-        pending = list(range(len(params)))
-        while pending:
-            failed = []
-            for k in pending:
-                try:
-                    results[k] = node.set_parameters_atomically([params[k]])
-                except ParameterNotDeclaredException as e:
-                    results[k] = SetParametersResult(successful=False,
-                                                     reason=str(e))
-                if not results[k].successful:
-                    failed.append(k)
-            if len(failed) == len(pending):
-                break               # no progress: these stay refused
-            pending = failed
-        response.results = results
-        return response
 
 
 class GuardNode(Node):
@@ -182,7 +91,7 @@ class GuardNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._on_parameters_set)
         if services:
-            self._parameter_service = _ParameterService(self)
+            self._parameter_service = parameters.OrderFreeParameterService(self)
 
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                          reliability=ReliabilityPolicy.RELIABLE)
@@ -251,11 +160,11 @@ class GuardNode(Node):
 
         Each executor wake-up costs far more than a verdict, so the
         commands already waiting are taken here, in order, up to
-        ``DRAIN`` of them: timers and parameter services still get their
-        turn between bursts.
+        :data:`fpm_guard.ros.transport.DRAIN` of them: timers and
+        parameter services still get their turn between bursts.
         """
         self._handle(data)
-        for queued in waiting(self.sub):
+        for queued in transport.waiting(self.sub):
             if not self.context.ok():
                 return      # SIGINT or SIGTERM: no verdict can go out now
             self._handle(queued)
@@ -264,7 +173,7 @@ class GuardNode(Node):
         """One input, one verdict on ``~/status``; never raises."""
         stamp, frame_id = (0, 0), ''
         try:
-            fields = _fields(data)
+            fields = transport.decode(data)
             if fields is None:
                 verdict = Verdict('reject_invalid', reason=(
                     f'undecodable message: {len(data)} bytes that are not '
@@ -296,7 +205,7 @@ class GuardNode(Node):
             return
         if verdict.held:
             self.safe_pub.publish(restamp(self.last_safe, data)
-                                  or _held_message(self.last_safe, stamp))
+                                  or transport.held_message(self.last_safe, stamp))
             return
         if verdict.evaluation is not None:
             self.last_safe = data       # the bytes of Guard.last
@@ -428,44 +337,17 @@ class GuardNode(Node):
         self.window_min = math.inf
 
 
-def spin(node, executor=None):
-    """Spin ``node`` until SIGINT or SIGTERM, then shut down cleanly.
-
-    Pass an ``executor`` made before the node (as :func:`main` does) so that
-    a signal arriving during start-up finds it complete.  rclpy's
-    experimental ``EventsExecutor`` was tried and, with these wheels, spun
-    at 100 % CPU without delivering messages and ignored SIGTERM.
-    """
-    executor = executor or SingleThreadedExecutor()
-    try:
-        # Keep the objects made at start-up out of the collector's way:
-        # fewer and shorter pauses on the per-message path.
-        gc.collect()
-        gc.freeze()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RCLError:
-        if rclpy.ok():
-            raise
-        # SIGINT or SIGTERM shut the context down before spin() started.
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-
-
 def main(args=None):
     """Entry point of ``ros2 run fpm_guard guard``; returns the exit code."""
     try:
         rclpy.init(args=args)
     except KeyboardInterrupt:
         return 0
-    except UnknownROSArgsError as e:
-        sys.stderr.write(f'fpm_guard: error: unknown ROS arguments: {e}\n')
-        return 1
-    except RCLError as e:     # e.g. a params file that is missing or bad
-        sys.stderr.write(f'fpm_guard: error: {e}\n')
+    except RuntimeError as e:   # rclpy's RCLError: a params file, ROS args
+        unknown = type(e).__name__ == 'UnknownROSArgsError'
+        sys.stderr.write('fpm_guard: error: '
+                         + ('unknown ROS arguments: ' if unknown else '')
+                         + f'{e}\n')
         return 1
     executor = SingleThreadedExecutor()
     try:
@@ -479,7 +361,7 @@ def main(args=None):
         sys.stderr.write(f'fpm_guard: error: {e}\n')
         rclpy.try_shutdown()
         return 1
-    spin(node, executor)
+    transport.spin(node, executor)
     return 0
 
 

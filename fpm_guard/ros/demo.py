@@ -1,4 +1,4 @@
-"""``python -m fpm_guard.demo``: the guard live on the demo hexapod.
+"""``python -m fpm_guard.ros.demo``: the guard live on the demo hexapod.
 
 Starts the guard node in its own process, then streams a trajectory that
 twists the platform about the vertical axis from 0 into the Fichter
@@ -11,12 +11,12 @@ import math
 import sys
 import time
 
-from fpm_guard.client import GuardClient
-from fpm_guard.client import ros_environment
-from fpm_guard.client import start_node
-from fpm_guard.client import status_values
-from fpm_guard.client import stop_node
-from fpm_guard.client import z_twist
+from fpm_guard.ros.client import GuardClient
+from fpm_guard.ros.client import ros_environment
+from fpm_guard.ros.client import start_node
+from fpm_guard.ros.client import status_values
+from fpm_guard.ros.client import stop_node
+from fpm_guard.ros.client import z_twist
 import rclpy
 
 

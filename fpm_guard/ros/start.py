@@ -1,0 +1,30 @@
+"""Entry point of the guard node, light enough to end cleanly on any signal.
+
+``ros2 run fpm_guard guard`` and ``python -m fpm_guard.ros`` come here.
+Importing rclpy, the messages and numpy takes a few tenths of a second;
+a SIGINT then would print a ``KeyboardInterrupt`` traceback (exit 130)
+and a SIGTERM would kill the process before rclpy installs its handlers.
+Here both end the start-up quietly with status 0, as they do later.
+"""
+
+import signal
+import sys
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def main(args=None):
+    """Start the node; returns the exit status (0 after SIGINT or SIGTERM)."""
+    # rclpy.init() installs its own handlers of both, which replace this.
+    signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        from fpm_guard.ros.node import main as run
+        return run(args)
+    except KeyboardInterrupt:
+        return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
