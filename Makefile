@@ -9,10 +9,13 @@ STAMP  := $(VENV)/.installed
 
 venv: $(STAMP)
 
-$(STAMP): requirements.txt setup.py package.xml
+$(STAMP): requirements.txt requirements-plot.txt setup.py package.xml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet -r requirements.txt > $(VENV)/pip.log 2>&1 \
 	  || (tail -n 40 $(VENV)/pip.log; exit 1)
+	# the optional extra of `fpm-guard locus --png` (matplotlib)
+	$(PY) -m pip install --quiet -r requirements-plot.txt >> $(VENV)/pip.log \
+	  2>&1 || (tail -n 40 $(VENV)/pip.log; exit 1)
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation --use-pep517 -e . \
 	  >> $(VENV)/pip.log 2>&1 || (tail -n 40 $(VENV)/pip.log; exit 1)
 	touch $(STAMP)
@@ -31,6 +34,10 @@ quick: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) bench/core.py
+
+# ament flake8 and pep257 over the package, tests, bench and launch file.
+lint: $(STAMP)
+	$(PY) -m pytest -q test/test_lint.py
 
 clean:
 	rm -rf $(VENV) build install log .pytest_cache
