@@ -70,7 +70,10 @@ def cond_n(mech, t, q):
 def rotation_gap(q1, q2):
     """Angle of the rotation between two quaternions, radians."""
     r = rot(q1).T @ rot(q2)
-    return float(np.arccos(np.clip((np.trace(r) - 1) / 2, -1.0, 1.0)))
+    # atan2 of the skew and symmetric parts: well conditioned near 0,
+    # where arccos of the trace resolves only ~1e-8 rad
+    w = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    return float(np.arctan2(np.linalg.norm(w) / 2, (np.trace(r) - 1) / 2))
 
 
 def perturbed(rng, t, q, move=2e-3, turn=0.02):
@@ -439,10 +442,13 @@ def test_recording_across_the_locus_matches_repeated_calls(monkeypatch):
         single = forward(mech, lengths[i], near=prev)
         assert batch.converged[i] == single.converged, i
         if single.converged:
-            assert np.allclose(batch.position[i], single.position,
-                               atol=1e-12)
+            # two answers within the residual tolerance of the same
+            # lengths differ by up to the condition number times it
+            gap = 1e-12 + 4.0 * single.condition * module.TOLERANCE
+            assert np.all(np.abs(batch.position[i] - single.position)
+                          <= gap), i
             assert rotation_gap(batch.orientation[i],
-                                single.orientation) < 1e-10
+                                single.orientation) <= gap, i
             assert np.sign(det_n(mech, single.position,
                                  single.orientation)) == sign
             prev = single
