@@ -423,13 +423,32 @@ def test_invalid_start_exits_1_with_one_line(ros, bad_files, args, match):
     assert 'Traceback' not in err
 
 
+def _wait_loaded(proc, library, timeout=30.0):
+    """Wait until the process has mapped a shared library (by name part).
+
+    A fixed delay lands inside Python's own start-up on a loaded machine
+    (site, the venv's re-exec), where no program can catch a signal; the
+    maps tell when the node's own imports have begun.
+    """
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            with open(f'/proc/{proc.pid}/maps') as f:
+                if library in f.read():
+                    return
+        except OSError:
+            pass
+        time.sleep(0.001)
+    pytest.fail(f'{library} never loaded')
+
+
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
-@pytest.mark.parametrize('delay', [0.1, 0.25])
-def test_signal_during_start_up_exits_cleanly(ros, sig, delay):
-    # while Python imports rclpy, the messages and numpy (a few tenths of
-    # a second): no traceback, status 0, as later
+@pytest.mark.parametrize('library', ['_multiarray_umath', '_rclpy_pybind11'])
+def test_signal_during_start_up_exits_cleanly(ros, sig, library):
+    # while the node imports numpy and rclpy (a few tenths of a second):
+    # no traceback, status 0, as later
     proc = start_node()
-    time.sleep(delay)
+    _wait_loaded(proc, library)
     rc, _, err = stop_node(proc, sig)
     assert rc == 0, err
     assert 'Traceback' not in err
