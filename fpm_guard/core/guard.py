@@ -428,7 +428,12 @@ class Guard:
 
         def judge(s):
             t, x = interpolate(last.t, last.x, e.t, e.x, s)
+            # q_home (x, 1) has norm sqrt(1 + x.x): normalized, so that a
+            # reader who takes the quaternion as a rotation (the usual
+            # matrix formula, Eigen's toRotationMatrix) gets the pose that
+            # was judged, not a scaled and sheared one.
             q = quaternion_multiply(home, [x[0], x[1], x[2], 1.0])
+            q = q / math.sqrt(float(q @ q))
             pose = tuple(map(float, t)), tuple(map(float, q))
             return pose, self.assess(*pose)
 
@@ -456,6 +461,12 @@ class Guard:
             inner.evaluation, list(verdict.crossing_s), forwarded=pose,
             codes=verdict.codes, executable_fraction=s, clamped=True,
             limits=verdict.limits)
+
+    def reset(self):
+        """Forget the last forwarded pose and the flag (a fresh start)."""
+        self.last = None
+        self.last_pose = None
+        self.flagged = False
 
     def commit(self, verdict):
         """Record a forwarded pose as the platform's last forwarded pose."""

@@ -39,6 +39,7 @@ from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
 
 LEVEL = {'pass': DiagnosticStatus.OK, 'flag': DiagnosticStatus.WARN,
          'escape': DiagnosticStatus.WARN}
@@ -121,6 +122,7 @@ class GuardNode(Node):
             hardware_id=self.mechanism.name)])
         self._margin = Float64()
         self.create_timer(1.0, self._publish_diagnostics)
+        self.create_service(Trigger, '~/reset', self._on_reset)
         self.get_logger().info(
             f'guarding {self.mechanism.name} ({self.mechanism.mechanism_type})'
             f': metric {self.guard.config.metric}, reject <= '
@@ -151,6 +153,20 @@ class GuardNode(Node):
                 value = float(value)
             values[name] = value
         return values
+
+    def _on_reset(self, request, response):
+        """Forget the last forwarded pose (``~/reset``, std_srvs/Trigger).
+
+        For a platform moved by other means (by hand, another controller):
+        the next command is then checked at its own pose only, as the first
+        after start-up.  Parameters and totals are kept.
+        """
+        self.guard.reset()
+        self.last_safe = None
+        response.success = True
+        response.message = 'last forwarded pose forgotten'
+        self.get_logger().info('reset: last forwarded pose forgotten')
+        return response
 
     # -- the per-message path ---------------------------------------------
     # ``pose_cmd`` is taken serialized (raw=True): an accepted command goes
