@@ -32,7 +32,10 @@
     # filter: drop or hold rejected poses; flag_only: republish every pose
     # that could be evaluated, rejected ones too (invalid ones never).
     mode: filter
-    # drop, or hold: republish the last accepted pose with the new stamp.
+    # drop; hold: republish the last forwarded pose with the new stamp;
+    # clamp (filter mode): forward the farthest pose along the step whose
+    # whole sub-segment is admissible (outside the reject band, no crossing,
+    # within every limit), less a 1 % margin; none = a hold.
     on_reject: drop
     # Reject steps whose straight segment from the last accepted pose crosses det J = 0.
     check_segment: true
@@ -40,6 +43,15 @@
     allow_escape: true
     # Reject poses in any other frame; empty = accept any frame.
     expected_frame_id: ""
+    # Where the segment check of a command starts: commanded (the last
+    # forwarded pose) or measured (the pose solved from leg_lengths_measured,
+    # sensor_msgs/JointState leg_1 ... leg_6, if fresher than measured_timeout
+    # seconds; otherwise commands are rejected: no fresh measured pose).
+    reference: commanded
+    measured_timeout: 0.5
+    # Seconds spent at start certifying the geometry's limited workspace
+    # (position box and rotation limit) singularity-free (read-only; 0: skip).
+    certify_time_budget: 2.0
     # QoS of pose_cmd / pose_safe may be overridden here, e.g.:
     # qos_overrides:
     #   /pose_cmd:

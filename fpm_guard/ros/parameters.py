@@ -34,8 +34,10 @@ DESCRIPTIONS = {
     'mode': 'filter (drop or hold rejected poses) or flag_only (republish '
             'every pose that could be evaluated, rejected ones too; invalid '
             'ones never)',
-    'on_reject': 'drop, or hold: republish the last accepted pose with the '
-                 'new stamp',
+    'on_reject': 'drop; hold: republish the last forwarded pose with the '
+                 'new stamp; clamp (filter mode): forward the farthest '
+                 'admissible pose along the step instead, a hold when there '
+                 'is none',
     'check_segment': 'reject a step whose straight segment from the last '
                      'accepted pose crosses det J = 0 (exact check)',
     'allow_escape': 'accept poses inside the reject band that move away '
