@@ -79,7 +79,8 @@ FALSE_REJECTION_FLOOR = 1e-3
 ON_STEP_TOL = 1e-11
 #: Commands per stream (two streams per geometry).  The guard's own time
 #: dominates (hostile commands take its exact path, ~5-30 ms each here);
-#: FPM_GUARD_SOAK=<factor> multiplies it for a longer soak.
+#: FPM_GUARD_SOAK=<factor> multiplies it for a longer soak, and
+#: FPM_GUARD_SEED=<n> draws other streams.
 COMMANDS = int(1000 * float(os.environ.get('FPM_GUARD_SOAK', '1')))
 
 VERDICTS = ('pass', 'flag', 'escape', 'reject_band', 'reject_crossing',
@@ -92,9 +93,11 @@ LIMIT_FAMILIES = ('leg_length_max', 'leg_length_min', 'base_joint_angle',
 #: The limits (``limits:`` of a geometry file, units m, angles in degrees).
 #: ``demo``: six stroke rows, both joint cones with six non-default axes
 #: (tilted towards the legs at home), a position box and a rotation bound.
-#: ``irregular`` (tilted home): one stroke row, the base cone about the
-#: default axis, a wide platform cone (> 90 deg: an "or" of conditions)
-#: about one tilted axis, only a position maximum, and step limits.
+#: ``irregular`` (tilted home): one stroke row, base cones of exactly 90
+#: deg (a half space) about six tilted axes, wide platform cones (> 90
+#: deg: an "or" of conditions, six angles) about one near-horizontal axis,
+#: both within reach of the workspace, only a position maximum, and step
+#: limits.
 LIMITS = {
     'demo': {
         'leg_length': [[0.290, 0.392], [0.294, 0.388], [0.298, 0.396],
@@ -114,9 +117,12 @@ LIMITS = {
     },
     'irregular': {
         'leg_length': [0.30, 0.47],
-        'base_joint_angle': 50,
-        'platform_joint_angle': 115,
-        'platform_joint_axes': [[0.1, -0.2, -1.0]],
+        'base_joint_angle': 90,
+        'base_joint_axes': [[0.004, -0.973, 0.23], [-0.508, -0.841, 0.188],
+                            [0.848, 0.452, 0.278], [0.904, 0.408, 0.129],
+                            [-0.836, 0.498, 0.229], [-0.673, 0.704, 0.227]],
+        'platform_joint_angle': [100, 105, 115, 112, 120, 135],
+        'platform_joint_axes': [[1.0, 0.2, 0.1]],
         'position': {'max': [0.12, 0.12, 0.45]},
         'step': {'translation': 0.02, 'rotation': 6},
     },
@@ -326,12 +332,21 @@ class LimitJudge:
             return out
         grid = np.linspace(0.0, 1.0, n + 1)
         phi = Judge._phi_samples(xa, xb, n)
-        s = np.sort(np.concatenate([np.broadcast_to(grid, (m, n + 1)), phi],
-                                   axis=1), axis=1)
-        seg = np.arange(m)
-        v, k = self._line(seg, s, ta, xa, tb, xb, steps)
-        self._record(out, seg, s, v, k)
-        cand = self._refine(out, seg, s, v)
+        # where s and the rotation angle are far from proportional (near a
+        # half turn), the angle-uniform samples are added
+        skew = np.max(np.abs(phi - grid[1:-1]), axis=1) > 2.0 / n
+        cand = []
+        for seg, extra in ((np.flatnonzero(~skew), None),
+                           (np.flatnonzero(skew), phi[skew])):
+            if len(seg) == 0:
+                continue
+            s = np.broadcast_to(grid, (len(seg), n + 1))
+            if extra is not None:
+                s = np.sort(np.concatenate([s, extra], axis=1), axis=1)
+            v, k = self._line(seg, s, ta, xa, tb, xb, steps)
+            self._record(out, seg, s, v, k)
+            cand.append(self._refine(out, seg, s, v))
+        cand = tuple(np.concatenate(c) for c in zip(*cand))
         frac = np.arange(1, sub) / sub
         for _ in range(depth):
             seg, lo, hi, vlo, vhi = cand
@@ -1038,7 +1053,7 @@ def judge_records(name, walk, recs, raised, sent):
     if judged:
         a = np.array([r.prev for r in judged])
         b = np.array([r.out for r in judged])
-        res = j.judge(FP[a], FX[a], FP[b], FX[b])
+        res = j.judge(FP[a], FX[a], FP[b], FX[b], n=32)
         stats['det refinement capped'] += res['capped']
         lim = lj.segments(FP[a], FX[a], FP[b], FX[b])
         stats['limit refinement capped'] += lim['capped']
@@ -1126,7 +1141,9 @@ def setup(name):
 def test_limited_walks_never_forward_an_inadmissible_step(name, part):
     """Drive hostile commands (COMMANDS) with limits; judge every step."""
     mech, j, lj = setup(name)
-    walk = LimitWalk(name, j, lj, SEEDS[name] + part, COMMANDS)
+    seed = SEEDS[name] + part + 1000 * int(os.environ.get('FPM_GUARD_SEED',
+                                                        '0'))
+    walk = LimitWalk(name, j, lj, seed, COMMANDS)
     violations, stats = judge_walk(name, mech, walk)
     summary = ', '.join(f'{k}={v}' for k, v in sorted(stats.items()))
     print(f'\n{name}/{part}: {summary}')
@@ -1160,12 +1177,13 @@ def test_clamped_pose_is_a_unit_quaternion(name):
     A command's own quaternion goes out as given, but a clamped pose is
     the guard's.  Pushed into the stroke five times, each clamped pose,
     read with the unit-quaternion formula, must have its legs within
-    their strokes (with ``|q| = sqrt(1 + x.x)`` they were up to 1.4 mm
-    past them).
+    their strokes (with ``|q| = sqrt(1 + x.x)`` they were 0.09 mm and
+    0.27 mm past them).
     """
     mech, j, lj = setup(name)
     guard = Guard(mech, GuardConfig(on_reject='clamp'))
     axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    axis *= {'demo': 1.0, 'irregular': -1.0}[name]
     turn = {'demo': 8.0, 'irregular': 20.0}[name]      # degrees from home
     x = axis * math.tan(math.radians(turn) / 2)
     t = j.home_t + [0.002, -0.003, 0.0]
