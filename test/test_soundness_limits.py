@@ -1141,8 +1141,8 @@ def setup(name):
 def test_limited_walks_never_forward_an_inadmissible_step(name, part):
     """Drive hostile commands (COMMANDS) with limits; judge every step."""
     mech, j, lj = setup(name)
-    seed = SEEDS[name] + part + 1000 * int(os.environ.get('FPM_GUARD_SEED',
-                                                        '0'))
+    offset = int(os.environ.get('FPM_GUARD_SEED', '0'))
+    seed = SEEDS[name] + part + 1000 * offset
     walk = LimitWalk(name, j, lj, seed, COMMANDS)
     violations, stats = judge_walk(name, mech, walk)
     summary = ', '.join(f'{k}={v}' for k, v in sorted(stats.items()))
