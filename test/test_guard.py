@@ -78,10 +78,21 @@ def test_invalid_settings(changes, match):
         GuardConfig().updated(**changes)
 
 
-def test_guard_segment_and_trajectory_agree_on_every_step(mech, tmp_path):
-    """One step check: the guard, ``segment`` and ``trajectory`` agree."""
+def test_guard_segment_and_trajectory_agree_on_every_step(tmp_path):
+    """One step check: the guard, ``segment`` and ``trajectory`` agree.
+
+    On the demo geometry without its limits (the twists go past its joint
+    cones): the singularity check alone.
+    """
     from fpm_guard import cli
+    from fpm_guard.core.loading import read_geometry
     import numpy as np
+    import yaml
+    data, _ = read_geometry()
+    data = {k: v for k, v in data.items() if k != 'limits'}
+    mech = Mechanism.from_dict(data)
+    free = tmp_path / 'free.yaml'
+    free.write_text(yaml.safe_dump(data))
     rng = np.random.default_rng(21)
     cfg = GuardConfig(reject_band=0.0, warn_band=0.0, allow_escape=False)
     rows = []
@@ -103,7 +114,8 @@ def test_guard_segment_and_trajectory_agree_on_every_step(mech, tmp_path):
         path = tmp_path / 'two.csv'
         path.write_text(''.join(','.join(map(str, (*p, *q))) + '\n'
                                 for p, q in (start, end)))
-        code = cli.main(['trajectory', '--poses', str(path), '--json'],
+        code = cli.main(['trajectory', '--geometry', str(free), '--poses',
+                         str(path), '--json'],
                         out=open(tmp_path / 'out.jsonl', 'w'))
         assert code == (1 if crosses else 0)
 

@@ -53,6 +53,7 @@ from pathlib import Path
 from fpm_guard.core import Guard
 from fpm_guard.core import GuardConfig
 from fpm_guard.core import Mechanism
+from fpm_guard.core.loading import read_geometry
 from hypothesis import assume
 from hypothesis import given
 from hypothesis import HealthCheck
@@ -442,7 +443,12 @@ class Judge:
 @functools.lru_cache(maxsize=None)
 def geometry(name):
     """Return the mechanism and its judge, by name (cached)."""
-    mech = Mechanism.from_file(GEOMETRIES[name])
+    # the walks are about the locus: the geometry without its limits
+    # (the demo's stroke and cones would reject most of the twists before
+    # the singularity check; test_soundness_limits walks the limits)
+    data, _ = read_geometry(GEOMETRIES[name])
+    data = {k: v for k, v in data.items() if k != 'limits'}
+    mech = Mechanism.from_dict(data)
     return mech, Judge(mech)
 
 

@@ -23,3 +23,13 @@ home:                 # mid-stroke, platform parallel to the base
   orientation: [0.0, 0.0, 0.0, 1.0]
 characteristic_length: 0.15   # platform radius, metres
 
+# Admissible motion (docs/limits.md).  Actuator stroke 0.26-0.50 m (home
+# 0.343 m); spherical joints with 60 deg cones about the base's +z and the
+# platform's -z (home 29 deg, 50.6 deg at the Fichter twist of 90 deg at
+# z = 0.3); the platform origin in a box about home.  No rotation or step
+# limit: the demo twists about z past 90 deg to reach the singularity.
+limits:
+  leg_length: [0.26, 0.50]
+  base_joint_angle: 60
+  platform_joint_angle: 60
+  position: {min: [-0.12, -0.12, 0.22], max: [0.12, 0.12, 0.42]}
