@@ -26,6 +26,10 @@ def generate_launch_description():
                               description='topic of incoming pose commands'),
         DeclareLaunchArgument('pose_safe', default_value='pose_safe',
                               description='topic of accepted pose commands'),
+        DeclareLaunchArgument('leg_lengths_measured',
+                              default_value='leg_lengths_measured',
+                              description='topic of the measured leg lengths '
+                              '(sensor_msgs/JointState)'),
         DeclareLaunchArgument('namespace', default_value='',
                               description='namespace of the node'),
         DeclareLaunchArgument('node_name', default_value='fpm_guard',
@@ -44,7 +48,9 @@ def generate_launch_description():
                              LaunchConfiguration('use_sim_time'),
                              value_type=bool)}],
              remappings=[('pose_cmd', LaunchConfiguration('pose_cmd')),
-                         ('pose_safe', LaunchConfiguration('pose_safe'))],
+                         ('pose_safe', LaunchConfiguration('pose_safe')),
+                         ('leg_lengths_measured',
+                          LaunchConfiguration('leg_lengths_measured'))],
              arguments=['--ros-args', '--log-level',
                         LaunchConfiguration('log_level')]),
     ])

@@ -57,8 +57,8 @@ def test_launch_arguments_reach_the_node(description):
     declared = {a.args[0]: a.kwargs['default_value'] for a in actions
                 if 'default_value' in a.kwargs}
     assert set(declared) == {'params_file', 'pose_cmd', 'pose_safe',
-                             'namespace', 'node_name', 'use_sim_time',
-                             'log_level'}
+                             'leg_lengths_measured', 'namespace',
+                             'node_name', 'use_sim_time', 'log_level'}
     assert declared['node_name'] == 'fpm_guard'
     assert declared['use_sim_time'] == 'false'
     [node] = [a for a in actions if 'executable' in a.kwargs]
@@ -75,8 +75,9 @@ def test_launch_arguments_reach_the_node(description):
     sim = params[1]['use_sim_time']
     assert sim.args == (config('use_sim_time'),)
     assert sim.kwargs == {'value_type': bool}
-    assert dict(kw['remappings']) == {'pose_cmd': config('pose_cmd'),
-                                      'pose_safe': config('pose_safe')}
+    assert dict(kw['remappings']) == {
+        'pose_cmd': config('pose_cmd'), 'pose_safe': config('pose_safe'),
+        'leg_lengths_measured': config('leg_lengths_measured')}
     args = kw['arguments']
     assert args[:2] == ['--ros-args', '--log-level']
     assert args[2] == config('log_level')

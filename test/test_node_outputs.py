@@ -283,6 +283,9 @@ class TestLimited:
         data, proc, client, listen, _ = limited
         _reset(client)
         listen.clear()
+        # at most 30 Hz: the previous test's markers may hold this one
+        # back, so the command that shows is the first one 1/30 s later
+        time.sleep(1.0 / 30.0 + 0.02)
         _exchange(client, HOME, 40)
         array = listen.wait('/fpm_guard/markers', where=lambda a: a.markers and
                             _stamped(a.markers[0], 40, 0))[0]
@@ -385,6 +388,15 @@ class TestMeasured:
             values = _exchange(client, z_twist(120.0), 63)
             assert values['verdict'] == 'reject_crossing', values
             assert not [m for _, m in client.safe]
+            # hold would send the last forwarded pose (110 deg) again: the
+            # step to it from the measured pose crosses too, so nothing
+            assert client.set_parameters(on_reject='hold') == [(True, '')]
+            values = _exchange(client, z_twist(120.0), 66)
+            assert values['verdict'] == 'reject_crossing', values
+            assert 'not held' in values['reason']
+            time.sleep(0.2)
+            assert not [m for _, m in client.safe]
+            assert client.set_parameters(on_reject='drop') == [(True, '')]
             # from the last command (110 deg) the same step is clear
             assert client.set_parameters(reference='commanded') == [(True, '')]
             assert _exchange(client, z_twist(120.0), 64)['verdict'] == 'pass'
@@ -396,7 +408,8 @@ class TestMeasured:
             assert values['verdict'] == 'reject_invalid', values
             assert 'none in the last 0.2 s' in values['reason']
         finally:
-            client.set_parameters(reference='commanded', measured_timeout=0.5)
+            client.set_parameters(reference='commanded',
+                                  measured_timeout=0.5, on_reject='drop')
         assert client.set_parameters(reference='nowhere') == [
             (False, 'reference must be one of commanded, measured, got '
                     "'nowhere'")]

@@ -64,7 +64,7 @@ ACCEPTED = ('pass', 'flag', 'escape')
 CODES = ('invalid', 'band', 'uncertain', 'crossing', 'escape',
          'leg_length_max', 'leg_length_min', 'base_joint_angle',
          'platform_joint_angle', 'position_max', 'position_min', 'rotation',
-         'step_translation', 'step_rotation')
+         'step_translation', 'step_rotation', 'limits_overflow')
 
 #: Bisection steps of a clamp when the first candidate fails the check.
 CLAMP_TRIES = 12
@@ -399,7 +399,8 @@ class Guard:
                             f's = {f:.6g}')
                 return Verdict('reject_limits', metric, (
                     'segment from the last forwarded pose leaves the '
-                    f'limits: {why}'), e, [f], codes=(check.stopped_by,),
+                    f'limits: {why}'), e, [f], codes=(
+                        check.stopped_by or 'limits_overflow',),
                     executable_fraction=f)
         return None
 

@@ -61,7 +61,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 LEVEL = {'pass': DiagnosticStatus.OK, 'flag': DiagnosticStatus.WARN,
-         'escape': DiagnosticStatus.WARN}
+         'escape': DiagnosticStatus.WARN, 'clamp': DiagnosticStatus.WARN}
 BIG = 1e12
 #: Throttled warnings remembered at most (see GuardNode._warn).
 WARNED = 256
@@ -316,7 +316,18 @@ class GuardNode(Node):
             # forwarded pose comes back unless this command replaced it
             before, self.guard.last = self.guard.last, fresh
             try:
-                return self.guard.step(v[:3], v[3:], frame_id)
+                verdict = self.guard.step(v[:3], v[3:], frame_id)
+                if verdict.held:
+                    # the held pose is the last forwarded one: the step to
+                    # it from where the platform is must pass as well
+                    again = self.guard.assess(*verdict.forwarded)
+                    if not again.accepted:
+                        verdict.forwarded, verdict.held = None, False
+                        verdict.reason += (
+                            '; not held: the step from the measured pose '
+                            f'to the held pose is refused ({again.verdict}'
+                            f': {again.reason})')
+                return verdict
             finally:
                 if self.guard.last is fresh:
                     self.guard.last = before
@@ -503,10 +514,11 @@ class GuardNode(Node):
         w = self.window
         rejected = sum(w[v] for v in VERDICTS if v.startswith('reject'))
         level = (DiagnosticStatus.ERROR if rejected else
-                 DiagnosticStatus.WARN if w['flag'] + w['escape'] else
-                 DiagnosticStatus.OK)
+                 DiagnosticStatus.WARN if w['flag'] + w['escape'] + w['clamp']
+                 else DiagnosticStatus.OK)
         total = sum(w.values())
-        message = (f'{total} poses: {rejected} rejected, {w["flag"]} flagged'
+        message = (f'{total} poses: {rejected} rejected, {w["clamp"]} '
+                   f'clamped, {w["flag"]} flagged'
                    if total else 'no pose commands in the last period')
         values = [_kv(f'count_{v}', str(w[v])) for v in VERDICTS]
         values += [_kv(f'total_{v}', str(self.totals[v])) for v in VERDICTS]
