@@ -1,7 +1,16 @@
-"""Shared test helpers: seeded random geometries and poses (no ROS)."""
+"""Shared test helpers: seeded random geometries and poses (no ROS).
+
+Test support only: ``test/`` is not a package and is not installed
+(``setup.py`` finds packages without it); ``conftest.py`` puts this folder
+on ``sys.path``.  The ROS-side helpers the demo needs too (``z_twist``,
+the node client) are in :mod:`fpm_guard.ros.client`.
+"""
+
+from pathlib import Path
 
 from fpm_guard.core import Mechanism
 import numpy as np
+import yaml
 
 
 def random_mechanism(rng, home_orientation=None):
@@ -31,3 +40,57 @@ def z_rotation(degrees):
     """Quaternion of a rotation about z."""
     h = np.radians(degrees) / 2
     return np.array([0.0, 0.0, np.sin(h), np.cos(h)])
+
+
+#: The bundled demo hexapod, read here with PyYAML (not the package).
+DEMO_GEOMETRY = (Path(__file__).resolve().parents[1] / 'config' / 'geometry'
+                 / 'demo_hexapod.yaml')
+
+
+def _rodrigues_matrix(x):
+    """Rotation of Rodrigues parameters ``x`` (MATH.md, Eq. 20)."""
+    xx = x @ x
+    cross = np.array([[0.0, -x[2], x[1]], [x[2], 0.0, -x[0]],
+                      [-x[1], x[0], 0.0]])
+    return (2.0 * (np.outer(x, x) + cross) + (1.0 - xx) * np.eye(3)) / (
+        1.0 + xx)
+
+
+def demo_figures(position, orientation, step=1e-6):
+    """Return the figures of ``~/status`` for the demo hexapod, by numpy.
+
+    Written from MATH.md, not with the package: ``J`` with column ``i``
+    ``(u_i; (P_i - t) x u_i)``, ``u_i = P_i - B_i``; ``det_normalized =
+    det J / (prod d_i L^3)``; ``polynomial N = (1 + x.x)^3 det J`` with
+    ``x`` the Rodrigues parameters (the home orientation is the identity);
+    ``gradient`` ``(dN/dt, dN/dx)`` by central differences of ``step``;
+    ``distance = |N| / sqrt(|dN/dt|^2 + |dN/dx|^2 / L^2)``.
+    """
+    geometry = yaml.safe_load(DEMO_GEOMETRY.read_text())
+    assert geometry['units'] == 'm'
+    assert geometry['home']['orientation'] == [0.0, 0.0, 0.0, 1.0]
+    base = np.array(geometry['base_points'], dtype=float)
+    plat = np.array(geometry['platform_points'], dtype=float)
+    length = float(geometry['characteristic_length'])
+
+    def det_j(y):
+        t = y[:3]
+        points = t + plat @ _rodrigues_matrix(y[3:]).T
+        u = points - base
+        v = np.cross(points - t, u)
+        return np.linalg.det(np.vstack([u.T, v.T])), np.linalg.norm(u, axis=1)
+
+    def n_of(y):
+        return (1.0 + y[3:] @ y[3:]) ** 3 * det_j(y)[0]
+
+    q = np.asarray(orientation, dtype=float)
+    y = np.concatenate([np.asarray(position, dtype=float), q[:3] / q[3]])
+    det, legs = det_j(y)
+    n = n_of(y)
+    gradient = np.array([(n_of(y + step * e) - n_of(y - step * e)) / (2 * step)
+                         for e in np.eye(6)])
+    return {'det_j': det, 'det_normalized': det / (np.prod(legs) * length ** 3),
+            'polynomial': n, 'gradient': gradient,
+            'distance': abs(n) / np.sqrt(gradient[:3] @ gradient[:3]
+                                         + gradient[3:] @ gradient[3:]
+                                         / length ** 2)}
