@@ -1,16 +1,35 @@
-"""The guard node in its own process over real rclpy and Fast DDS."""
+"""The guard node in its own process over real rclpy and Fast DDS.
+
+Most tests share one node per module (and xdist worker): ``shared``, in a
+namespace of its own with its own ``/diagnostics`` (remapped), so that
+the nodes other tests start meanwhile do not mix with it.  Before each
+test (:func:`guard`) its parameters go back to their start-up values,
+``~/reset`` makes it forget the last forwarded pose and a sentinel
+command flushes what was in flight.  Tests of signals, start-up errors,
+SIGKILL, params files, start-up parameters (QoS overrides, the read-only
+``qos_depth``) and of the log start a node of their own (:func:`own`); two
+run the node in this process (:func:`node_here`).
+
+No test sleeps for things to settle: :meth:`GuardClient.wait_ready` sends
+commands until every topic has answered, and :meth:`GuardClient.sync`
+publishes a sentinel command whose answers mark the end of everything
+before it (so "nothing more came" is checked, not waited for).
+"""
 
 import fcntl
 import math
 import os
 import re
 import signal
+import subprocess
 import threading
 import time
+from types import SimpleNamespace
 
 from fpm_guard.core.guard import Verdict
 from fpm_guard.ros import wire
 from fpm_guard.ros.client import GuardClient
+from fpm_guard.ros.client import pose_msg
 from fpm_guard.ros.client import ros_environment
 from fpm_guard.ros.client import start_node
 from fpm_guard.ros.client import status_values
@@ -18,20 +37,28 @@ from fpm_guard.ros.client import stop_node
 from fpm_guard.ros.client import z_twist
 from fpm_guard.ros.node import GuardNode
 from geometry_msgs.msg import PoseStamped
+from helpers import demo_figures
+import numpy as np
 import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy
+from rclpy.qos import qos_profile_sensor_data
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 
 GENERIC = ((0.01, -0.005, 0.31), (0.0, 0.0, 0.0871557, 0.9961947))
 GENERIC_VALUES = (*GENERIC[0], *GENERIC[1])
+HOME = ((0.0, 0.0, 0.3), (0.0, 0.0, 0.0, 1.0))
 #: The demo hexapod's leg 4 has zero length at this pose.
 ZERO_LEG = ((-0.01297600000000002, 0.16546399999999997, 0.0),
             (0.0, 0.0, 0.0, 1.0))
 SHM = '/dev/shm'
 REJECT, WARN = 'det_normalized.reject_band', 'det_normalized.warn_band'
+#: The namespace of the shared node (its /diagnostics too).
+NS = '/shared'
+RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                      reliability=ReliabilityPolicy.RELIABLE)
 
 
 def bands(reject, warn, metric='det_normalized'):
@@ -52,20 +79,81 @@ def ros():
     rclpy.try_shutdown()
 
 
+@pytest.fixture(scope='module')
+def shared(ros, tmp_path_factory):
+    """Start the module's node (default parameters) and its client.
+
+    Its log goes to a file (a pipe nobody reads would fill up and block
+    the node); at the end it must have exited 0 without a traceback.
+    """
+    log = tmp_path_factory.mktemp('shared') / 'node.log'
+    with open(log, 'w') as err:
+        proc = start_node(['-r', f'__ns:={NS}',
+                           '-r', f'/diagnostics:={NS}/diagnostics'],
+                          stdout=subprocess.DEVNULL, stderr=err)
+    client = GuardClient(namespace=NS, diagnostics=f'{NS}/diagnostics')
+    try:
+        client.wait_ready(proc=proc)
+        values = client.get_parameters(*client.list_parameters())
+        yield SimpleNamespace(proc=proc, client=client, values=values)
+    finally:
+        client.close()
+        rc, _, _ = stop_node(proc)
+    text = log.read_text()
+    assert rc == 0, text
+    assert 'Traceback' not in text
+
+
 @pytest.fixture
-def guard(ros):
-    """Start nodes (a factory): a node with ``-p`` parameters and a matched client."""
+def guard(shared):
+    """Return the shared node's client, the node as after start-up.
+
+    A factory: ``guard(**params)`` sets parameters (each must succeed)
+    and returns the client.  Before the test: the parameters the last
+    test changed go back, ``~/reset`` forgets the last forwarded pose, a
+    sentinel flushes what was in flight, ``~/reset`` forgets the sentinel,
+    and the client's queues are emptied.  The ``/diagnostics`` totals are
+    cumulative (never reset).
+    """
+    c = shared.client
+    assert shared.proc.poll() is None, 'the shared node has exited'
+    now = c.get_parameters(*shared.values)
+    changed = {k: v for k, v in shared.values.items() if now[k] != v}
+    if changed:
+        ok, reason = c.set_parameters_atomically(**changed)
+        assert ok, (changed, reason)
+    assert c.reset()[0]
+    c.sync()
+    assert c.reset()[0]
+    c.clear()
+
+    def configure(**params):
+        if params:
+            assert c.set_parameters(**params) == [(True, '')] * len(params)
+        return c
+    return configure
+
+
+@pytest.fixture
+def own(ros):
+    """Start nodes for this test alone (a factory); each must exit 0.
+
+    ``own(*ros_args, ready=True, **params)`` starts a node with ``-p``
+    parameters and returns ``(proc, client)``, the client ready
+    (:meth:`GuardClient.wait_ready`) unless ``ready`` is false.
+    """
     started = []
 
-    def make(**params):
-        args = []
+    def make(*args, ready=True, **params):
+        args = list(args)
         for k, v in params.items():
             v = str(v).lower() if isinstance(v, bool) else v
             args += ['-p', f'{k}:={v}']
         proc = start_node(args)
         client = GuardClient()
         started.append((proc, client))
-        client.wait_matched(proc=proc)
+        if ready:
+            client.wait_ready(proc=proc)
         return proc, client
     yield make
     for proc, client in started:
@@ -81,119 +169,156 @@ def level(status):
 
 
 def verdicts(client, n):
+    """Wait for ``n`` statuses (there must be no more); their values."""
     statuses = client.wait_status(n)
     assert len(statuses) == n
     return [status_values(s) for s in statuses]
 
 
+def answers(client, **kwargs):
+    """Sync: everything that came, and the ``{key: value}`` of each status."""
+    got = client.sync(**kwargs)
+    return got, [status_values(s) for s in got.status]
+
+
+def wait_until(test, timeout=20.0, what='the condition'):
+    """Poll ``test`` until it holds; fail after ``timeout``."""
+    deadline = time.monotonic() + timeout
+    while not test():
+        if time.monotonic() > deadline:
+            pytest.fail(f'{what} did not hold within {timeout:.0f} s')
+        time.sleep(0.01)
+
+
+def totals(values):
+    """Return the ``total_<verdict>`` counts of a ``/diagnostics`` summary."""
+    return {k: int(v) for k, v in values.items() if k.startswith('total_')}
+
+
 def test_generic_pose_passes_unchanged(guard):
-    _, c = guard()
+    c = guard()
     sent = c.send(*GENERIC, frame_id='base_link', stamp_ns=1_234_567_890)
-    [v] = verdicts(c, 1)
+    got, [v] = answers(c)
     assert v['verdict'] == 'pass' and 'reason' not in v
-    [safe] = c.drain_safe()
-    assert safe == sent            # header, frame, stamp and values
-    status = c.wait_status(1)[0]
+    assert got.safe == [sent]       # header, frame, stamp and values
+    [status] = got.status
     assert status.header.stamp == sent.header.stamp
+    assert status.header.frame_id == 'base_link'
     assert level(status.status[0]) == 0 and status.status[0].message == 'pass'
-    for key in ('metric', 'det_j', 'det_normalized', 'distance',
-                'polynomial'):
-        assert math.isfinite(float(v[key]))
-    assert len(v['gradient'].split(',')) == 6
-    with c.lock:
-        margins = [m.data for _, m in c.margin]
-    assert margins == [pytest.approx(float(v['metric']))]
+    # the figures, against the test's own Jacobian and polynomial
+    want = demo_figures(*GENERIC)
+    for key in ('det_j', 'det_normalized', 'polynomial', 'distance'):
+        assert float(v[key]) == pytest.approx(want[key], rel=1e-6), key
+    assert float(v['metric']) == pytest.approx(abs(want['det_normalized']),
+                                               rel=1e-6)
+    gradient = [float(g) for g in v['gradient'].split(',')]
+    assert len(gradient) == 6
+    norm = np.linalg.norm(want['gradient'])
+    assert norm > 0
+    np.testing.assert_allclose(gradient, want['gradient'], rtol=1e-6,
+                               atol=1e-6 * norm)
+    assert got.margin == [pytest.approx(float(v['metric']), rel=1e-8)]
 
 
 def test_margin_for_every_input(guard):
-    _, c = guard()
+    c = guard()
     for angle in (0, 85, 90, 95):
         c.send(*z_twist(angle))
     c.send((math.nan, 0.0, 0.3), (0, 0, 0, 1))
-    v = verdicts(c, 5)
-    c.drain_safe()
-    with c.lock:
-        margins = [m.data for _, m in c.margin]
-    assert len(margins) == 5
-    for value, status in zip(margins[:4], v[:4]):
+    got, v = answers(c)
+    assert len(v) == 5
+    assert len(got.margin) == 5
+    for value, status in zip(got.margin[:4], v[:4]):
         assert value == pytest.approx(float(status['metric']))
-    assert math.isnan(margins[4])
+    assert math.isnan(got.margin[4])
 
 
-def test_qos_is_overridable_from_parameters(guard):
-    from geometry_msgs.msg import PoseStamped
-    from rclpy.qos import qos_profile_sensor_data
-    _, c = guard()
+def test_qos_is_overridable_from_parameters(guard, own):
+    c = guard()
     best_effort = c.node.create_publisher(PoseStamped, 'pose_cmd',
                                           qos_profile_sensor_data)
-    import time
-    time.sleep(1.0)
-    # a reliable subscriber never matches a best-effort publisher
-    assert best_effort.get_subscription_count() == 0
-    _, c2 = guard(**{'qos_overrides./pose_cmd.subscription.reliability':
-                     'best_effort'})
-    deadline = time.monotonic() + 10
-    while best_effort.get_subscription_count() < 1 and \
-            time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert best_effort.get_subscription_count() == 1
+    reliable = c.node.create_publisher(PoseStamped, 'pose_cmd', RELIABLE)
+    try:
+        # the reliable one, made together with it, sees the node's reader
+        wait_until(lambda: reliable.get_subscription_count() >= 1,
+                   what='the reliable publisher matching')
+        # a reliable subscriber never matches a best-effort publisher
+        assert best_effort.get_subscription_count() == 0
+        best_effort.publish(pose_msg(*GENERIC, stamp_ns=7))
+        got, _ = answers(c)
+        assert got.status == [] and got.safe == []
+    finally:
+        c.node.destroy_publisher(best_effort)
+        c.node.destroy_publisher(reliable)
+    _, c2 = own(ready=False, **{
+        'qos_overrides./pose_cmd.subscription.reliability': 'best_effort'})
+    late = c2.node.create_publisher(PoseStamped, 'pose_cmd',
+                                    qos_profile_sensor_data)
+    wait_until(lambda: late.get_subscription_count() >= 1,
+               what='the best-effort publisher matching')
+    assert late.get_subscription_count() == 1
+
+    def served():           # best effort: sent again until it is answered
+        late.publish(pose_msg(*GENERIC, stamp_ns=8))
+        return any(m.header.stamp.nanosec == 8 for m in c2.wait_status(0))
+    wait_until(served, what='a best-effort command answered')
 
 
 def test_near_singular_is_flagged_and_singular_dropped(guard):
-    _, c = guard()
+    c = guard()
     c.send(*z_twist(85))
     c.send(*z_twist(90))
-    v = verdicts(c, 2)
+    got, v = answers(c)
+    assert len(v) == 2
     assert v[0]['verdict'] == 'flag'
     assert v[1]['verdict'] == 'reject_band' and v[1]['reason']
     assert float(v[1]['metric']) < 1e-9
-    levels = [level(s.status[0]) for s in c.wait_status(2)]
-    assert levels == [1, 2]
-    assert len(c.drain_safe()) == 1
+    assert [level(s.status[0]) for s in got.status] == [1, 2]
+    assert len(got.safe) == 1
 
 
 def test_hold_republishes_the_last_accepted_pose(guard):
-    _, c = guard(on_reject='hold')
+    c = guard(on_reject='hold')
     first = c.send(*z_twist(80), stamp_ns=10)
     bad = c.send(*z_twist(90), stamp_ns=20)
-    verdicts(c, 2)
-    safe = c.drain_safe()
-    assert len(safe) == 2
-    assert safe[1].pose == first.pose
-    assert safe[1].header.stamp == bad.header.stamp
+    got, v = answers(c)
+    assert [x['verdict'] for x in v] == ['pass', 'reject_band']
+    assert len(got.safe) == 2
+    assert got.safe[1].pose == first.pose
+    assert got.safe[1].header.stamp == bad.header.stamp
 
 
 def test_every_cdr_encoding_is_read_and_garbage_rejected(guard):
     # pose_cmd is taken serialized: the node reads each encoding itself,
     # forwards the very bytes, and gives undecodable bytes one verdict.
-    _, c = guard()
-    values = (*GENERIC[0], *GENERIC[1])
+    c = guard()
     for k, enc in enumerate(sorted(wire.ENCAPSULATIONS)):
-        c.pub.publish(wire.write_pose_stamped(k, 5, 'base', values, enc))
+        c.pub.publish(wire.write_pose_stamped(k, 5, 'base', GENERIC_VALUES,
+                                              enc))
     c.pub.publish(b'\x00\x01\x00\x00 not a pose')
     c.send(*GENERIC)
-    v = verdicts(c, 6)
+    got, v = answers(c)
     assert [x['verdict'] for x in v] == ['pass'] * 4 + ['reject_invalid',
                                                         'pass']
     assert len({x['metric'] for x in v[:4]}) == 1
     assert 'undecodable' in v[4]['reason']
-    stamps = [s.header.stamp.sec for s in c.wait_status(6)]
+    stamps = [s.header.stamp.sec for s in got.status]
     assert stamps[:5] == [0, 1, 2, 3, 0]
-    safe = c.drain_safe()
-    assert [s.header.stamp.sec for s in safe[:4]] == [0, 1, 2, 3]
-    assert len(safe) == 5
+    assert [s.header.stamp.sec for s in got.safe[:4]] == [0, 1, 2, 3]
+    assert len(got.safe) == 5
 
 
 def test_hold_across_encodings(guard):
     # The held pose arrived big-endian, the rejected one little-endian:
     # the node cannot patch the stamp into the held bytes and builds it.
-    _, c = guard(on_reject='hold')
+    c = guard(on_reject='hold')
     position, orientation = z_twist(80)
     c.pub.publish(wire.write_pose_stamped(
         3, 4, 'held', (*position, *orientation), b'\x00\x00'))
     bad = c.send(*z_twist(90), stamp_ns=20)
-    assert [x['verdict'] for x in verdicts(c, 2)] == ['pass', 'reject_band']
-    safe = c.drain_safe()
+    got, v = answers(c)
+    assert [x['verdict'] for x in v] == ['pass', 'reject_band']
+    safe = got.safe
     assert len(safe) == 2
     assert safe[1].header.stamp == bad.header.stamp
     assert safe[1].header.frame_id == 'held'
@@ -202,25 +327,28 @@ def test_hold_across_encodings(guard):
 
 
 def test_segment_crossing_between_safe_poses_is_rejected(guard):
-    _, c = guard()
+    c = guard()
     c.send(*z_twist(85))
     c.send(*z_twist(95))              # both outside the reject band
-    v = verdicts(c, 2)
+    got, v = answers(c)
+    assert len(v) == 2
     assert v[1]['verdict'] == 'reject_crossing'
     assert float(v[1]['metric']) > 0.02
     assert 0.0 < float(v[1]['crossing_s']) < 1.0
-    assert len(c.drain_safe()) == 1
+    assert len(got.safe) == 1
 
 
 def test_segment_check_can_be_disabled(guard):
-    _, c = guard(check_segment=False)
+    c = guard(check_segment=False)
     c.send(*z_twist(85))
     c.send(*z_twist(95))
-    assert [v['verdict'] for v in verdicts(c, 2)] == ['flag', 'flag']
+    got, v = answers(c)
+    assert [x['verdict'] for x in v] == ['flag', 'flag']
+    assert len(got.safe) == 2
 
 
 def test_escape_after_the_band_is_tightened(guard):
-    _, c = guard()
+    c = guard()
     c.send(*z_twist(80))                                  # metric ~0.27
     assert verdicts(c, 1)[0]['verdict'] == 'pass'
     ok, reason = c.set_parameters_atomically(**bands(0.5, 1.0))
@@ -234,6 +362,8 @@ def test_escape_after_the_band_is_tightened(guard):
     assert ok
     c.send(*z_twist(74))                  # moving away, but no escape now
     assert verdicts(c, 4)[3]['verdict'] == 'reject_band'
+    got, v = answers(c)
+    assert len(v) == 4 and len(got.safe) == 2
 
 
 @pytest.mark.parametrize('pose,frame,match', [
@@ -245,18 +375,19 @@ def test_escape_after_the_band_is_tightened(guard):
     ((GENERIC[0], GENERIC[1]), 'world', "frame 'world' is not the expected"),
 ])
 def test_invalid_inputs_are_rejected_with_reasons(guard, pose, frame, match):
-    _, c = guard(expected_frame_id='base')
+    c = guard(expected_frame_id='base')
     c.send(*pose, frame_id=frame)
     c.send(*GENERIC, frame_id='base')     # the node keeps working
-    v = verdicts(c, 2)
+    got, v = answers(c)
+    assert len(v) == 2
     assert v[0]['verdict'] == 'reject_invalid'
     assert match in v[0]['reason']
     assert v[1]['verdict'] == 'pass'
-    assert len(c.drain_safe()) == 1
+    assert len(got.safe) == 1
 
 
 def test_parameter_updates(guard):
-    _, c = guard()
+    c = guard()
     c.send(*z_twist(80))
     assert verdicts(c, 1)[0]['verdict'] == 'pass'
     assert c.set_parameters(**{WARN: 0.3}) == [(True, '')]
@@ -287,88 +418,91 @@ def test_parameter_updates(guard):
 
 
 def test_flag_only_republishes_everything(guard):
-    _, c = guard(mode='flag_only')
+    c = guard(mode='flag_only')
     c.send(*z_twist(80))
     c.send(*z_twist(90))
-    v = verdicts(c, 2)
+    assert len(c.wait_status(2)) == 2
+    # the singular pose went out, so no step from it can be proved safe:
+    # the sentinel would be refused (and still go out) without a reset
+    assert c.reset()[0]
+    got, v = answers(c)
+    assert len(v) == 2
     assert v[1]['verdict'] == 'reject_band'
-    assert len(c.drain_safe()) == 2
+    assert len(got.safe) == 2
 
 
 def test_hysteresis(guard):
-    _, c = guard()
+    c = guard()
     for angle in (80, 85, 80, 75, 80):
         c.send(*z_twist(angle))
-    got = [v['verdict'] for v in verdicts(c, 5)]
+    _, v = answers(c)
     # 80 deg (0.27) is above warn 0.25 but below 0.25 x 1.2 = 0.3
-    assert got == ['pass', 'flag', 'flag', 'pass', 'pass']
+    assert [x['verdict'] for x in v] == ['pass', 'flag', 'flag', 'pass',
+                                         'pass']
 
 
-def test_exactly_one_status_per_input_over_a_long_mixed_stream(guard):
-    _, c = guard(qos_depth=1000)
-    import time
-    sent = []
+def test_exactly_one_status_per_input_over_a_long_mixed_stream(own):
+    # qos_depth is read-only: a node of its own, whose totals start with
+    # the probes of wait_ready; the summary that shows the metric of its
+    # last sentinel holds all of them
+    _, c = own(qos_depth=1000)
+    _, start = c.wait_diagnostics(
+        lambda d: d.get('metric') == c.last_probe['metric'])
+    before = totals(start)
     for i in range(600):
         k = i % 6
         if k == 0:
-            pose, frame = z_twist(90), 'base'
+            pose = z_twist(90)
         elif k == 1:
-            pose, frame = ((math.nan, 0, 0.3), (0, 0, 0, 1)), 'base'
+            pose = ((math.nan, 0, 0.3), (0, 0, 0, 1))
         elif k == 2:
-            pose, frame = ((0, 0, 0.3), (0, 0, 0, 0)), 'base'
+            pose = ((0, 0, 0.3), (0, 0, 0, 0))
         else:
-            pose, frame = z_twist(10 * (k - 3)), 'base'
-        sent.append(c.send(*pose, frame_id=frame, stamp_ns=i + 1))
+            pose = z_twist(10 * (k - 3))
+        c.send(*pose, frame_id='base', stamp_ns=i + 1)
         if i % 50 == 49:
-            time.sleep(0.02)
-    statuses = c.wait_status(600, timeout=30)
+            time.sleep(0.02)            # paced: ~/status keeps 100
+    got = c.sync(timeout=60)
+    statuses = got.status
     assert len(statuses) == 600
     stamps = [s.header.stamp.nanosec for s in statuses]
     assert sorted(stamps) == list(range(1, 601))
     values = [status_values(s)['verdict'] for s in statuses]
     accepted = {s.header.stamp.nanosec for s, v in zip(statuses, values)
                 if v in ('pass', 'flag', 'escape')}
-    safe = c.drain_safe(1.0)
-    assert {m.header.stamp.nanosec for m in safe} == accepted
-    assert len(safe) == len(accepted) == 300
-    c.wait_status(600)
-    deadline = time.monotonic() + 3
-    while time.monotonic() < deadline:
-        diag = [m for _, m in c.diagnostics]
-        totals = {}
-        for m in diag:
-            for kv in m.status[0].values:
-                if kv.key.startswith('total_'):
-                    totals[kv.key] = int(kv.value)
-        if sum(totals.values()) == 600:
-            break
-        time.sleep(0.2)
-    assert sum(totals.values()) == 600
-    assert totals['total_reject_invalid'] == 200
-    assert totals['total_reject_band'] == 100
+    assert {m.header.stamp.nanosec for m in got.safe} == accepted
+    assert len(got.safe) == len(accepted) == 300
+    # the sentinel (a pass) is the 601st command since ``start``
+    want = sum(before.values()) + 601
+    _, end = c.wait_diagnostics(
+        lambda d: sum(totals(d).values()) == want)
+    grown = {k: n - before.get(k, 0) for k, n in totals(end).items()}
+    assert sum(grown.values()) == 601
+    assert grown['total_reject_invalid'] == 200
+    assert grown['total_reject_band'] == 100
+    assert grown['total_pass'] + grown['total_flag'] + grown[
+        'total_escape'] == 301
 
 
 def test_diagnostics_summary(guard):
-    _, c = guard()
+    c = guard()
+    # a summary sent after the sentinel of guard(): the next ones count
+    # this test's command only
+    c.wait_diagnostics(lambda d: d.get('metric') == c.last_probe['metric'])
+    c.clear()                           # (and those that came before it)
     c.send(*z_twist(85))
-    verdicts(c, 1)
-    import time
-    deadline = time.monotonic() + 3.0
-    found = None
-    while time.monotonic() < deadline and found is None:
-        for _, m in list(c.diagnostics):
-            st = m.status[0]
-            vals = {kv.key: kv.value for kv in st.values}
-            if vals.get('count_flag') == '1':
-                found = st, vals
-        time.sleep(0.1)
-    assert found is not None
-    st, vals = found
+    [v] = verdicts(c, 1)
+    assert v['verdict'] == 'flag'
+    st, vals = c.wait_diagnostics(lambda d: d.get('metric') == v['metric'])
+    assert vals['count_flag'] == '1'
+    assert sum(int(n) for k, n in vals.items()
+               if k.startswith('count_')) == 1
     assert level(st) == 1 and 'singularity guard' in st.name
     assert vals['mechanism'] == 'demo-hexapod'
     assert vals['mechanism_type'] == '6-6'
     assert float(vals['warn_band']) == 0.25
     assert float(vals['min_metric']) == pytest.approx(0.1216, abs=1e-3)
+    assert vals['min_metric'] == v['metric']
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
@@ -376,7 +510,7 @@ def test_signals_end_the_node_cleanly(ros, sig):
     proc = start_node()
     client = GuardClient()
     try:
-        client.wait_matched(proc=proc)
+        client.wait_ready(proc=proc)
     finally:
         client.close()
     rc, _, err = stop_node(proc, sig)
@@ -468,12 +602,12 @@ def test_warnings_are_throttled_per_reason(ros):
     proc = start_node()
     client = GuardClient()
     try:
-        client.wait_matched(proc=proc)
+        client.wait_ready(proc=proc)
         for _ in range(20):
             client.send((math.nan, 0.0, 0.3), (0, 0, 0, 1))
             client.send(*z_twist(90))
         client.send((0.0, 0.0, 0.3), (0, 0, 0, 0))
-        assert len(client.wait_status(41)) == 41
+        assert len(client.sync().status) == 41
     finally:
         client.close()
         rc, _, err = stop_node(proc)
@@ -501,33 +635,54 @@ def test_an_empty_sample_stalls_its_writer_not_the_node(guard):
     writer meanwhile, and gives every input that reaches it one verdict.
     The test holds whether or not the stall happens.
     """
-    _, c = guard()
+    c = guard()
     depth = 5
     a = c.node.create_publisher(PoseStamped, 'pose_cmd', QoSProfile(
         history=HistoryPolicy.KEEP_LAST, depth=depth,
         reliability=ReliabilityPolicy.RELIABLE))
-    deadline = time.monotonic() + 10
-    while a.get_subscription_count() < 1 and time.monotonic() < deadline:
-        time.sleep(0.02)
-    time.sleep(0.3)
+    try:
+        _stall(c, a, depth)
+    finally:
+        c.node.destroy_publisher(a)
+
+
+def _stall(c, a, depth):
+    # a's samples reach the node both ways before the empty one: a probe
+    # on a (stamp sec 4) until the latest one is answered
+    sent = [0]
+
+    def answered():
+        sent[0] += 1
+        n = sent[0]
+        a.publish(wire.write_pose_stamped(4, n, 'base', GENERIC_VALUES))
+        until = time.monotonic() + 0.25
+        while time.monotonic() < until:
+            if any(m.header.stamp.sec == 4 and m.header.stamp.nanosec == n
+                   for m in c.wait_status(0)):
+                return True
+            time.sleep(0.01)
+        return False
+    wait_until(answered, what="a's probes answered")
+    c.sync()                    # and all their answers have come and gone
     a.publish(b'')
     for k in range(3):
         a.publish(wire.write_pose_stamped(1, k, 'base', GENERIC_VALUES))
     for k in range(3):
         c.pub.publish(wire.write_pose_stamped(2, k, 'base', GENERIC_VALUES))
     # the other writer is served, stall or not
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline:
-        if sum(m.header.stamp.sec == 2 for m in c.wait_status(0)) == 3:
-            break
-        time.sleep(0.01)
+    wait_until(lambda: sum(m.header.stamp.sec == 2
+                           for m in c.wait_status(0)) == 3,
+               what="the other writer's commands answered")
     for k in range(3, 3 + depth):     # the empty sample leaves a's history
         a.publish(wire.write_pose_stamped(1, k, 'base', GENERIC_VALUES))
-    statuses = c.wait_status(3 + 3 + depth)
-    time.sleep(0.3)
-    statuses = c.wait_status(0)
-    by_writer = {1: [], 2: [], 'empty': []}
-    for m in statuses:
+    # a sentinel on a (stamp sec 5): after it, nothing more of a's comes
+    a.publish(wire.write_pose_stamped(5, 0, 'base', GENERIC_VALUES))
+    wait_until(lambda: any(m.header.stamp.sec == 5
+                           for m in c.wait_status(0)),
+               what="a's sentinel answered")
+    got = c.sync()              # and the same on c's own writer
+    by_writer = {1: [], 2: [], 5: [], 'empty': []}
+    for m in got.status:
         v = status_values(m)
         if 'undecodable message: 0 bytes' in v.get('reason', ''):
             by_writer['empty'].append(v['verdict'])
@@ -536,8 +691,9 @@ def test_an_empty_sample_stalls_its_writer_not_the_node(guard):
                 (m.header.stamp.nanosec, v['verdict']))
     assert by_writer[2] == [(k, 'pass') for k in range(3)]
     assert by_writer[1] == [(k, 'pass') for k in range(3 + depth)]
+    assert by_writer[5] == [(0, 'pass')]
     assert by_writer['empty'] in ([], ['reject_invalid'])
-    assert len(c.drain_safe()) == 3 + 3 + depth
+    assert len(got.safe) == 3 + 3 + depth + 1
 
 
 @pytest.fixture
@@ -559,16 +715,16 @@ def test_an_empty_sample_that_arrives_is_rejected(node_here):
     # the node's own handling of 0-byte and truncated input.
     c = GuardClient()
     try:
-        c.wait_matched()
+        c.wait_ready()
         good = wire.write_pose_stamped(1, 2, 'base', GENERIC_VALUES)
         for data in (b'', good[:1], good[:4], good[:40], good[:-4], good):
             c.pub.publish(data)
-        v = verdicts(c, 6)
+        got, v = answers(c)
         assert [x['verdict'] for x in v] == ['reject_invalid'] * 5 + ['pass']
         sizes = [0, 1, 4, 40, 80]       # not padded within a process
         for x, size in zip(v, sizes):
             assert x['reason'].startswith(f'undecodable message: {size} ')
-        assert len(c.drain_safe()) == 1
+        assert len(got.safe) == 1
     finally:
         c.close()
 
@@ -585,34 +741,38 @@ def test_figures_that_cannot_be_formatted_still_give_one_status(node_here):
     def step(position, orientation, frame_id=None):
         return Verdict('pass', math.nan, evaluation=Broken(),
                        forwarded=(tuple(position), tuple(orientation)))
-    node_here.guard.step = step
     c = GuardClient()
     try:
-        c.wait_matched()
+        c.wait_ready()
+        node_here.guard.step = step
         c.send(*GENERIC)
         [v] = verdicts(c, 1)
         assert v['verdict'] == 'pass' and v['metric'] == 'nan'
         assert 'cannot report the figures (OverflowError)' in v['reason']
         assert level(c.wait_status(1)[0].status[0]) == 2
-        assert len(c.drain_safe()) == 1
+        del node_here.guard.step        # the sentinel needs the real one
+        got = c.sync()
+        assert len(got.status) == 1 and len(got.safe) == 1
     finally:
         c.close()
 
 
 def test_edge_poses_on_a_fresh_node(guard):
-    # First commands, so no segment check runs before them: z = 1e155
-    # (det J's terms overflow; an earlier core passed it with a NaN
-    # metric) and a zero-length leg (a division by zero in det_normalized)
-    _, c = guard()
+    # First commands after ~/reset (as after start-up), so no segment
+    # check runs before them: z = 1e155 (det J's terms overflow; an
+    # earlier core passed it with a NaN metric) and a zero-length leg (a
+    # division by zero in det_normalized)
+    c = guard()
     c.send((0.0, 0.0, 1e155), (0, 0, 0, 1))
     c.send(*ZERO_LEG)
     c.send(*GENERIC)
-    v = verdicts(c, 3)
+    got, v = answers(c)
+    assert len(v) == 3
     for x in v[:2]:
         assert x['verdict'].startswith('reject'), x
         assert 'internal error' not in x.get('reason', ''), x
     assert v[2]['verdict'] == 'pass'
-    [safe] = c.drain_safe()
+    [safe] = got.safe
     assert safe.pose.position.z == GENERIC[0][2]
 
 
@@ -658,7 +818,7 @@ def test_sigkill_mid_stream_then_a_new_node_serves(ros):
     client = GuardClient()
     new = None
     try:
-        client.wait_matched(proc=proc)
+        client.wait_ready(proc=proc)
         stop = threading.Event()
 
         def stream():
@@ -677,14 +837,14 @@ def test_sigkill_mid_stream_then_a_new_node_serves(ros):
         assert proc.returncode == -signal.SIGKILL
         left = shm_segments() - before
         new = start_node()
-        client.wait_serving(proc=new)
+        client.wait_ready(proc=new)     # probes: the dead node answers none
         for k in range(20):
             client.send(*GENERIC, stamp_ns=k + 1)
-        statuses = client.wait_status(20)
-        assert sorted(s.header.stamp.nanosec for s in statuses) == list(
+        got = client.sync()
+        assert sorted(s.header.stamp.nanosec for s in got.status) == list(
             range(1, 21))
-        assert {status_values(s)['verdict'] for s in statuses} == {'pass'}
-        assert len(client.drain_safe()) == 20
+        assert {status_values(s)['verdict'] for s in got.status} == {'pass'}
+        assert len(got.safe) == 20
     finally:
         client.close()
         if new is not None:
@@ -710,7 +870,7 @@ def test_signal_during_a_burst_exits_cleanly(ros, sig):
             client.pub.publish((good, singular, good[:30])[k % 3])
     sender = threading.Thread(target=burst)
     try:
-        client.wait_matched(proc=proc)
+        client.wait_ready(proc=proc)
         sender.start()
         assert len(client.wait_status(300)) >= 300
         rc, _, err = stop_node(proc, sig)
@@ -725,13 +885,10 @@ def test_signal_during_a_burst_exits_cleanly(ros, sig):
     assert 'context is invalid' not in err      # no logging after shutdown
 
 
-HOME = ((0.0, 0.0, 0.3), (0.0, 0.0, 0.0, 1.0))
-
-
 def test_a_consistent_set_of_bands_loads_in_any_order(guard):
     # one SetParameters request holding several parameters (what ``ros2
     # param load`` sends); rclpy sets them one at a time
-    _, c = guard()
+    c = guard()
     raised = {REJECT: 0.3, WARN: 0.5}           # reject first: 0.3 > 0.25
     assert c.set_parameters(**raised) == [(True, '')] * 2
     lowered = {WARN: 0.015, REJECT: 0.01}       # warn first: 0.015 < 0.3
@@ -740,6 +897,7 @@ def test_a_consistent_set_of_bands_loads_in_any_order(guard):
     assert not ok and 'det_normalized.warn_band (0.001)' in reason
     both = c.set_parameters(**{REJECT: 0.2, WARN: 0.1})    # inconsistent
     assert [ok for ok, _ in both] == [False, True]
+    assert c.get_parameters(REJECT, WARN) == {REJECT: 0.01, WARN: 0.1}
     c.send(*z_twist(80))                 # the bands now: 0.01 and 0.1
     v = verdicts(c, 1)[0]
     assert v['verdict'] == 'pass', v
@@ -754,7 +912,7 @@ def test_params_file_in_dump_order_loads(ros, tmp_path):
     proc = start_node(['--params-file', str(params)])
     client = GuardClient()
     try:
-        client.wait_matched(proc=proc)
+        client.wait_ready(proc=proc)
         client.send(*z_twist(80))                        # metric ~0.27
         v = verdicts(client, 1)[0]
         assert v['verdict'] == 'reject_band' and '0.3' in v['reason']
@@ -766,11 +924,12 @@ def test_params_file_in_dump_order_loads(ros, tmp_path):
 
 @pytest.mark.parametrize('metric', ['det_raw', 'distance', 'det_normalized'])
 def test_switching_the_metric_alone_keeps_home_passing(guard, metric):
-    _, c = guard()
+    c = guard()
     assert c.set_parameters(metric=metric) == [(True, '')]
     c.send(*HOME)
     c.send(*z_twist(89.8))             # near the Fichter twist: rejected
-    v = verdicts(c, 2)
+    _, v = answers(c)
+    assert len(v) == 2
     assert v[0]['verdict'] == 'pass', v[0]
     assert float(v[0]['metric']) == pytest.approx(abs(float(
         v[0]['det_j' if metric == 'det_raw' else metric])))
@@ -778,12 +937,13 @@ def test_switching_the_metric_alone_keeps_home_passing(guard, metric):
 
 
 def test_status_carries_reason_codes(guard):
-    _, c = guard()
+    c = guard()
     c.send((math.nan, 0.0, 0.3), (0, 0, 0, 1))
     c.send(*z_twist(80))
     c.send(*z_twist(100))                          # crosses at 90 degrees
     c.send(*z_twist(89.9))
-    v = verdicts(c, 4)
+    _, v = answers(c)
+    assert len(v) == 4
     assert v[0]['codes'] == 'invalid:non_finite'
     assert 'codes' not in v[1]
     assert v[2]['verdict'] == 'reject_crossing'
