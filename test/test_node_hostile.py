@@ -32,6 +32,7 @@ from fpm_guard.ros.client import ros_environment
 from fpm_guard.ros.client import start_node
 from fpm_guard.ros.client import status_values
 from fpm_guard.ros.client import stop_node
+from fpm_guard.ros.client import z_twist
 from geometry_msgs.msg import PoseStamped
 import pytest
 import rclpy
@@ -39,6 +40,11 @@ from rclpy.qos import HistoryPolicy
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from rclpy.serialization import deserialize_message
+
+#: The stream is a module fixture: with pytest-xdist's ``--dist
+#: loadgroup`` (``make test``) these tests go to one worker, which runs it
+#: once (under ``load`` each worker that gets one runs it again).
+pytestmark = pytest.mark.xdist_group('test_node_hostile')
 
 #: Inputs between two synchronisation points (all verdicts back, then a
 #: parameter update): fewer than the depth of the node's ~/status queue.
@@ -169,10 +175,7 @@ class Stream:
                         r.uniform(0.26, 0.34))
             half = math.radians(r.uniform(0, 20)) / 2
         elif choice < 0.7:                    # about the Fichter twist
-            position = (0.0, 0.0, 0.3)
-            half = math.radians(r.uniform(70, 110)) / 2
-            return self.pose(position, (0, 0, math.sin(half),
-                                        math.cos(half)))
+            return self.pose(*z_twist(r.uniform(70, 110)))
         else:                                 # anywhere, anyhow
             position = (r.uniform(-0.2, 0.2), r.uniform(-0.2, 0.2),
                         r.uniform(-0.1, 0.6))
@@ -292,11 +295,19 @@ class Run:
     empty_arrived = 0
     updates = ()
     config = None
+    #: /diagnostics totals before the stream (wait_ready's probes).
+    before = None
+    sentinel = None     # the verdict of the sentinel after the stream
     rss = (0, 0)
     alive = False
     final = None
     diagnostics = None
     rc, stderr = None, ''
+
+
+def totals(values):
+    """Return the ``total_<verdict>`` counts of a ``/diagnostics`` summary."""
+    return {k: int(v) for k, v in values.items() if k.startswith('total_')}
 
 
 def is_empty_verdict(values):
@@ -326,7 +337,12 @@ def run():
     client = GuardClient()
     result = Run()
     try:
-        client.wait_matched(proc=proc)
+        client.wait_ready(proc=proc)
+        # the summary that shows the metric of wait_ready's sentinel (each
+        # has its own) counts every probe: the totals before the stream
+        _, start = client.wait_diagnostics(
+            lambda d: d.get('metric') == client.last_probe['metric'])
+        result.before = totals(start)
         _stream(client, proc, result)
     finally:
         client.close()
@@ -374,10 +390,12 @@ def _stream(client, proc, result):
                 config[name] = values[name]
     result.rss = (rss_before, rss_kb(proc.pid))
     collect(client, len(inputs))
-    time.sleep(0.3)                         # anything more would show up
-    with client.lock:
-        statuses = [m for _, m in client.status]
-        result.safe = [m for _, m in client.safe]
+    # a sentinel after the stream: what came before it is all there is.
+    # ~/reset first, so that the last forwarded pose (anywhere) cannot
+    # get it refused; the state no longer matters
+    assert client.reset()[0]
+    got = client.sync()
+    statuses, result.safe = got.status, got.safe
     mine = []
     for m in statuses:
         v = status_values(m)
@@ -397,16 +415,16 @@ def _stream(client, proc, result):
     client.pub.publish(last.data)
     result.final = [status_values(m) for m in client.wait_status(1)]
     result.alive = proc.poll() is None
-    deadline = time.monotonic() + 5
-    while time.monotonic() < deadline and result.diagnostics is None:
-        with client.lock:
-            for _, m in client.diagnostics:
-                values = {kv.key: kv.value for kv in m.status[0].values}
-                total = sum(int(values[k]) for k in values
-                            if k.startswith('total_'))
-                if total == len(inputs) + result.empty_arrived + 1:
-                    result.diagnostics = values
-        time.sleep(0.1)
+    # the stream, the empty samples that arrived, the sentinel and the
+    # last command since ``before``
+    want = (sum(result.before.values()) + len(inputs)
+            + result.empty_arrived + 2)
+    result.sentinel = got.probe['verdict']
+    try:
+        _, result.diagnostics = client.wait_diagnostics(
+            lambda d: sum(totals(d).values()) == want)
+    except RuntimeError:
+        pass                    # test_diagnostics_count_every_verdict says
 
 
 def decodable(run):
@@ -552,10 +570,11 @@ def test_parameter_updates_are_applied_or_refused(run):
 
 def test_diagnostics_count_every_verdict(run):
     assert run.diagnostics is not None
-    counted = {k[len('total_'):]: int(v) for k, v in run.diagnostics.items()
-               if k.startswith('total_')}
+    counted = {k[len('total_'):]: n - run.before.get(k, 0)
+               for k, n in totals(run.diagnostics).items()}
     verdicts = [i.status['verdict'] for i in run.inputs] + \
-        ['reject_invalid'] * run.empty_arrived + [run.final[0]['verdict']]
+        ['reject_invalid'] * run.empty_arrived + [run.sentinel,
+                                                  run.final[0]['verdict']]
     assert counted == {v: verdicts.count(v) for v in counted}
 
 
