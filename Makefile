@@ -23,9 +23,10 @@ $(STAMP): requirements.txt requirements-plot.txt setup.py package.xml
 demo: $(STAMP)
 	$(PY) -m fpm_guard.ros.demo
 
-# The whole suite, on 3 workers (each with a ROS domain of its own).
+# The whole suite, on 3 workers (each with a ROS domain of its own); the
+# tests that share one node (xdist_group, see test/conftest.py) stay on one.
 test: $(STAMP)
-	$(PY) -m pytest -n 3
+	$(PY) -m pytest -n 3 --dist loadgroup
 
 # The edit loop: everything but the real-node and colcon tests.
 quick: $(STAMP)
