@@ -526,3 +526,252 @@ def test_small_steps_take_the_fast_proof_and_are_sound(mech):
     assert not lim.check_segment(start, xa, top, xa).admissible
     assert lim.violations(top, xa)
     assert lim.check_segment(start, xa, start + [0, 0, 1e-6], xa).admissible
+
+
+# -- many poses at once (Limits.clear_many, used by the bag replay) --------
+
+def worst_excess(mech, limits, t, x):
+    """Largest excess over every limit of each row (positive: violated).
+
+    The test's formulas of :func:`figures`, for arrays: rotations from the
+    unit quaternions ``(x, 1) / |(x, 1)|`` after home, angles by arccos.
+    Metres for lengths and positions, degrees for angles.
+    """
+    t = np.atleast_2d(np.asarray(t, dtype=float))
+    x = np.atleast_2d(np.asarray(x, dtype=float))
+    with np.errstate(all='ignore'):       # rows of NaN and inf: NaN
+        return _worst_excess(mech, limits, t, x)
+
+
+def _worst_excess(mech, limits, t, x):
+    q = np.c_[x, np.ones(len(x))] / np.sqrt(1.0 + np.sum(x * x, 1))[:, None]
+    a, b, c, w = q.T
+    rq = np.stack([
+        np.stack([w * w + a * a - b * b - c * c, 2 * (a * b - c * w),
+                  2 * (a * c + b * w)], -1),
+        np.stack([2 * (a * b + c * w), w * w - a * a + b * b - c * c,
+                  2 * (b * c - a * w)], -1),
+        np.stack([2 * (a * c - b * w), 2 * (b * c + a * w),
+                  w * w - a * a - b * b + c * c], -1)], 1)
+    h = np.asarray(mech.home_orientation, dtype=float)
+    r = quat_matrix(h / np.linalg.norm(h)) @ rq                # (n, 3, 3)
+    u = (t[:, None, :] + np.einsum('nij,kj->nki', r, mech.platform_points)
+         - mech.base_points)                                   # (n, 6, 3)
+    length = np.linalg.norm(u, axis=2)
+
+    def degrees(p, n):
+        cos = np.sum(p * n, -1) / (np.linalg.norm(p, axis=-1)
+                                   * np.linalg.norm(n, axis=-1))
+        return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+    parts = [np.full(len(t), -np.inf)]
+    if limits.leg_length is not None:
+        lo, hi = limits.leg_length[:, 0], limits.leg_length[:, 1]
+        parts.append(np.max(length - hi, 1))
+        parts.append(np.max(np.where(lo > 0, lo - length, -np.inf), 1))
+    if limits.base_joint_angle is not None:
+        parts.append(np.max(degrees(u, limits.base_joint_axes)
+                            - limits.base_joint_angle, 1))
+    if limits.platform_joint_angle is not None:
+        n = np.einsum('nij,kj->nki', r, limits.platform_joint_axes)
+        parts.append(np.max(degrees(-u, n) - limits.platform_joint_angle, 1))
+    if limits.position_max is not None:
+        parts.append(np.max(t - limits.position_max, 1))
+    if limits.position_min is not None:
+        parts.append(np.max(limits.position_min - t, 1))
+    if limits.rotation is not None:
+        parts.append(np.degrees(2.0 * np.arccos(np.clip(q[:, 3], -1, 1)))
+                     - limits.rotation)
+    out = np.max(parts, axis=0)
+    return np.where(np.isnan(out), np.inf, out)        # NaN: not inside
+
+
+def worst_along(mech, limits, ta, xa, tb, xb, samples=65):
+    """:func:`worst_excess` of each segment, the largest over samples."""
+    s = np.linspace(0.0, 1.0, samples)[:, None, None]
+    with np.errstate(all='ignore'):
+        t = ta[None] * (1.0 - s) + tb[None] * s
+        x = xa[None] * (1.0 - s) + xb[None] * s
+    n = len(ta)
+    return worst_excess(mech, limits, t.reshape(-1, 3),
+                        x.reshape(-1, 3)).reshape(samples, n).max(0)
+
+
+def _first_code(mech, limits, t, x):
+    found = limits.violations(t, x)
+    return found[0].code.partition(':')[0] if found else None
+
+
+def near_bounds(mech, limits, rng, rays=120):
+    """Poses on and next to the bounds, along rays from home.
+
+    Each ray (a random direction in position and rotation) is followed to
+    the first bound that the test's formulas find (bisection), and poses
+    at relative offsets -1e-3 ... +1e-6 of that distance are returned,
+    with the family of the limit hit there.
+    """
+    offsets = np.array([-1e-3, -1e-6, -1e-9, -1e-12, -1e-15, 0.0, 1e-15,
+                        1e-12, 1e-9, 1e-6])
+    home = np.asarray(mech.home_position, dtype=float)
+    t_out, x_out, hit = [], [], []
+    for _ in range(rays):
+        dt = rng.normal(size=3) * rng.choice([0.0, 0.02, 0.1])
+        dx = rng.normal(size=3) * rng.choice([0.0, 0.1, 0.5])
+        if not np.any(dt) and not np.any(dx):
+            dx = rng.normal(size=3)
+        lo, hi = 0.0, 1.0
+        while worst_excess(mech, limits, home + hi * dt, hi * dx)[0] <= 0:
+            lo, hi = hi, 2.0 * hi
+        for _ in range(80):
+            mid = 0.5 * (lo + hi)
+            if worst_excess(mech, limits, home + mid * dt, mid * dx)[0] > 0:
+                hi = mid
+            else:
+                lo = mid
+        s = lo * (1.0 + offsets)
+        t_out.append(home + s[:, None] * dt)
+        x_out.append(s[:, None] * dx)
+        hit.append(_first_code(mech, limits, home + hi * dt, hi * dx))
+    return np.concatenate(t_out), np.concatenate(x_out), hit
+
+
+#: Limits that rays from home reach in every kind first (somewhere).
+EDGES = {'leg_length': [0.3, 0.38], 'base_joint_angle': 38,
+         'platform_joint_angle': 42,
+         'position': {'min': [-0.08, -0.08, 0.265],
+                      'max': [0.08, 0.08, 0.335]},
+         'rotation': 12}
+
+
+def test_clear_many_implies_the_per_pose_proof(mech):
+    """Where ``clear_many`` says True, the per-pose calls prove the limits.
+
+    On random poses and segments, and on poses and segments within
+    1e-15 ... 1e-3 of every kind of bound: a True row must be proved by
+    :meth:`Limits.violations` (no violation) and, for a segment, by
+    :meth:`Limits.check_segment` (fraction 1), and be admissible by the
+    test's own formulas (at the pose, and at 65 samples of the segment).
+    Rows on or past a bound, or within 1e-13 of one, are never True; rows
+    well inside are.
+    """
+    limits = Limits.from_mechanism(EDGES, mech)
+    rng = np.random.default_rng(11)
+    n = 2000
+    t = mech.home_position + rng.uniform(-0.03, 0.03, (n, 3))
+    x = rng.uniform(-0.07, 0.07, (n, 3))
+    tn, xn, hit = near_bounds(mech, limits, rng)
+    assert {'leg_length_max', 'leg_length_min', 'base_joint_angle',
+            'platform_joint_angle', 'position_max', 'position_min',
+            'rotation'} <= set(hit)
+    t, x = np.r_[t, tn], np.r_[x, xn]
+    t[5], x[6], t[7] = [np.nan, 0.0, 0.3], [np.inf, 0.0, 0.0], [0, 0, 1e301]
+    worst = worst_excess(mech, limits, t, x)
+    fast = limits.clear_many(t, x)
+    assert not fast[5:8].any()
+    for i in np.flatnonzero(fast):
+        assert limits.violations(t[i], x[i]) == [], i
+        assert limits._clear(t[i], x[i]), i
+    assert np.all(worst[fast] < -1e-13)
+    assert not np.any(fast[worst > -1e-13])
+    inside = worst < -1e-6            # metres, degrees: 1.7e-8 rad
+    assert fast[inside].mean() > 0.99                  # not vacuous
+    assert (worst[n:] > 0).sum() > 200 and fast[n:].sum() > 200
+    # Segments: short steps from every row, and from inside to the rows
+    # next to the bounds.
+    m = len(t)
+    scale = rng.choice([1e-6, 1e-4, 1e-3, 1e-2], m)[:, None]
+    ta, xa = t, x
+    tb = ta + rng.normal(size=(m, 3)) * scale
+    xb = xa + rng.normal(size=(m, 3)) * scale
+    inner = np.flatnonzero(worst[n:] < -1e-6)
+    ta = np.r_[ta, tn[inner] - 0.2 * (tn[inner] - mech.home_position)]
+    xa = np.r_[xa, 0.8 * xn[inner]]
+    tb, xb = np.r_[tb, tn[inner]], np.r_[xb, xn[inner]]
+    along = worst_along(mech, limits, ta, xa, tb, xb)
+    fast = limits.clear_many(ta, xa, tb, xb)
+    for i in np.flatnonzero(fast):
+        check = limits.check_segment(ta[i], xa[i], tb[i], xb[i])
+        assert check.executable_fraction == 1.0, i
+        assert limits.violations(tb[i], xb[i]) == [], i
+    assert np.all(along[fast] < -1e-13)
+    assert fast.sum() > 1000 and (~fast & (along < 0)).sum() > 100
+
+
+@pytest.mark.parametrize('depth', [1e-2, 1e-6, 1e-10, 1e-13, 0.0, -1e-13])
+def test_clear_many_false_on_excursions_between_admissible_ends(mech, depth):
+    """A limit left and re-entered mid-step (by ``depth``): never True.
+
+    The cases of the exact tests above (a stroke, a base and a platform
+    joint leave their range in the middle of a step whose ends are well
+    inside), with the limit moved so that the excursion is ``depth`` deep
+    (metres or degrees; 0: it touches the limit, -1e-13: it stays that
+    close).
+    """
+    c = mech.base_points[0] - mech.platform_points[0]
+    ta = np.array([c[0] + 0.05, c[1] - 0.1, 0.3])
+    tb = np.array([c[0] - 0.05, c[1] + 0.1, 0.3])
+    x = np.zeros(3)
+    # (limits, the ends, where the excursion peaks, its code)
+    cases = [({'leg_length': [[0.3 + depth, 0.6]] + [[0.1, 0.6]] * 5},
+              (ta, x, tb, x), 0.5, 'leg_length_min:1')]
+    for key, joint, ends in (
+            ('base_joint_angle', 4, ([-0.0165, -0.0383, 0.2525],
+                                     [-0.096, -0.1166, 0.0992],
+                                     [-0.0455, -0.0455, 0.3398],
+                                     [0.1383, 0.0703, -0.1281])),
+            ('platform_joint_angle', 1, ([0.0569, -0.0286, 0.2814],
+                                         [0.076, 0.133, -0.1256],
+                                         [-0.0473, 0.0243, 0.3322],
+                                         [-0.1432, -0.0107, 0.0762]))):
+        ends = [np.array(v) for v in ends]
+        wide = without_home(mech, {key: [179] * 6})
+        # the joint's largest angle along the step, by the test's formulas
+        # (dense samples, then golden-section refinement)
+
+        def angle(v):
+            return figures(mech, wide, *interpolate(*ends, v))[
+                f'{key}:{joint + 1}'][0]
+        s = np.linspace(0.0, 1.0, 401)
+        k = int(np.argmax([angle(v) for v in s]))
+        lo, hi = s[max(k - 1, 0)], s[min(k + 1, 400)]
+        for _ in range(80):
+            a, b = lo + 0.382 * (hi - lo), lo + 0.618 * (hi - lo)
+            lo, hi = (a, hi) if angle(a) < angle(b) else (lo, b)
+        angles = [179] * 6
+        angles[joint] = angle(0.5 * (lo + hi)) - depth
+        cases.append(({key: angles}, ends, 0.5 * (lo + hi),
+                      f'{key}:{joint + 1}'))
+    for data, (ta, xa, tb, xb), peak, code in cases:
+        limits = without_home(mech, data)
+        assert worst_excess(mech, limits, ta, xa)[0] < -1e-3
+        assert worst_excess(mech, limits, tb, xb)[0] < -1e-3
+        assert excess(mech, limits, *interpolate(ta, xa, tb, xb, peak))[
+            code] == pytest.approx(depth, abs=1e-14)
+        assert not limits.clear_many(ta, xa, tb, xb)[0], data
+        assert limits.clear_many(ta, xa, ta, xa)[0]     # the ends are
+        assert limits.clear_many(tb, xb, tb, xb)[0]
+
+
+def test_clear_many_with_step_limits_is_the_cheap_test(mech):
+    """With step limits too: True rows are :meth:`_clear`'s, steps within."""
+    limits = Limits.from_mechanism(
+        dict(DEMO, step={'translation': 0.004, 'rotation': 2}), mech)
+    rng = np.random.default_rng(12)
+    n = 3000
+    ta = mech.home_position + rng.uniform(-0.04, 0.04, (n, 3))
+    xa = rng.uniform(-0.15, 0.15, (n, 3))
+    tb = ta + rng.normal(size=(n, 3)) * rng.choice([1e-4, 2e-3], (n, 1))
+    xb = xa + rng.normal(size=(n, 3)) * rng.choice([1e-4, 1e-2], (n, 1))
+    fast = limits.clear_many(ta, xa, tb, xb)
+    slow = np.array([limits._clear(ta[i], xa[i], tb[i], xb[i])
+                     for i in range(n)])
+    assert not np.any(fast & ~slow)
+    assert 200 < fast.sum() and fast.sum() >= 0.99 * slow.sum()
+    moved = np.linalg.norm(tb - ta, axis=1)
+    # the relative rotation, from the test's quaternions
+    qa = np.c_[xa, np.ones(n)] / np.sqrt(1 + np.sum(xa * xa, 1))[:, None]
+    qb = np.c_[xb, np.ones(n)] / np.sqrt(1 + np.sum(xb * xb, 1))[:, None]
+    turned = np.degrees(2 * np.arccos(np.clip(np.abs(np.sum(qa * qb, 1)),
+                                              0, 1)))
+    assert np.all(moved[fast] < 0.004) and np.all(turned[fast] < 2.0)
+    assert (moved > 0.004).any() and (turned > 2.0).any()

@@ -74,6 +74,11 @@ CLAMP_MARGIN = 0.01
 #: A clamped fraction below this is a hold (0).
 CLAMP_MINIMUM = 1e-9
 
+#: Extra room, radians, that :meth:`Limits.clear_many` asks of every angle
+#: over :meth:`Limits._clear`: numpy's arc tangents may differ from
+#: :mod:`math`'s by a few units in the last place (about 1e-15 rad).
+ANGLE_SLACK = 1e-9
+
 #: Bound on ``|cos(radians(a)) - cos(a deg)|`` for the computed cosine of
 #: an angle in degrees (radians: <= 2u relative, <= 7e-16 absolute below
 #: 180 deg; the cosine itself within one ulp), with a margin of 2.
@@ -345,10 +350,25 @@ def _gamma(n):
 
 
 def _conv(a, b):
+    """Coefficients of the product: ``sum_{i + j = k} a_i b_j``.
+
+    With one factor a constant every coefficient is a single product
+    (computed as such, plus ``0.0`` as the matrix product adds it).
+    """
     m, n = a.shape[-1] - 1, b.shape[-1] - 1
+    if m == 0:
+        return a * b + 0.0
+    if n == 0:
+        return a * b + 0.0
     prod = a[..., :, None] * b[..., None, :]
     return prod.reshape(prod.shape[:-2] + ((m + 1) * (n + 1),)) @ \
         _conv_matrix(m, n)
+
+
+@lru_cache(maxsize=None)
+def _elevation(k):
+    """Coefficients of ``(s + (1 - s))^k``: the binomials (exact)."""
+    return _P(np.array([float(comb(k, j)) for j in range(k + 1)]))
 
 
 @lru_cache(maxsize=None)
@@ -371,16 +391,22 @@ class _P:
     coefficients are within ``e`` of ``c``.  Leading dimensions broadcast.
     """
 
-    __slots__ = ('c', 'e')
+    __slots__ = ('c', 'e', 'exact')
 
     def __init__(self, c, e=None):
-        self.c = np.asarray(c, dtype=float)
+        if type(c) is not np.ndarray or c.dtype != np.float64:
+            c = np.asarray(c, dtype=float)
+        self.c = c
+        #: True when ``e`` is zero by construction (exact coefficients):
+        #: the products' error terms with this factor's error vanish.
+        self.exact = e is None
         if e is None:
-            self.e = np.zeros_like(self.c)
+            self.e = np.zeros(c.shape)
         else:
-            e = np.asarray(e, dtype=float)
-            self.e = e if e.shape == self.c.shape else np.broadcast_to(
-                e, self.c.shape)
+            if type(e) is not np.ndarray or e.dtype != np.float64:
+                e = np.asarray(e, dtype=float)
+            self.e = e if e.shape == c.shape else np.broadcast_to(
+                e, c.shape)
 
     @property
     def degree(self):
@@ -389,14 +415,15 @@ class _P:
     @classmethod
     def const(cls, value, error=0.0):
         v = np.asarray(value, dtype=float)[..., None]
+        if type(error) is float and error == 0.0:
+            return cls(v)
         return cls(v, np.asarray(error, dtype=float)[..., None])
 
     def elevate(self, degree):
         k = degree - self.degree
         if k <= 0:
             return self
-        row = np.array([float(comb(k, j)) for j in range(k + 1)])
-        return self * _P(row)
+        return self * _elevation(k)
 
     def __add__(self, other):
         return self._combine(other, 1.0)
@@ -411,18 +438,41 @@ class _P:
         e = (p.e + q.e + _ROUND * np.abs(c) + _TINY) * _GROW
         return _P(c, e)
 
+    def _like(self, c, e):
+        """Return a polynomial with this one's exactness (``e``: its error)."""
+        p = _P(c, e)
+        p.exact = self.exact
+        return p
+
     def __neg__(self):
-        return _P(-self.c, self.e)
+        return self._like(-self.c, self.e)
 
     def __mul__(self, other):
+        """Product with its error bound.
+
+        The bound is ``conv(e_a, |b| + e_b) + conv(|a|, e_b) + gamma
+        conv(|a|, |b|)`` (then the allowances).  Where a factor is exact
+        (``e = 0``), the terms with its error are sums of zeros: they are
+        left out, which gives the same floats as long as the coefficients
+        are finite (else the full formula runs, so that the infinities
+        and NaNs are the same too).
+        """
         if not isinstance(other, _P):
             other = _P.const(other)
         m, n = self.degree, other.degree
         ac, bc = np.abs(self.c), np.abs(other.c)
         c = _conv(self.c, other.c)
         rounding = _gamma((m + 1) * (n + 1) + 1)
-        e = (_conv(self.e, bc + other.e) + _conv(ac, other.e)
-             + rounding * _conv(ac, bc) + _TINY) * _GROW
+        if (self.exact or other.exact) and np.isfinite(c).all():
+            e = rounding * _conv(ac, bc)
+            if not other.exact:
+                e = _conv(ac, other.e) + e
+            elif not self.exact:
+                e = _conv(self.e, bc) + e
+            e = (e + _TINY) * _GROW
+        else:
+            e = (_conv(self.e, bc + other.e) + _conv(ac, other.e)
+                 + rounding * _conv(ac, bc) + _TINY) * _GROW
         return _P(c, e)
 
     def total(self, axis):
@@ -437,11 +487,12 @@ class _P:
         if not isinstance(index, tuple):
             index = (index,)
         index = index + (Ellipsis, slice(None))
-        return _P(self.c[index], self.e[index])
+        return self._like(self.c[index], self.e[index])
 
     def expand(self, axis):
         """Insert a leading axis at ``axis`` (non-negative)."""
-        return _P(np.expand_dims(self.c, axis), np.expand_dims(self.e, axis))
+        index = (slice(None),) * axis + (None,)
+        return self._like(self.c[index], self.e[index])
 
 
 def _dot(p, q, axis):
@@ -477,12 +528,19 @@ def _rn(x, xx):
     e[idx, idx] = (e[idx, idx] + dc.e + _ROUND * np.abs(c[idx, idx])
                    + _TINY) * _GROW
     xe = x.elevate(d)
-    for (p, q, k, sign) in ((0, 1, 2, -1), (0, 2, 1, 1), (1, 0, 2, 1),
-                            (1, 2, 0, -1), (2, 0, 1, -1), (2, 1, 0, 1)):
-        c[p, q] += sign * 2.0 * xe.c[k]
-        e[p, q] = (e[p, q] + 2.0 * xe.e[k] + _ROUND * abs(c[p, q])
-                   + _TINY) * _GROW
+    # the skew part 2 [x]_x: entry (p, q) gets sign * 2 x_k
+    p, q, k = _SKEW
+    c[p, q] += _SKEW_SIGN * xe.c[k]
+    e[p, q] = (e[p, q] + 2.0 * xe.e[k] + _ROUND * np.abs(c[p, q])
+               + _TINY) * _GROW
     return _P(c, e)
+
+
+#: Rows, columns and components of ``2 [x]_x`` (off the diagonal), and
+#: the signs times 2.
+_SKEW = (np.array([0, 0, 1, 1, 2, 2]), np.array([1, 2, 0, 2, 0, 1]),
+         np.array([2, 1, 2, 0, 1, 0]))
+_SKEW_SIGN = np.array([-2.0, 2.0, 2.0, -2.0, -2.0, 2.0])[:, None]
 
 
 def _matvec(matrix, vector):
@@ -575,11 +633,16 @@ class Limits:
                         rad(self.platform_joint_angle[i])),
                     None if self.leg_length is None else
                     tuple(map(float, self.leg_length[i]))))
+        bounds = [(sign, tuple(map(float, bound)),
+                   tuple(abs(float(b)) for b in bound))
+                  for bound, sign in ((self.position_max, 1.0),
+                                      (self.position_min, -1.0))
+                  if bound is not None]
         return {'rotation': rad(self.rotation),
                 'step_rotation': rad(self.step_rotation),
                 'home': tuple(tuple(map(float, row))
                               for row in self.home_rotation),
-                'legs': legs}
+                'bounds': bounds, 'legs': legs}
 
     def _set_leg_length(self):
         if self.leg_length is not None:
@@ -714,8 +777,14 @@ class Limits:
                          'rotation': self.step_rotation}}
 
     # -- the conditions ---------------------------------------------------
-    def _conditions(self, ta, xa, tb=None, xb=None, steps=True):
+    def _conditions(self, ta, xa, tb=None, xb=None, steps=True,
+                    limits=True):
         """Polynomials of every limit and the codes' clauses.
+
+        ``steps=False`` leaves the step limits out, ``limits=False`` all
+        the others: the rows that remain are the same floats as in the
+        whole set (every row is elevated to the whole set's degree,
+        :meth:`_degree`).
 
         Returns
         -------
@@ -748,9 +817,9 @@ class Limits:
             x = _line(xa, xb if seg else None)               # (3,)
             xx = _dot(x, x, 0)
             sigma = _P.const(1.0) + xx
-            legs = self.leg_length is not None
-            base = self.base_joint_angle is not None
-            plat = self.platform_joint_angle is not None
+            legs = limits and self.leg_length is not None
+            base = limits and self.base_joint_angle is not None
+            plat = limits and self.platform_joint_angle is not None
             if legs or base or plat:
                 rn = _rn(x, xx)                              # (3, 3)
                 tmb = _rounded_line(ta - self.base_points,
@@ -785,13 +854,13 @@ class Limits:
                            batch, codes)
             for bound, key, sign in ((self.position_max, 'max', 1.0),
                                      (self.position_min, 'min', -1.0)):
-                if bound is None:
+                if bound is None or not limits:
                     continue
                 r = batch(_rounded_line(sign * (bound - ta),
                                         sign * (bound - tb) if seg else None))
                 for k in range(3):
                     codes.append((f'position_{key}:{_AXES[k]}', [[r[k]]]))
-            if self.rotation is not None:
+            if limits and self.rotation is not None:
                 c = math.cos(math.radians(self.rotation))
                 one_minus = _P.const(1.0 - c, _COS_ERROR + 2.5 * _ROUND)
                 one_plus = _P.const(1.0 + c, _COS_ERROR + 2.5 * _ROUND)
@@ -814,6 +883,8 @@ class Limits:
             if not batches:
                 return codes, np.zeros((0, 1)), np.zeros((0, 1))
             degree = max(p.degree for p in batches)
+            if not limits:
+                degree = self._degree(seg)     # the whole set's
             stack = [p.elevate(degree) for p in batches]
             c = np.concatenate([p.c for p in stack])
             e = np.concatenate([p.e for p in stack])
@@ -822,6 +893,23 @@ class Limits:
             eb = (e / binomials * (1.0 + 2.0 * _ROUND) + _ROUND * np.abs(b)
                   + _TINY) * _GROW
         return codes, b, eb
+
+    def _degree(self, segment):
+        """Return the degree in ``s`` of :meth:`_conditions`' rows.
+
+        The largest of every limit's polynomials (along a segment): 6 for
+        the legs and joint angles (``|w|^2``, ``(w . n)^2``), 2 for the
+        rotation and the steps (``x.x``, ``|t - t_a|^2``), 1 for the
+        position; 0 at a pose.
+        """
+        if not segment:
+            return 0
+        if self.leg_length is not None or self.base_joint_angle is not None \
+                or self.platform_joint_angle is not None:
+            return 6
+        if self.rotation is not None or self.has_step:
+            return 2
+        return 1
 
     @staticmethod
     def _cone(name, angles, axes, wn, ww, batch, codes):
@@ -879,46 +967,71 @@ class Limits:
                     for t, x in ends]
         except (TypeError, ValueError, OverflowError):
             return False
+        if any(len(t) != 3 or len(x) != 3 for t, x in ends):
+            return False
+        # The figures below are the ones of the plain formulas, unrolled
+        # (the same operations in the same order, so the same floats; the
+        # ``0 +`` of Python's sum kept): ``clear_many`` repeats them.
         (t0, x0), (t1, x1) = ends[0], ends[-1]
-        dt = math.sqrt(sum((p - q) * (p - q) for p, q in zip(t1, t0)))
-        dx = math.sqrt(sum((p - q) * (p - q) for p, q in zip(x1, x0)))
+        d0, d1, d2 = t1[0] - t0[0], t1[1] - t0[1], t1[2] - t0[2]
+        dt = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        d0, d1, d2 = x1[0] - x0[0], x1[1] - x0[1], x1[2] - x0[2]
+        dx = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
         if not dt + dx < 1e300:
             return False
         k = self._constants
+        rotation, step_rotation = k['rotation'], k['step_rotation']
+        step_translation = self.step_translation if len(ends) > 1 else None
+        step_rotation = step_rotation if len(ends) > 1 else None
+        bounds, legs = k['bounds'], k['legs']
+        (h00, h01, h02), (h10, h11, h12), (h20, h21, h22) = k['home']
+        atan2, sqrt = math.atan2, math.sqrt
         for t, x in ends:
-            big = abs(t[0]) + abs(t[1]) + abs(t[2])
+            tx, ty, tz = t
+            big = abs(tx) + abs(ty) + abs(tz)
             if not big < 1e300:
                 return False
-            xx = x[0] * x[0] + x[1] * x[1] + x[2] * x[2]
-            if k['rotation'] is not None and not (
-                    2.0 * math.atan(math.sqrt(xx)) * (1.0 + 1e-12)
-                    < k['rotation']):
+            a, b, c = x
+            xx = a * a + b * b + c * c
+            if rotation is not None and not (
+                    2.0 * math.atan(sqrt(xx)) * (1.0 + 1e-12) < rotation):
                 return False
-            for bound, sign in ((self.position_max, 1.0),
-                                (self.position_min, -1.0)):
-                if bound is None:
-                    continue
+            for sign, bound, size in bounds:
                 for j in range(3):
-                    b = float(bound[j])
-                    if not sign * (b - t[j]) > 1e-12 * (abs(b) + big):
+                    if not sign * (bound[j] - t[j]) > 1e-12 * (size[j] + big):
                         return False
-            if len(ends) > 1 and self.step_translation is not None and \
-                    not dt * (1.0 + 1e-12) + 1e-12 * big < \
-                    self.step_translation:
+            if step_translation is not None and not \
+                    dt * (1.0 + 1e-12) + 1e-12 * big < step_translation:
                 return False
-            if len(ends) > 1 and k['step_rotation'] is not None and \
-                    not 2.0 * dx * (1.0 + 1e-12) < k['step_rotation']:
+            if step_rotation is not None and not \
+                    2.0 * dx * (1.0 + 1e-12) < step_rotation:
                 return False
-            if not k['legs']:
+            if not legs:
                 continue
             if not xx < 1e12:
                 return False
-            r = _rodrigues_rows(x, xx, k['home'])
-            for i, (a, b, a_norm, ab_one, base, plat, lim) in enumerate(
-                    k['legs']):
-                u = [t[p] + r[p][0] * a[0] + r[p][1] * a[1] + r[p][2] * a[2]
-                     - b[p] for p in range(3)]
-                length = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+            # R_home R(x) as _rodrigues_rows computes it
+            d = 1.0 + xx
+            e = 1.0 - xx
+            q00, q01, q02 = e + 2 * a * a, 2 * (a * b - c), 2 * (a * c + b)
+            q10, q11, q12 = 2 * (a * b + c), e + 2 * b * b, 2 * (b * c - a)
+            q20, q21, q22 = 2 * (a * c - b), 2 * (b * c + a), e + 2 * c * c
+            r00 = (0 + h00 * q00 + h01 * q10 + h02 * q20) / d
+            r01 = (0 + h00 * q01 + h01 * q11 + h02 * q21) / d
+            r02 = (0 + h00 * q02 + h01 * q12 + h02 * q22) / d
+            r10 = (0 + h10 * q00 + h11 * q10 + h12 * q20) / d
+            r11 = (0 + h10 * q01 + h11 * q11 + h12 * q21) / d
+            r12 = (0 + h10 * q02 + h11 * q12 + h12 * q22) / d
+            r20 = (0 + h20 * q00 + h21 * q10 + h22 * q20) / d
+            r21 = (0 + h20 * q01 + h21 * q11 + h22 * q21) / d
+            r22 = (0 + h20 * q02 + h21 * q12 + h22 * q22) / d
+            axes = {}
+            for (a0, a1, a2), (b0, b1, b2), a_norm, ab_one, base, plat, \
+                    lim in legs:
+                u0 = tx + r00 * a0 + r01 * a1 + r02 * a2 - b0
+                u1 = ty + r10 * a0 + r11 * a1 + r12 * a2 - b1
+                u2 = tz + r20 * a0 + r21 * a1 + r22 * a2 - b2
+                length = sqrt(u0 * u0 + u1 * u1 + u2 * u2)
                 move = 0.5 * dt + a_norm * dx                     # D_i
                 slack = 1e-12 * (big + ab_one + move)
                 if not length > 2.0 * (move + slack):
@@ -929,17 +1042,124 @@ class Limits:
                     return False
                 turn = 0.5 * math.pi * (move + slack) / length + 1e-12
                 if base is not None:
-                    n, alpha = base
-                    if not _angle_of(u, n) + turn < alpha:
+                    (n0, n1, n2), alpha = base
+                    cx = u1 * n2 - u2 * n1
+                    cy = u2 * n0 - u0 * n2
+                    cz = u0 * n1 - u1 * n0
+                    if not atan2(sqrt(cx * cx + cy * cy + cz * cz),
+                                 u0 * n0 + u1 * n1 + u2 * n2) + turn < alpha:
                         return False
                 if plat is not None:
                     n, alpha = plat
-                    m = [-(r[p][0] * n[0] + r[p][1] * n[1] + r[p][2] * n[2])
-                         for p in range(3)]
-                    if not _angle_of(u, m) + turn + dx * (1.0 + 1e-12) \
-                            + 1e-12 < alpha:
+                    m = axes.get(n)
+                    if m is None:                   # -R n, once per axis
+                        n0, n1, n2 = n
+                        m = axes[n] = (-(r00 * n0 + r01 * n1 + r02 * n2),
+                                       -(r10 * n0 + r11 * n1 + r12 * n2),
+                                       -(r20 * n0 + r21 * n1 + r22 * n2))
+                    n0, n1, n2 = m
+                    cx = u1 * n2 - u2 * n1
+                    cy = u2 * n0 - u0 * n2
+                    cz = u0 * n1 - u1 * n0
+                    if not atan2(sqrt(cx * cx + cy * cy + cz * cz),
+                                 u0 * n0 + u1 * n1 + u2 * n2) + turn \
+                            + dx * (1.0 + 1e-12) + 1e-12 < alpha:
                         return False
         return True
+
+    def clear_many(self, ta, xa, tb=None, xb=None):
+        """Tell, for many poses or segments at once, where :meth:`_clear` holds.
+
+        The same figures as :meth:`_clear`, elementwise and in the same
+        order of operations (numpy's ``+ - * / sqrt`` round as Python's
+        do, so they are the same floats), except the arc tangents:
+        numpy's ``arctan`` and ``arctan2`` may differ from :mod:`math`'s
+        by a few units in the last place, so every angle must clear its
+        bound by :data:`ANGLE_SLACK` (1e-9 rad) more.  So a row that is
+        True here is True for :meth:`_clear`, and then
+        :meth:`violations` (at a pose, no step limit) finds nothing and
+        :meth:`check_segment` returns 1.0; a False row may still be clear
+        (ask the per-pose calls).
+
+        Parameters
+        ----------
+        ta, xa : array-like, shape (n, 3)
+            Positions and Rodrigues parameters (from home) of the poses,
+            or of the segments' starts.
+        tb, xb : array-like, shape (n, 3), optional
+            The segments' ends.
+
+        Returns
+        -------
+        ndarray of bool, shape (n,)
+        """
+        ta = np.asarray(ta, dtype=float).reshape(-1, 3)
+        xa = np.asarray(xa, dtype=float).reshape(-1, 3)
+        n = ta.shape[0]
+        if self.empty:
+            return np.ones(n, dtype=bool)
+        ends = [(ta, xa)]
+        if tb is not None:
+            ends.append((np.asarray(tb, dtype=float).reshape(-1, 3),
+                         np.asarray(xb, dtype=float).reshape(-1, 3)))
+        k = self._constants
+        slack_angle = ANGLE_SLACK
+        with np.errstate(all='ignore'):
+            (t0, x0), (t1, x1) = ends[0], ends[-1]
+            d = t1 - t0
+            dt = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
+                         + d[:, 2] * d[:, 2])
+            d = x1 - x0
+            dx = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
+                         + d[:, 2] * d[:, 2])
+            ok = dt + dx < 1e300
+            for t, x in ends:
+                big = np.abs(t[:, 0]) + np.abs(t[:, 1]) + np.abs(t[:, 2])
+                ok &= big < 1e300
+                xx = x[:, 0] * x[:, 0] + x[:, 1] * x[:, 1] + x[:, 2] * x[:, 2]
+                if k['rotation'] is not None:
+                    ok &= 2.0 * np.arctan(np.sqrt(xx)) * (1.0 + 1e-12) + \
+                        slack_angle < k['rotation']
+                for bound, sign in ((self.position_max, 1.0),
+                                    (self.position_min, -1.0)):
+                    if bound is None:
+                        continue
+                    for j in range(3):
+                        b = float(bound[j])
+                        ok &= sign * (b - t[:, j]) > 1e-12 * (abs(b) + big)
+                if len(ends) > 1 and self.step_translation is not None:
+                    ok &= dt * (1.0 + 1e-12) + 1e-12 * big < \
+                        self.step_translation
+                if len(ends) > 1 and k['step_rotation'] is not None:
+                    ok &= 2.0 * dx * (1.0 + 1e-12) < k['step_rotation']
+                if not k['legs']:
+                    continue
+                ok &= xx < 1e12
+                r = _rodrigues_rows(x.T, xx, k['home'])
+                for a, b, a_norm, ab_one, base, plat, lim in k['legs']:
+                    u = [t[:, p] + r[p][0] * a[0] + r[p][1] * a[1]
+                         + r[p][2] * a[2] - b[p] for p in range(3)]
+                    length = np.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+                    move = 0.5 * dt + a_norm * dx
+                    slack = 1e-12 * (big + ab_one + move)
+                    ok &= length > 2.0 * (move + slack)
+                    if lim is not None:
+                        ok &= (lim[0] < length - move - slack) & (
+                            length + move + slack < lim[1])
+                    turn = 0.5 * math.pi * (move + slack) / length + 1e-12
+                    if base is not None:
+                        axis, alpha = base
+                        ok &= _angles_of(u, axis) + turn + slack_angle < alpha
+                    if plat is not None:
+                        axis, alpha = plat
+                        m = [-(r[p][0] * axis[0] + r[p][1] * axis[1]
+                               + r[p][2] * axis[2]) for p in range(3)]
+                        ok &= _angles_of(u, m) + turn + dx * (1.0 + 1e-12) \
+                            + 1e-12 + slack_angle < alpha
+        return ok & np.all(np.isfinite(ta), axis=1) & \
+            np.all(np.isfinite(xa), axis=1) & np.all(
+                np.isfinite(ends[-1][0]), axis=1) & np.all(
+                np.isfinite(ends[-1][1]), axis=1)
 
     # -- at a pose --------------------------------------------------------
     def violations(self, t, x, previous=None):
@@ -961,28 +1181,34 @@ class Limits:
             rounding of its bound is listed too.  Codes as in
             :data:`CODES`, legs numbered from 1.
         """
-        if self.empty or (previous is None and self._clear(t, x)):
+        if self.empty:
+            return []
+        steps = previous is not None and self.has_step
+        clear = self._clear(t, x)
+        if clear and not steps:
             return []
         t = np.asarray(t, dtype=float)
         x = np.asarray(x, dtype=float)
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(x))):
             raise ValueError('violations: expected a finite pose')
-        if self._clear(t, x):
+        if clear:
             found = []
         else:
             codes, b, e = self._conditions(t, x, steps=False)
+            b, e = b[:, :1].tolist(), e[:, :1].tolist()
             found = [code for code, clauses in codes
-                     if _state(b[:, :1], e[:, :1], clauses) != 1]
+                     if _state(b, e, clauses) != 1]
         with np.errstate(all='ignore'):
             out = [Violation(code, *self._figures(code, t, x))
                    for code in found]
-        if previous is not None and self.has_step:
+        if steps:
             t0 = np.asarray(previous[0], dtype=float)
             x0 = np.asarray(previous[1], dtype=float)
-            codes, b, e = self._conditions(t0, x0, t, x)
+            # only the step conditions, at the segment's end
+            codes, b, e = self._conditions(t0, x0, t, x, limits=False)
+            b, e = b[:, -1:].tolist(), e[:, -1:].tolist()
             for code, clauses in codes:
-                if code.startswith('step_') and \
-                        _state(b[:, -1:], e[:, -1:], clauses) != 1:
+                if _state(b, e, clauses) != 1:
                     out.append(Violation(code, *self._step_figures(
                         code, t0, x0, t, x)))
         return out
@@ -1116,6 +1342,15 @@ def _angle_of(u, n):
                       u[0] * n[0] + u[1] * n[1] + u[2] * n[2])
 
 
+def _angles_of(u, n):
+    """:func:`_angle_of` elementwise (``u``, ``n``: 3 arrays or floats)."""
+    cx = u[1] * n[2] - u[2] * n[1]
+    cy = u[2] * n[0] - u[0] * n[2]
+    cz = u[0] * n[1] - u[1] * n[0]
+    return np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz),
+                      u[0] * n[0] + u[1] * n[1] + u[2] * n[2])
+
+
 def _angle_between(a, b):
     return math.degrees(math.atan2(float(np.linalg.norm(np.cross(a, b))),
                                    float(a @ b)))
@@ -1124,35 +1359,52 @@ def _angle_between(a, b):
 # -- the sign decisions ------------------------------------------------------
 
 def _state(b, e, clauses):
-    """+1 if every clause holds on the piece, -1 if one fails, else 0."""
-    inside = np.all(b > e, axis=1)
-    outside = np.all(b < -e, axis=1)
+    """+1 if every clause holds on the piece, -1 if one fails, else 0.
+
+    ``b``, ``e``: the rows' coefficients and error bounds, as lists of
+    floats (pieces are small: plain Python beats numpy's per-call cost).
+    """
+    inside = {}
     result = 1
     for clause in clauses:
-        if any(inside[i] for i in clause):
-            continue
-        if all(outside[i] for i in clause):
-            return -1
-        result = 0
+        for i in clause:
+            held = inside.get(i)
+            if held is None:
+                held = inside[i] = all(
+                    x > y for x, y in zip(b[i], e[i]))
+            if held:
+                break
+        else:
+            if all(all(x < -y for x, y in zip(b[i], e[i])) for i in clause):
+                return -1
+            result = 0
     return result
 
 
 def _halves(b, e):
-    """Split every row at 1/2 (de Casteljau), carrying the error bounds."""
-    n = b.shape[1]
-    left_b, left_e = [b[:, 0]], [e[:, 0]]
-    right_b, right_e = [b[:, -1]], [e[:, -1]]
-    for _ in range(n - 1):
-        nb = (b[:, :-1] + b[:, 1:]) * 0.5
-        e = (e[:, :-1] + e[:, 1:]) * 0.5000000000000003 + \
-            2.3e-16 * np.abs(nb) + _TINY
-        b = nb
-        left_b.append(b[:, 0])
-        left_e.append(e[:, 0])
-        right_b.append(b[:, -1])
-        right_e.append(e[:, -1])
-    return ((np.stack(left_b, 1), np.stack(left_e, 1)),
-            (np.stack(right_b[::-1], 1), np.stack(right_e[::-1], 1)))
+    """Split every row at 1/2 (de Casteljau), carrying the error bounds.
+
+    Rows are lists of floats; the arithmetic is elementwise (the same
+    floats as the array form ``(b[:-1] + b[1:]) * 0.5``, ...).
+    """
+    left_b, left_e, right_b, right_e = [], [], [], []
+    tiny = _TINY
+    for rb, re in zip(b, e):
+        lb, le, hb, he = [rb[0]], [re[0]], [rb[-1]], [re[-1]]
+        for _ in range(len(rb) - 1):
+            nb = [(p + q) * 0.5 for p, q in zip(rb, rb[1:])]
+            re = [(p + q) * 0.5000000000000003 + 2.3e-16 * abs(v) + tiny
+                  for p, q, v in zip(re, re[1:], nb)]
+            rb = nb
+            lb.append(rb[0])
+            le.append(re[0])
+            hb.append(rb[-1])
+            he.append(re[-1])
+        left_b.append(lb)
+        left_e.append(le)
+        right_b.append(hb[::-1])
+        right_e.append(he[::-1])
+    return (left_b, left_e), (right_b, right_e)
 
 
 def _prefix(b, e, clauses, stop=1.0):
@@ -1162,7 +1414,8 @@ def _prefix(b, e, clauses, stop=1.0):
     proved, so the first piece that is not ends the admissible prefix.
     The search ends at ``stop`` (a smaller fraction is already known).
     """
-    if _state(b[:, :1], e[:, :1], clauses) != 1:
+    b, e = np.asarray(b).tolist(), np.asarray(e).tolist()
+    if _state([r[:1] for r in b], [r[:1] for r in e], clauses) != 1:
         return 0.0
     stack = [(0.0, 1.0, b, e, 0)]
     pieces = 0
@@ -1191,7 +1444,7 @@ def _walk(b, e, clauses):
     (float, list of (float, str))
     """
     pieces = []                                  # (lo, hi, state)
-    stack = [(0.0, 1.0, b, e, 0)]
+    stack = [(0.0, 1.0, np.asarray(b).tolist(), np.asarray(e).tolist(), 0)]
     count = 0
     while stack:
         lo, hi, b, e, depth = stack.pop()
