@@ -268,25 +268,79 @@ def test_replay_is_guard_step_pose_by_pose(config):
         assert sent == v.forwarded, k
 
 
-#: Limits that the twist stream of :func:`_stream` runs into: the stroke
-#: and the joint cones near the Fichter twist, the z box at the stream's
-#: peaks, the rotation from home past 97 degrees.
-TIGHT = {'leg_length': [0.30, 0.47], 'base_joint_angle': 50,
-         'platform_joint_angle': 52,
-         'position': {'min': [-0.01, -0.01, 0.292],
-                      'max': [0.01, 0.01, 0.308]},
-         'rotation': 97}
+#: Limits around the stream of :func:`_hostile`: its calm part stays well
+#: inside them (the bulk path), its bumps run into every kind.
+LIMITS = {'leg_length': [0.30, 0.48], 'base_joint_angle': 51.3,
+          'platform_joint_angle': 53,
+          'position': {'min': [-0.015, -0.015, 0.29],
+                       'max': [0.015, 0.015, 0.31]},
+          'rotation': 97}
+
+#: Bumps of :func:`_hostile`, in turn: what each pushes past its limit.
+BUMPS = ('z_up', 'x_out', 'twist', 'z_down', 'tilt', 'y_out')
 
 
 def _limited(extra=None):
     from fpm_guard.core.limits import Limits
     m = Mechanism.from_file()
-    m.limits = Limits.from_mechanism(dict(TIGHT, **(extra or {})), m)
+    m.limits = Limits.from_mechanism(dict(LIMITS, **(extra or {})), m)
     return m
 
 
+def _qmul(a, b):
+    """Hamilton products of rows of quaternions (x, y, z, w)."""
+    x1, y1, z1, w1 = a.T
+    x2, y2, z2, w2 = b.T
+    return np.c_[w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                 w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                 w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+                 w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2]
+
+
+def _hostile(n, seed=5, width=40, every=800, first=400):
+    """Calm twists about z inside :data:`LIMITS`, with a bump every 800.
+
+    Each bump (``width`` commands, a half sine) pushes one figure past its
+    limit and back (:data:`BUMPS`): the height up and down (the box, the
+    strokes), x and y out of the box, a tilt (the platform joints), and a
+    twist to 100 degrees (across the Fichter singularity at 90, then past
+    the strokes, the base joints and the rotation from home).  So most
+    commands are clear of every limit and a few hundred are not.
+    """
+    rng = np.random.default_rng(seed)
+    s = np.linspace(0.0, 6.0 * np.pi, n)
+    deg = 45.0 + 20.0 * np.sin(s) + rng.normal(0.0, 0.3, n)
+    t = np.c_[rng.normal(0.0, 1e-4, (n, 2)), 0.3 + 0.003 * np.sin(3 * s)]
+    tilt = np.zeros(n)
+    bump = np.sin(np.pi * np.arange(width) / (width - 1))
+    for k, start in enumerate(range(first, n - width, every)):
+        w = slice(start, start + width)
+        kind = BUMPS[k % len(BUMPS)]
+        if kind in ('z_up', 'z_down'):
+            t[w, 2] += (0.016 if kind == 'z_up' else -0.016) * bump
+        elif kind in ('x_out', 'y_out'):
+            t[w, 0 if kind == 'x_out' else 1] += 0.025 * bump
+        elif kind == 'twist':
+            deg[w] += (100.0 - deg[w]) * bump
+        else:
+            tilt[w] += 25.0 * bump
+    h = np.radians(tilt) / 2.0
+    q = _qmul(np.c_[np.sin(h), np.zeros((n, 2)), np.cos(h)],
+              np.c_[np.zeros((n, 2)), np.sin(np.radians(deg) / 2.0),
+                    np.cos(np.radians(deg) / 2.0)])
+    q *= rng.uniform(0.5, 2.0, (n, 1))
+    q[100] = [0.0, 0.0, 0.0, 0.0]           # invalid: zero quaternion
+    t[200] = [np.nan, 0.0, 0.0]             # invalid: not finite
+    q[300] = [0.0, 0.0, 1.0, 1e-9]          # invalid: half turn
+    return t, q
+
+
 def _replayed(mech, config, t, q, size=3000):
-    """Return what :class:`batch.Replay` says of every command, in order."""
+    """Return what :class:`batch.Replay` says of every command, in order.
+
+    Rows decided in bulk carry no codes, no fraction and no limits (as the
+    guard's ``pass`` and ``flag``).
+    """
     replay = batch.Replay(mech, config)
     got = []
     for lo in range(0, len(t), size):
@@ -299,12 +353,33 @@ def _replayed(mech, config, t, q, size=3000):
                 got.append((batch.VERDICTS[chunk.verdict[i]],
                             chunk.metric[i], action,
                             (tuple(ev.raw_t[i]), tuple(ev.raw_q[i])), (),
-                            None))
+                            None, ()))
             else:
                 assert batch.VERDICTS[chunk.verdict[i]] == v.verdict
                 got.append((v.verdict, v.metric, action, v.forwarded,
-                            v.codes, v.executable_fraction))
+                            v.codes, v.executable_fraction, v.limits))
     return replay, got
+
+
+def _stepped(mech, config, t, q):
+    """Return what :meth:`Guard.step` says of every command, in order."""
+    g = Guard(mech, config)
+    return [g.step(tuple(a.tolist()), tuple(b.tolist())) for a, b in zip(t, q)]
+
+
+def _same(ref, got):
+    """Assert that every row of a replay is the guard's verdict."""
+    for k, (v, row) in enumerate(zip(ref, got)):
+        verdict, metric, action, sent, codes, fraction, limits = row
+        assert verdict == v.verdict, k
+        assert metric == v.metric or (math.isnan(metric)
+                                      and math.isnan(v.metric)), k
+        want = 'drop' if v.forwarded is None else (
+            'hold' if v.held else 'forward')
+        assert action == want, k
+        assert sent == v.forwarded, k
+        assert (codes, fraction, limits) == (
+            v.codes, v.executable_fraction, v.limits), k
 
 
 LIMIT_CONFIGS = [GuardConfig(), GuardConfig(on_reject='clamp'),
@@ -316,65 +391,44 @@ LIMIT_CONFIGS = [GuardConfig(), GuardConfig(on_reject='clamp'),
 
 @pytest.mark.parametrize('config', LIMIT_CONFIGS)
 def test_replay_with_limits_and_clamp_is_guard_step(config):
-    t, q = _stream(10000, seed=5)
-    g = Guard(_limited(), config)
-    ref = [g.step(tuple(a.tolist()), tuple(b.tolist())) for a, b in zip(t, q)]
-    replay, got = _replayed(_limited(), config, t, q)
+    t, q = _hostile(10000)
+    ref = _stepped(_limited(), config, t, q)
+    # chunks of 2810: a chunk ends inside the bump at 2800
+    replay, got = _replayed(_limited(), config, t, q, size=2810)
     verdicts = [v.verdict for v in ref]
+    families = {c.partition(':')[0] for v in ref for c in v.codes}
+    assert {'leg_length_max', 'leg_length_min', 'base_joint_angle',
+            'platform_joint_angle', 'position_max', 'position_min',
+            'rotation', 'invalid'} <= families
+    assert verdicts.count('reject_invalid') == 3
+    if config.check_segment:
+        assert 'crossing' in families       # the Fichter twist, inside
     if config.mode == 'filter':
-        assert 'reject_limits' in verdicts or 'clamp' in verdicts
+        assert verdicts.count('reject_limits') > 50
     if config.on_reject == 'clamp':
-        assert verdicts.count('clamp') > 50
-        codes = {c.partition(':')[0] for v in ref for c in v.codes}
-        assert {'leg_length_max', 'position_max', 'rotation'} <= codes
-    assert replay.bulk > 1000                # the bulk path is used
-    for k, (v, row) in enumerate(zip(ref, got)):
-        verdict, metric, action, sent, codes, fraction = row
-        assert verdict == v.verdict, k
-        assert metric == v.metric or (math.isnan(metric)
-                                      and math.isnan(v.metric)), k
-        want = 'drop' if v.forwarded is None else (
-            'hold' if v.held else 'forward')
-        assert action == want, k
-        assert sent == v.forwarded, k
-        if verdict not in ('pass', 'flag'):
-            assert (codes, fraction) == (v.codes, v.executable_fraction), k
+        clamps = [v for v in ref if v.verdict == 'clamp']
+        assert len(clamps) > 15
+        assert all(v.clamped and 0.0 < v.executable_fraction < 1.0
+                   for v in clamps)
+        held = [v for v in ref if v.held]
+        assert held and all(v.executable_fraction == 0.0 for v in held
+                            if v.verdict != 'reject_invalid')
+    # most commands in bulk, a few hundred by the guard itself
+    assert replay.bulk > 9000
+    assert 150 < len(t) - replay.bulk < 1000
+    _same(ref, got)
 
 
 def test_replay_with_step_limits_is_guard_step():
-    t, q = _stream(1500, seed=6)
-    extra = {'step': {'translation': 0.004, 'rotation': 0.6}}
+    t, q = _hostile(1500, seed=6, every=300, first=100)
+    extra = {'step': {'translation': 0.0015, 'rotation': 1.5}}
     config = GuardConfig(on_reject='clamp')
-    g = Guard(_limited(extra), config)
-    ref = [g.step(tuple(a.tolist()), tuple(b.tolist())) for a, b in zip(t, q)]
+    ref = _stepped(_limited(extra), config, t, q)
     _, got = _replayed(_limited(extra), config, t, q, size=500)
     codes = {c for v in ref for c in v.codes}
-    assert 'step_rotation' in codes
-    assert [r[:4] for r in got] == [(v.verdict, v.metric,
-                                     'drop' if v.forwarded is None else
-                                     ('hold' if v.held else 'forward'),
-                                     v.forwarded) for v in ref]
-
-
-def test_clear_many_implies_the_per_pose_proof():
-    from fpm_guard.core.limits import Limits
-    m = Mechanism.from_file()
-    lim = Limits.from_mechanism(dict(TIGHT, rotation=60, step={
-        'translation': 0.05, 'rotation': 20}), m)
-    rng = np.random.default_rng(3)
-    n = 4000
-    ta = np.c_[rng.uniform(-0.012, 0.012, (n, 2)),
-               rng.uniform(0.29, 0.31, n)]
-    xa = rng.normal(0.0, 0.25, (n, 3))
-    tb = ta + rng.normal(0.0, 0.002, (n, 3))
-    xb = xa + rng.normal(0.0, 0.02, (n, 3))
-    for args in ((ta, xa), (ta, xa, tb, xb)):
-        fast = lim.clear_many(*args)
-        slow = np.array([lim._clear(*(a[i] for a in args))
-                         for i in range(n)])
-        assert not np.any(fast & ~slow)
-        assert 100 < fast.sum() < n and fast.sum() >= 0.99 * slow.sum()
-    assert not lim.clear_many([[np.nan, 0.0, 0.3]], [[0.0, 0.0, 0.0]])[0]
+    assert {'step_rotation', 'step_translation'} <= codes
+    assert 'clamp' in {v.verdict for v in ref}
+    _same(ref, got)
 
 
 def _write_bag(path, t, q, frame='base'):

@@ -268,7 +268,9 @@ def step_slopes(mech, v0, v1, window=WINDOW):
     """Bounds of ``|N(b) - N(a)|`` for many steps, over shared boxes.
 
     Each window of steps shares the box ``1.2 c + 4 pad`` about the origin,
-    ``c`` the largest ``|coordinate|`` of its ends: at least the box that
+    ``c`` the largest ``|coordinate|`` of its ends (NaN ends, of rows that
+    did not evaluate, left out: their own slopes are NaN, never certified;
+    an infinite end gives the window no bounds): at least the box that
     :meth:`Mechanism.step_certified` can be holding for any of its steps
     (it keeps a box ``o`` only while ``c <= o <= 1.2 c + 4 pad``).
 
@@ -292,7 +294,9 @@ def step_slopes(mech, v0, v1, window=WINDOW):
         delta = np.abs(v1 - v0)
         for lo in range(0, n, window):
             hi = min(n, lo + window)
-            c = corner[lo:hi].max(axis=0)
+            # rows that did not evaluate (NaN) have NaN slopes: they do
+            # not widen the box, and are never certified
+            c = np.fmax.reduce(corner[lo:hi], axis=0)
             if not np.all(np.isfinite(c)):
                 continue
             outer = LOOSE * c + pad
@@ -506,7 +510,30 @@ def _rank_svd(ev, rows, tolerance):
 
 #: Verdict codes of :class:`Replay` (index into ``VERDICTS``).
 VERDICTS = ('pass', 'flag', 'escape', 'reject_band', 'reject_crossing',
-            'reject_invalid')
+            'reject_invalid', 'reject_limits', 'clamp')
+
+#: :attr:`Replay.last` after a clamp: the last forwarded pose is no
+#: command of the stream (never ``index - 1`` of one).
+CLAMPED = -2
+
+
+def _limits_clear(limits, v0, v1, segment):
+    """Rows whose limits every check of :meth:`Guard.assess` proves.
+
+    The guard asks :meth:`Limits.violations` at the command (with the
+    step from the last forwarded pose ``v0``) and, when ``segment``,
+    :meth:`Limits.check_segment` along the step.  Without step limits
+    both answer "admissible" wherever :meth:`Limits._clear` holds (at the
+    command, and along the step), and :meth:`Limits.clear_many` is True
+    only where that holds.  With step limits the guard's exact step
+    conditions decide: no row is decided in bulk.
+    """
+    if limits.has_step:
+        return np.zeros(len(v1), dtype=bool)
+    ok = limits.clear_many(v1[:, :3], v1[:, 3:])
+    if segment:
+        ok &= limits.clear_many(v0[:, :3], v0[:, 3:], v1[:, :3], v1[:, 3:])
+    return ok
 
 
 @dataclass
@@ -535,6 +562,13 @@ class Replay:
     runs of those are decided at once (the hysteresis as a forward fill).
     Every other command goes through a real :class:`Guard` (whose state is
     set to the stream's) over a :class:`StepChecker`.
+
+    With limits (``mechanism.limits``), a command is decided in bulk only
+    where :meth:`Limits.clear_many` proves its limits at the pose and
+    along the step (what the guard's own checks then accept; never with
+    step limits); the rest, ``reject_limits`` and every ``clamp``
+    included, is the guard's.  After a clamp the last forwarded pose is
+    the clamped one, so the next command is the guard's too.
     """
 
     def __init__(self, mech, config):
@@ -586,14 +620,17 @@ class Replay:
         with np.errstate(invalid='ignore'):
             valid &= np.isfinite(metric)
             fast = valid & ev.certain & (metric > cfg.reject_band)
+        v = ends(ev)
+        prev = self._prev if self._prev is not None else v[:1]
+        v0 = np.concatenate([prev, v[:-1]])
         if cfg.check_segment:
-            v = ends(ev)
-            prev = self._prev if self._prev is not None else v[:1]
-            v0 = np.concatenate([prev, v[:-1]])
             slopes = step_slopes(self.mechanism, v0, v)
             joined = _Joined(ev, self._prev_fields)
             a = np.arange(-1, n - 1)
             fast &= joined.certified(a, np.arange(n), slopes)
+        limits = getattr(self.mechanism, 'limits', None)
+        if limits is not None and not limits.empty:
+            fast &= _limits_clear(limits, v0, v, cfg.check_segment)
         self._prev = ends(ev)[-1:] if n else self._prev
         verdict = np.zeros(n, dtype=np.int8)
         action = np.zeros(n, dtype=np.int8)
@@ -636,7 +673,9 @@ class Replay:
             elif vd.held:
                 action[pos] = 1
             else:
-                self.last = base + pos
+                # A clamped pose is not the command: the next command's
+                # step starts from it, so the guard decides that one too.
+                self.last = CLAMPED if vd.clamped else base + pos
                 self._last_eval = self.guard.last
                 self._last_pose = self.guard.last_pose
                 self._last_index = None
@@ -666,7 +705,7 @@ class Replay:
 
     @property
     def last_pose(self):
-        """The last forwarded command as given (what ``hold`` re-sends)."""
+        """Return the last forwarded pose as given (what ``hold`` re-sends)."""
         return self._last_pose
 
 
