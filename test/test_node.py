@@ -102,6 +102,7 @@ def shared(ros, tmp_path_factory):
     text = log.read_text()
     assert rc == 0, text
     assert 'Traceback' not in text
+    assert client.spin_errors == []
 
 
 @pytest.fixture

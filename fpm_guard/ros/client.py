@@ -205,6 +205,8 @@ class GuardClient:
         self.list_client = self.node.create_client(
             ListParameters, f'{base}/list_parameters')
         self.reset_client = self.node.create_client(Trigger, f'{base}/reset')
+        #: Exceptions of the spin thread (it goes on spinning).
+        self.spin_errors = []
         self._probes = 0                # probes and sentinels sent
         #: ``{key: value}`` status of the last :meth:`sync` sentinel.
         self.last_probe = None
@@ -218,8 +220,13 @@ class GuardClient:
         while self._running:
             try:
                 self.executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001 - context shut down
-                return
+            except Exception as e:  # noqa: BLE001 - see spin_errors
+                if not self._running or not self.executor.context.ok():
+                    return          # closing, or the context shut down
+                # anything else: keep spinning (a dead thread would only
+                # show as answers that never come), and keep the error
+                self.spin_errors.append(e)
+                time.sleep(0.01)
 
     def _keep(self, store):
         def callback(msg):
