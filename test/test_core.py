@@ -76,7 +76,7 @@ def test_plain_float_path_matches_arrays_and_polynomial(seed):
         assert np.allclose(lengths, np.linalg.norm(j[:3].T, axis=1))
         e = mech.evaluate(t, q)
         single = mech.polynomial._single_value(
-            *mech.polynomial._single_terms(t.tolist(), x.tolist()))
+            *mech.polynomial._single_monomials(t.tolist(), x.tolist()))
         assert e.polynomial == pytest.approx(single, rel=1e-9)
         assert e.det_j == pytest.approx(np.linalg.det(j), rel=1e-9)
         assert np.allclose(e.points, mech.points(t, q))

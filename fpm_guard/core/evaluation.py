@@ -3,10 +3,10 @@
 from dataclasses import dataclass
 from dataclasses import field
 from functools import cached_property
-import math
 
 from fpm_guard.core.classify import classify as _classify_pose
 from fpm_guard.core.jacobian import jacobian as _jacobian
+from fpm_guard.core.polynomial import distance_floats as _distance
 import numpy as np
 
 
@@ -65,25 +65,40 @@ class PoseEvaluation:
         return self.mechanism.points(self.position, self.orientation)
 
     @cached_property
+    def monomials(self):
+        """Monomial vectors of the polynomial at this pose, (20,), (84,).
+
+        The values of the position and rotation monomials (graded order,
+        :func:`fpm_guard.core.polynomial.monomials_floats`), no
+        coefficients.
+        """
+        return self.mechanism.polynomial._single_monomials(self.t, self.x)
+
+    @property
     def terms(self):
-        """Monomial vectors of the polynomial at this pose, (20,), (84,)."""
-        return self.mechanism.polynomial._single_terms(self.t, self.x)
+        """Return :attr:`monomials` (the former name, kept working).
+
+        "Terms" elsewhere means coefficient times monomial
+        (:meth:`SingularityPolynomial.terms`); these are monomials.
+        """
+        return self.monomials
 
     @cached_property
     def gradient(self):
         """``(dN/dt, dN/dx)``, shape (6,)."""
-        gt, gx = self.mechanism.polynomial._single_gradient(*self.terms)
+        gt, gx = self.mechanism.polynomial._single_gradient(*self.monomials)
         return np.concatenate([gt, gx])
 
     @cached_property
     def distance(self):
-        """First-order distance ``|N| / |grad N|_W`` to the locus, metres."""
-        g = self.gradient
-        length = self.mechanism.characteristic_length
-        norm = math.sqrt(g[:3] @ g[:3] + (g[3:] @ g[3:]) / (length * length))
-        if norm > 0.0:
-            return abs(self.polynomial) / norm
-        return 0.0 if self.polynomial == 0.0 else math.inf
+        """First-order distance ``|N| / |grad N|_W`` to the locus, metres.
+
+        :func:`fpm_guard.core.polynomial.distance_floats`: with ``L`` the
+        characteristic length, ``|N| / sqrt(|dN/dt|^2 + |dN/dx|^2 /
+        L^2)``; 0 on the locus where the gradient vanishes too.
+        """
+        return _distance(self.polynomial, self.gradient.tolist(),
+                         self.mechanism.characteristic_length)
 
     @property
     def mechanism_type(self):

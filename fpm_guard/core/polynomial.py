@@ -8,8 +8,9 @@ write ``w_i = t - B_i`` and ``r_i = R a_i``, so that ``u_i = w_i + r_i`` and
 
 * ``u_ijk``: a scalar that is affine in ``t`` and affine in the entries of
   ``R`` (eight terms; Eq. 14 with a general origin), and
-* ``v_kmn = (v_m . w_n)(v_k . r_n) - (v_m . r_n)(v_k . w_n)`` (Eqs. 16-17),
-  a difference of two products of such scalars.
+* ``v_kmn = (v_m . w_n)(v_k . r_n) - (v_m . r_n)(v_k . w_n)`` (Eqs. 16-17;
+  ``a x (b x c) = (a . c) b - (a . b) c`` applied to ``v_m x v_n``), a
+  difference of two products of such scalars.
 
 Each such scalar is ``tau^T K rho`` with ``tau = (1, t1, t2, t3)`` and
 ``rho = (1, R_11, R_12, ..., R_33)``, a 4x10 matrix ``K``.  Then ``det J``
@@ -19,6 +20,13 @@ Rodrigues form ``R = Rn(x) / s(x)``, ``s = 1 + x.x`` (Eq. 20), a scalar is
 ``x``, so ``N = s^3 det J`` is the same signed sum of triple products of
 ``tau^T K rho~``: cubic in ``t``, of degree six in ``x``, exactly.
 
+Words.  A *monomial* is a product ``t1^a t2^b t3^c`` or ``x1^d x2^e x3^f``
+(or their product), without a coefficient; monomials are listed in graded
+order (:func:`monomial_exponents`).  A *term* is a summand: a coefficient
+times its monomial in ``N`` (what :meth:`SingularityPolynomial.terms`
+lists), or one product of an expansion (the 20 terms ``u_ijk v_lmn`` of
+Eq. 8, the eight of Eq. 14).
+
 References
 ----------
 R. Di Gregorio, Singularity-locus expression of a class of parallel
@@ -27,35 +35,251 @@ mechanisms, Eqs. (8), (14), (16)-(20).
 
 from functools import lru_cache
 from itertools import product
+import math
 from math import comb
 
 from fpm_guard.core.jacobian import SPLITS
 import numpy as np
 
+#: Degree of ``N`` in the position ``t``: each of the three factors of a
+#: triple product (``u_ijk`` and the two of ``v_kmn``) is affine in ``t``.
+POSITION_DEGREE = 3
 
-def _exponents(degree):
-    """Exponent triples of total degree <= ``degree``, graded order."""
+#: Degree of ``N`` in the Rodrigues parameters ``x``: each of the three
+#: factors is quadratic in ``x`` once multiplied by ``s = 1 + x.x``.
+ROTATION_DEGREE = 6
+
+#: Total degree of ``N`` (the paper's ninth-degree polynomial).
+TOTAL_DEGREE = POSITION_DEGREE + ROTATION_DEGREE
+
+
+def monomial_count(degree):
+    """Return the number of monomials of degree <= ``degree`` in 3 variables.
+
+    ``comb(degree + 3, 3)``: 20 for the position (degree 3), 84 for the
+    rotation (degree 6), 10 and 56 one degree lower (the partials).
+    """
+    return comb(degree + 3, 3)
+
+
+#: Position monomials (degree <= 3): 20.
+POSITION_MONOMIALS = monomial_count(POSITION_DEGREE)
+
+#: Rotation monomials (degree <= 6): 84.
+ROTATION_MONOMIALS = monomial_count(ROTATION_DEGREE)
+
+#: Monomials of a position partial ``dN/dt_k`` (degree <= 2): 10.
+POSITION_PARTIAL_MONOMIALS = monomial_count(POSITION_DEGREE - 1)
+
+#: Monomials of a rotation partial ``dN/dx_k`` (degree <= 5): 56.
+ROTATION_PARTIAL_MONOMIALS = monomial_count(ROTATION_DEGREE - 1)
+
+#: ``tau = (1, t1, t2, t3)`` and ``rho~`` (``s`` and the nine entries of
+#: ``Rn``): the lengths of the factors' two sides.
+_TAU = 4
+_RHO = 10
+
+
+def monomial_exponents(degree):
+    """Exponent triples of total degree <= ``degree``, graded order.
+
+    The one list of monomials that every table of this module (and
+    :attr:`SingularityPolynomial.t_exponents`, ``.x_exponents``) uses:
+    degree by degree, and within a degree in lexicographic order.
+
+    Returns
+    -------
+    ndarray of int, shape (monomial_count(degree), 3)
+    """
     return np.array([e for d in range(degree + 1)
                      for e in product(range(d + 1), repeat=3) if sum(e) == d],
-                    dtype=np.int64)
+                    dtype=np.int64).reshape(-1, 3)
+
+
+_exponents = monomial_exponents         # the former private name
+
+
+def _power_rule(degree):
+    """``(i, j)`` per power ``k``: ``v^k = v^i v^j`` (``k`` = 2 .. degree).
+
+    Squares of lower powers where ``k`` is a power of two, otherwise the
+    largest power of two times the rest (``v^3 = v^2 v``, ``v^5 = v^4 v``,
+    ``v^6 = v^4 v^2``).
+    """
+    rule = []
+    for k in range(2, degree + 1):
+        top = 1 << (k.bit_length() - 1)
+        rule.append((k // 2, k // 2) if top == k else (top, k - top))
+    return tuple(rule)
+
+
+def _powers_floats(value, degree):
+    """``[1, v, v^2, ..., v^degree]`` of one float (:func:`_power_rule`).
+
+    Products, not ``**``: a float power raises OverflowError where a
+    product gives inf (which the callers then refuse).
+    """
+    out = [1.0, value]
+    for i, j in _power_rule(degree):
+        out.append(out[i] * out[j])
+    return out
+
+
+def monomials(values, degree):
+    """Monomials of three variables in graded order, one column per point.
+
+    Every monomial of :func:`monomial_exponents` (``v1^a v2^b v3^c``),
+    grown degree by degree: each is a monomial one degree lower times one
+    variable (the first that it contains).
+
+    Parameters
+    ----------
+    values : array-like, shape (3, n)
+        The variables, one row each (``t`` or ``x`` transposed).
+    degree : int
+        :data:`POSITION_DEGREE` or :data:`ROTATION_DEGREE`.
+
+    Returns
+    -------
+    ndarray, shape (monomial_count(degree), n)
+
+    Notes
+    -----
+    :func:`monomials_floats` is the one-point twin (the guard's
+    per-message path).  The two multiply the same factors in different
+    orders (``v1^2 v2`` is ``(v2 v1) v1`` here, ``((v1 v1) v2) 1`` there;
+    powers by squaring there), each with at most ``d - 1`` roundings for a
+    monomial of degree ``d``: they agree to a relative ``2 (d - 1) 2^-53``
+    (away from underflow and overflow), and bit for bit up to degree 2.
+    """
+    v = np.ascontiguousarray(values, dtype=float)
+    out = np.empty((monomial_count(degree), v.shape[1]))
+    out[0] = 1.0
+    for cols, parents, var in _monomial_plan(degree):
+        out[cols] = out[parents] * v[var]
+    return out
+
+
+def monomials_floats(v1, v2, v3, degree):
+    """Monomials of one point in graded order, shape (monomial_count(degree),).
+
+    The plain-float twin of :func:`monomials`: powers of each variable
+    (by squaring), then ``(v1^a v2^b) v3^c`` as outer products.
+    """
+    return np.multiply.outer(np.multiply.outer(
+        _powers_floats(v1, degree), _powers_floats(v2, degree)),
+        _powers_floats(v3, degree)).ravel().take(_flat_index(degree))
+
+
+@lru_cache(maxsize=None)
+def _monomial_plan(degree):
+    """Per degree: (columns, parent columns, variable) that grow monomials."""
+    exps = _exponent_table(degree)
+    index = {tuple(e): i for i, e in enumerate(exps.tolist())}
+    plan = []
+    for d in range(1, degree + 1):
+        cols, parents, var = [], [], []
+        for i, e in enumerate(exps.tolist()):
+            if sum(e) != d:
+                continue
+            k = next(k for k in range(3) if e[k])
+            low = list(e)
+            low[k] -= 1
+            cols.append(i)
+            parents.append(index[tuple(low)])
+            var.append(k)
+        plan.append((np.array(cols), np.array(parents), np.array(var)))
+    return tuple(plan)
+
+
+def distance(value, gradient, characteristic_length):
+    r"""First-order distance ``|N| / |grad N|_W`` to the locus, a length.
+
+    .. math::
+
+        \delta = \frac{|N|}{\sqrt{|\partial N / \partial t|^2
+                  + |\partial N / \partial x|^2 / L^2}}
+
+    The rotational part of the gradient is weighted by the characteristic
+    length ``L`` so that the result is in metres.  Where the gradient
+    vanishes (or is NaN): 0 on the locus (``N = 0``), infinity elsewhere.
+
+    Parameters
+    ----------
+    value : array-like, shape (...)
+        ``N`` at the poses.
+    gradient : array-like, shape (..., 6)
+        ``(dN/dt, dN/dx)``.
+    characteristic_length : float
+        ``L``, metres.
+
+    Returns
+    -------
+    ndarray, shape (...)
+
+    Notes
+    -----
+    :func:`distance_floats` is the one-pose twin (the same operations in
+    the same order, so the same bits).
+    """
+    n = np.asarray(value, dtype=float)
+    g = np.asarray(gradient, dtype=float)
+    length = float(characteristic_length)
+    g0, g1, g2, g3, g4, g5 = np.moveaxis(g, -1, 0)
+    norm = np.sqrt(g0 * g0 + g1 * g1 + g2 * g2
+                   + (g3 * g3 + g4 * g4 + g5 * g5) / (length * length))
+    with np.errstate(divide='ignore', invalid='ignore'):
+        out = np.abs(n) / norm
+    # As the twin: where norm > 0 fails (0 or NaN), 0 on the locus, else
+    # infinity.
+    return np.where(norm > 0.0, out, np.where(n == 0.0, 0.0, np.inf))
+
+
+def distance_floats(value, gradient, characteristic_length):
+    """Return :func:`distance` of one pose, in plain floats.
+
+    ``gradient`` is six floats (or a (6,) array).
+    """
+    g0, g1, g2, g3, g4, g5 = gradient
+    norm = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2
+                     + (g3 * g3 + g4 * g4 + g5 * g5)
+                     / (characteristic_length * characteristic_length))
+    if norm > 0.0:
+        return abs(value) / norm
+    return 0.0 if value == 0.0 else math.inf
+
+
+@lru_cache(maxsize=None)
+def _exponent_table(degree):
+    return monomial_exponents(degree)
+
+
+@lru_cache(maxsize=None)
+def _flat_index(degree):
+    """Index of each monomial in the raveled outer product of the powers."""
+    e = _exponent_table(degree)
+    n = degree + 1
+    return e[:, 0] * n * n + e[:, 1] * n + e[:, 2]
 
 
 @lru_cache(maxsize=None)
 def _tables():
     """Geometry-independent tables: monomials and the ``rho~`` products."""
-    t_exp = _exponents(3)                                  # (20, 3)
-    x_exp = _exponents(6)                                  # (84, 3)
+    t_exp = monomial_exponents(POSITION_DEGREE)            # (20, 3)
+    x_exp = monomial_exponents(ROTATION_DEGREE)            # (84, 3)
     t_index = {tuple(e): i for i, e in enumerate(t_exp)}
     x_index = {tuple(e): i for i, e in enumerate(x_exp)}
     # tau_a tau_b tau_c -> t monomial (tau = 1, t1, t2, t3).
-    mt = np.zeros((64, len(t_exp)))
-    for n, (a, b, c) in enumerate(product(range(4), repeat=3)):
+    mt = np.zeros((_TAU ** 3, len(t_exp)))
+    for n, (a, b, c) in enumerate(product(range(_TAU), repeat=3)):
         e = [0, 0, 0]
         for k in (a, b, c):
             if k:
                 e[k - 1] += 1
         mt[n, t_index[tuple(e)]] = 1.0
-    # rho~ as polynomials in x: {exponent: coefficient}.
+    # rho~ = (s, Rn_11, ..., Rn_33) as polynomials in x, {exponent:
+    # coefficient}: Eq. (20) times s = 1 + x.x, i.e.
+    # Rn = 2 (x x^T + [x]_x) + (1 - x.x) I.
     unit = [(1, 0, 0), (0, 1, 0), (0, 0, 1)]
 
     def mono(*idx):
@@ -83,16 +307,16 @@ def _tables():
                     add(mono(k, k), -1.0)
             rho.append({e: c for e, c in poly.items() if c != 0.0})
     pair = {}
-    for p in range(10):
-        for q in range(10):
+    for p in range(_RHO):
+        for q in range(_RHO):
             acc = {}
             for e1, c1 in rho[p].items():
                 for e2, c2 in rho[q].items():
                     e = (e1[0] + e2[0], e1[1] + e2[1], e1[2] + e2[2])
                     acc[e] = acc.get(e, 0.0) + c1 * c2
             pair[p, q] = acc
-    mx = np.zeros((1000, len(x_exp)))
-    for n, (p, q, r) in enumerate(product(range(10), repeat=3)):
+    mx = np.zeros((_RHO ** 3, len(x_exp)))
+    for n, (p, q, r) in enumerate(product(range(_RHO), repeat=3)):
         for e1, c1 in pair[p, q].items():
             for e2, c2 in rho[r].items():
                 e = (e1[0] + e2[0], e1[1] + e2[1], e1[2] + e2[2])
@@ -138,11 +362,16 @@ def _dot_w(bi, a, absolute=False):
 def _dot_rot(k, a, b, home):
     """Add ``(A tau) . (R_home R(x) b)`` to the scalar ``k`` (4x10)."""
     g = home.T @ a                                          # (3, 4)
-    k[:, 1:] += np.einsum('pa,q->apq', g, b).reshape(4, 9)
+    k[:, 1:] += np.einsum('pa,q->apq', g, b).reshape(_TAU, _RHO - 1)
 
 
 def _factors(base, plat, home, absolute=False):
     """Return the 40 signed triple products (4x10 factors) summing to det J.
+
+    Per split ``{i, j, k} | {l, m, n}`` of Eq. (8) (``l`` is written
+    ``kk`` below): the factor ``u_ijk`` (Eq. 14) and the four scalars of
+    ``v_lmn`` (Eqs. 16-17), as ``sign u_ijk (x0 x1 - x2 x3)``, i.e. two
+    triple products.
 
     With ``absolute``, the same computation in absolute values: every input
     is taken as ``|input|``, every subtraction becomes an addition and
@@ -158,7 +387,13 @@ def _factors(base, plat, home, absolute=False):
         cjk, cki, cij = (_cross_ww(base[j], base[k], absolute),
                          _cross_ww(base[k], base[i], absolute),
                          _cross_ww(base[i], base[j], absolute))
-        u = np.zeros((4, 10))
+        # Eq. (14) with the origin at t (the paper's has it at P_1):
+        # u_ijk = u_i . (u_j x u_k), u = w + r, expands into eight terms,
+        #   w_i.(w_j x w_k) + a_i.(a_j x a_k)                 (no R, R R R)
+        #   + r_i.(w_j x w_k) + r_j.(w_k x w_i) + r_k.(w_i x w_j)
+        #   + w_i.R(a_j x a_k) + w_j.R(a_k x a_i) + w_k.R(a_i x a_j),
+        # affine in t and in the entries of R.
+        u = np.zeros((_TAU, _RHO))
         u[:, 0] = _dot_w(base[i], cjk, absolute)
         u[0, 0] += plat[i] @ _cross(plat[j], plat[k], absolute)
         _dot_rot(u, cjk, plat[i], home)
@@ -167,8 +402,15 @@ def _factors(base, plat, home, absolute=False):
         _dot_rot(u, w[i], _cross(plat[j], plat[k], absolute), home)
         _dot_rot(u, w[j], _cross(plat[k], plat[i], absolute), home)
         _dot_rot(u, w[k], _cross(plat[i], plat[j], absolute), home)
+        # Eqs. (16)-(17): v_lmn = v_l . (v_m x v_n) with v = r x w is
+        #   (v_m . w_n)(v_l . r_n) - (v_m . r_n)(v_l . w_n) = x0 x1 - x2 x3,
+        # x0 = r_m.(w_m x w_n), x1 = w_l.R(a_n x a_l),
+        # x2 = w_m.R(a_n x a_m), x3 = r_l.(w_l x w_n).  In the paper's
+        # s, t of Eqs. (18)-(19): x0 = s_mn + t_mn, x1 = -t_ln,
+        # x2 = -t_mn, x3 = s_ln + t_ln, and Eq. (17) -s_mn t_ln + t_mn s_ln
+        # is the same number (the t_mn t_ln products cancel).
         kk, m, n = c
-        x = np.zeros((4, 4, 10))
+        x = np.zeros((4, _TAU, _RHO))
         _dot_rot(x[0], _cross_ww(base[m], base[n], absolute), plat[m], home)
         _dot_rot(x[1], w[kk], _cross(plat[n], plat[kk], absolute), home)
         _dot_rot(x[2], w[m], _cross(plat[n], plat[m], absolute), home)
@@ -205,7 +447,7 @@ def build_coefficients(base_points, platform_points, home_rotation=None):
     _, _, mt, mx = _tables()
     f1, f2, f3 = _factors(base, plat, home)
     tensor = np.einsum('nap,nbq,ncr->abcpqr', f1, f2, f3, optimize=True)
-    return mt.T @ (tensor.reshape(64, 1000) @ mx)
+    return mt.T @ (tensor.reshape(_TAU ** 3, _RHO ** 3) @ mx)
 
 
 #: Relative bound on the rounding of :func:`build_coefficients`, applied to
@@ -245,7 +487,8 @@ def coefficient_bounds(base_points, platform_points, home_rotation=None):
     _, _, mt, mx = _tables()
     factors = _factors(base, plat, home, absolute=True)
     tensor = np.einsum('nap,nbq,ncr->abcpqr', *factors, optimize=True)
-    return COEFFICIENT_ROUNDING * (mt.T @ (tensor.reshape(64, 1000)
+    return COEFFICIENT_ROUNDING * (mt.T @ (tensor.reshape(_TAU ** 3,
+                                                          _RHO ** 3)
                                            @ np.abs(mx)))
 
 
@@ -254,22 +497,25 @@ def _substitution():
     """Tables of :func:`_substitute` (the polynomial's monomials, graded).
 
     Rows 0..19 are the position monomials (variables 0..2, homogenized to
-    degree 3), rows 20..103 the rotation ones (variables 3..5, degree 6).
-    Variable 6 is the homogenizing ``w = (1 - s) + s``.
+    degree :data:`POSITION_DEGREE`), rows 20..103 the rotation ones
+    (variables 3..5, degree :data:`ROTATION_DEGREE`), both from
+    :func:`monomial_exponents`.  Variable 6 is the homogenizing
+    ``w = (1 - s) + s``.
     """
-    n = 7
+    n = ROTATION_DEGREE + 1         # powers 0 .. 6 of each variable
     p, j = np.meshgrid(np.arange(n), np.arange(n), indexing='ij')
     binomial = np.where(j <= p, np.vectorize(comb)(p, np.minimum(j, p)),
                         0.0)
     shift = np.clip(p - j, 0, n - 1)
     # (i, j) -> i + j, the product of two polynomials in the scaled basis,
-    # kept up to degree 6 (every product here is of degree <= 6).
+    # kept up to degree 6 (every product here is of degree <= 6: a
+    # monomial is homogenized to its block's degree).
     conv = np.zeros((n * n, n))
     keep = (p + j).ravel() <= n - 1
     conv[np.flatnonzero(keep), (p + j).ravel()[keep]] = 1.0
     rows = []                       # (variable, exponent) of four factors
-    for first, exps, degree in ((0, _exponents(3), 3),
-                                (3, _exponents(6), 6)):
+    for first, degree in ((0, POSITION_DEGREE), (3, ROTATION_DEGREE)):
+        exps = monomial_exponents(degree)
         for e in exps.tolist():
             rows.append([(first, e[0]), (first + 1, e[1]),
                          (first + 2, e[2]), (6, degree - sum(e))])
@@ -317,16 +563,19 @@ def _substitute(v0, v1):
     """
     binomial, shift, conv, first, second, pick1, pick2 = _substitution()
     k = v0.shape[0]
-    n = 7
-    powers = np.arange(n)
+    n = ROTATION_DEGREE + 1
+    exponents = np.arange(n)
     with np.errstate(all='ignore'):       # overflow: refused by callers
         ends0 = np.concatenate([v0, np.ones((k, 1))], axis=1)
         ends1 = np.concatenate([v1, np.ones((k, 1))], axis=1)
-        p0 = ends0[:, :, None] ** powers                # (k, 7, n)
-        p1 = ends1[:, :, None] ** powers
+        # Powers by ``**`` (one rounding each, within ALONG_ROUNDING's
+        # count), not by repeated products: unchanged, so that the guard's
+        # step decisions stay bit for bit what they were.
+        p0 = ends0[:, :, None] ** exponents             # (k, 7, n)
+        p1 = ends1[:, :, None] ** exponents
         # (v0 (1-s) + v1 s)^p = sum_j C(p, j) v0^(p-j) v1^j s^j (1-s)^(p-j)
         one = (binomial * p0[:, :, shift] * p1[:, :, None, :]).reshape(
-            k, 7 * n, n)
+            k, ends0.shape[1] * n, n)
         a = _convolve(one[:, first[:, 0]].reshape(-1, n),
                       one[:, first[:, 1]].reshape(-1, n), conv)
         b = _convolve(one[:, second[:, 0]].reshape(-1, n),
@@ -334,12 +583,14 @@ def _substitute(v0, v1):
         a = a.reshape(k, -1, n)[:, pick1].reshape(-1, n)
         b = b.reshape(k, -1, n)[:, pick2].reshape(-1, n)
         out = _convolve(a, b, conv).reshape(k, -1, n)
-    return out[:, :20, :4], out[:, 20:]
+    return (out[:, :POSITION_MONOMIALS, :POSITION_DEGREE + 1],
+            out[:, POSITION_MONOMIALS:])
 
 
 @lru_cache(maxsize=None)
 def _bernstein_weights():
-    return np.array([1.0 / comb(9, k) for k in range(10)])
+    return np.array([1.0 / comb(TOTAL_DEGREE, k)
+                     for k in range(TOTAL_DEGREE + 1)])
 
 
 class SingularityPolynomial:
@@ -357,10 +608,12 @@ class SingularityPolynomial:
 
     Notes
     -----
-    Degree <= 3 in the position ``t``, <= 6 in the Rodrigues parameters
-    ``x``, <= 9 in total; at most 20 x 84 = 1680 terms.  The partials are
-    polynomials too: their coefficients are derived once, exactly, so that
-    value and gradient cost two small matrix products.
+    Degree <= :data:`POSITION_DEGREE` (3) in the position ``t``, <=
+    :data:`ROTATION_DEGREE` (6) in the Rodrigues parameters ``x``, <=
+    :data:`TOTAL_DEGREE` (9) in total; at most 20 x 84 = 1680 terms
+    (coefficient times monomial).  The partials are polynomials too: their
+    coefficients are derived once, exactly, so that value and gradient
+    cost two small matrix products.
 
     >>> import numpy as np
     >>> p = SingularityPolynomial(np.eye(20, 84))  # 1 + t1 x1 + ...
@@ -373,8 +626,9 @@ class SingularityPolynomial:
     def __init__(self, coefficients, error=None):
         self.t_exponents, self.x_exponents, _, _ = _tables()
         c = np.asarray(coefficients, dtype=float)
-        if c.shape != (20, 84):
-            raise ValueError('Expected `coefficients` to have shape (20, 84), '
+        shape = (POSITION_MONOMIALS, ROTATION_MONOMIALS)
+        if c.shape != shape:
+            raise ValueError(f'Expected `coefficients` to have shape {shape}, '
                              f'got {c.shape}.')
         self.coefficients = c
         self.error = (np.zeros_like(c) if error is None
@@ -383,12 +637,15 @@ class SingularityPolynomial:
         self._along_bound = ALONG_ROUNDING * np.abs(c) + 1.01 * self.error
         t_index = {tuple(e): i for i, e in enumerate(self.t_exponents)}
         x_index = {tuple(e): i for i, e in enumerate(self.x_exponents)}
-        # d/dt_k: rows move to the degree <= 2 t-monomials (first 10).
+        nt, nx = shape
+        nt_low, nx_low = POSITION_PARTIAL_MONOMIALS, ROTATION_PARTIAL_MONOMIALS
+        # d/dt_k: rows move to the degree <= 2 t-monomials (first 10; the
+        # graded order puts lower degrees first).
         # dt_k monomial i -> e_ik * monomial t_low[k, i] (batched path too).
-        dt = np.zeros((10, 3, 84))
-        dx = np.zeros((20, 3, 56))
-        t_low = np.zeros((3, 20), dtype=np.int64)
-        t_fac = np.zeros((3, 20))
+        dt = np.zeros((nt_low, 3, nx))
+        dx = np.zeros((nt, 3, nx_low))
+        t_low = np.zeros((3, nt), dtype=np.int64)
+        t_fac = np.zeros((3, nt))
         for i, e in enumerate(self.t_exponents):
             for k in range(3):
                 if e[k]:
@@ -405,25 +662,23 @@ class SingularityPolynomial:
                     dx[:, k, x_index[tuple(low)]] += e[k] * c[:, j]
         # Batched path (see _batch).
         self._cx_r = np.ascontiguousarray(
-            dx.transpose(1, 0, 2).reshape(60, 56))          # (3*20, 56)
+            dx.transpose(1, 0, 2).reshape(3 * nt, nx_low))  # (3*20, 56)
         self._t_low, self._t_fac = t_low, t_fac
         #: ``[C | dC/dx1 | dC/dx2 | dC/dx3]``, shape (20, 84 + 3 * 56).
-        self._cx = np.concatenate([c, dx.reshape(20, 168)], axis=1)
+        self._cx = np.concatenate([c, dx.reshape(nt, 3 * nx_low)], axis=1)
         #: ``[dC/dt1 | dC/dt2 | dC/dt3]``, shape (10, 3 * 84).
-        self._ct = dt.reshape(10, 252)
-        self._t_plan = self._build_plan(self.t_exponents)
-        self._x_plan = self._build_plan(self.x_exponents)
+        self._ct = dt.reshape(nt_low, 3 * nx)
         self._abs = None
-        e = self.t_exponents
-        self._t_flat = e[:, 0] * 16 + e[:, 1] * 4 + e[:, 2]
-        e = self.x_exponents
-        self._x_flat = e[:, 0] * 49 + e[:, 1] * 7 + e[:, 2]
 
     def terms(self, tolerance=0.0):
-        """Non-zero terms as ``(exponents (6,), coefficient)`` pairs.
+        """List the non-zero terms of ``N``: coefficient times monomial.
 
-        Exponents are ``(t1, t2, t3, x1, x2, x3)``; ``tolerance`` is
-        relative to the largest coefficient (1e-12 drops round-off).
+        Returns
+        -------
+        list of (ndarray (6,), float)
+            ``(exponents, coefficient)`` pairs; exponents are ``(t1, t2,
+            t3, x1, x2, x3)``.  ``tolerance`` is relative to the largest
+            coefficient (1e-12 drops round-off).
         """
         c = self.coefficients
         limit = tolerance * np.max(np.abs(c))
@@ -434,74 +689,47 @@ class SingularityPolynomial:
                     out.append((np.concatenate([te, xe]), c[i, j]))
         return out
 
-    def _single_terms(self, t, x):
-        """Monomial vectors (20,) and (84,) of one pose (plain floats in)."""
+    @staticmethod
+    def _single_monomials(t, x):
+        """Monomial vectors (20,) and (84,) of one pose (plain floats in).
+
+        :func:`monomials_floats` of the position and of the rotation.
+        """
         t1, t2, t3 = t
         x1, x2, x3 = x
-        # Products, not **: a float power raises OverflowError where a
-        # product gives inf (which the callers then refuse).
-        tp = np.multiply.outer(np.multiply.outer(
-            [1.0, t1, t1 * t1, t1 * t1 * t1],
-            [1.0, t2, t2 * t2, t2 * t2 * t2]),
-            [1.0, t3, t3 * t3, t3 * t3 * t3]).ravel().take(self._t_flat)
-        px = []
-        for v in (x1, x2, x3):
-            v2 = v * v
-            v4 = v2 * v2
-            px.append([1.0, v, v2, v2 * v, v4, v4 * v, v4 * v2])
-        xp = np.multiply.outer(np.multiply.outer(px[0], px[1]),
-                               px[2]).ravel().take(self._x_flat)
-        return tp, xp
+        return (monomials_floats(t1, t2, t3, POSITION_DEGREE),
+                monomials_floats(x1, x2, x3, ROTATION_DEGREE))
 
     def _single_value(self, tp, xp):
         return float((tp @ self.coefficients) @ xp)
 
     def _single_gradient(self, tp, xp, cx=None, ct=None):
-        """``(dN/dt (3,), dN/dx (3,))`` from :meth:`_single_terms`."""
+        """``(dN/dt (3,), dN/dx (3,))`` from :meth:`_single_monomials`."""
         cx = self._cx if cx is None else cx
         ct = self._ct if ct is None else ct
-        gt = (tp[:10] @ ct).reshape(3, 84) @ xp
-        gx = (tp @ cx[:, 84:]).reshape(3, 56) @ xp[:56]
+        nx, nx_low = ROTATION_MONOMIALS, ROTATION_PARTIAL_MONOMIALS
+        gt = (tp[:POSITION_PARTIAL_MONOMIALS] @ ct).reshape(3, nx) @ xp
+        gx = (tp @ cx[:, nx:]).reshape(3, nx_low) @ xp[:nx_low]
         return gt, gx
 
     def _single(self, t, x, cx=None, ct=None):
-        tp, xp = self._single_terms(t, x)
+        tp, xp = self._single_monomials(t, x)
         cx = self._cx if cx is None else cx
-        value = (tp @ cx[:, :84]) @ xp
+        value = (tp @ cx[:, :ROTATION_MONOMIALS]) @ xp
         return (value,) + self._single_gradient(tp, xp, cx, ct)
 
     @staticmethod
-    def _build_plan(exps):
-        """Per degree: (columns, parent columns, variable) to grow monomials."""
-        index = {tuple(e): i for i, e in enumerate(exps)}
-        plan = []
-        for d in range(1, int(exps.sum(axis=1).max()) + 1):
-            cols, parents, var = [], [], []
-            for i, e in enumerate(exps):
-                if e.sum() != d:
-                    continue
-                k = int(np.flatnonzero(e)[0])
-                low = list(e)
-                low[k] -= 1
-                cols.append(i)
-                parents.append(index[tuple(low)])
-                var.append(k)
-            plan.append((np.array(cols), np.array(parents), np.array(var)))
-        return plan
+    def _batch_monomials(t, x):
+        """Monomials of many poses as rows: (20, n) and (84, n).
 
-    @staticmethod
-    def _grow(values, plan, size):
-        """Monomials as rows, shape (size, n), of (3, n) ``values``."""
-        out = np.empty((size, values.shape[1]))
-        out[0] = 1.0
-        for cols, parents, var in plan:
-            out[cols] = out[parents] * values[var]
-        return out
+        :func:`monomials` of ``t.T`` and ``x.T``; rows are monomials,
+        columns poses, so that every gather is contiguous.
+        """
+        return (monomials(np.ascontiguousarray(t.T), POSITION_DEGREE),
+                monomials(np.ascontiguousarray(x.T), ROTATION_DEGREE))
 
     def _batch(self, t, x, value, grad):
-        # Rows are monomials, columns poses: every gather is contiguous.
-        mt = self._grow(np.ascontiguousarray(t.T), self._t_plan, 20)
-        mx = self._grow(np.ascontiguousarray(x.T), self._x_plan, 84)
+        mt, mx = self._batch_monomials(t, x)
         # N = sum_i mt_i q_i with q = C mx; dN/dt_k = sum_i dmt_i/dt_k q_i;
         # dN/dx_k = sum_i mt_i (dC/dx_k mx)_i: BLAS products with 20
         # outputs per pose, then 20-term sums.
@@ -509,7 +737,8 @@ class SingularityPolynomial:
         value[:] = np.einsum('in,in->n', mt, q)
         dmt = mt[self._t_low] * self._t_fac[:, :, None]     # (3, 20, n)
         grad[:, :3] = np.einsum('kin,in->nk', dmt, q)
-        r = (self._cx_r @ mx[:56]).reshape(3, 20, -1)       # (3, 20, n)
+        r = (self._cx_r @ mx[:ROTATION_PARTIAL_MONOMIALS]).reshape(
+            3, POSITION_MONOMIALS, -1)                      # (3, 20, n)
         grad[:, 3:] = np.einsum('kin,in->nk', r, mt)
 
     def box_bounds(self, t_abs, x_abs):
@@ -566,11 +795,12 @@ class SingularityPolynomial:
         tm, xm = _substitute(v0, v1)
         g = tm[0].T @ (self.coefficients @ xm[0])            # (4, 7)
         g_abs = tm[1].T @ (self._along_bound @ xm[1])
-        b = np.zeros(10)
-        e = np.zeros(10)
-        for i in range(4):          # products: convolutions, scaled basis
-            b[i:i + 7] += g[i]
-            e[i:i + 7] += g_abs[i]
+        b = np.zeros(TOTAL_DEGREE + 1)
+        e = np.zeros(TOTAL_DEGREE + 1)
+        width = ROTATION_DEGREE + 1
+        for i in range(POSITION_DEGREE + 1):    # products: convolutions
+            b[i:i + width] += g[i]
+            e[i:i + width] += g_abs[i]
         w = _bernstein_weights()
         return b * w, e * w * 1.01
 
@@ -581,8 +811,7 @@ class SingularityPolynomial:
         shape = np.broadcast_shapes(t.shape, x.shape)[:-1]
         t = np.broadcast_to(t, shape + (3,)).reshape(-1, 3)
         x = np.broadcast_to(x, shape + (3,)).reshape(-1, 3)
-        mt = self._grow(np.ascontiguousarray(t.T), self._t_plan, 20)
-        mx = self._grow(np.ascontiguousarray(x.T), self._x_plan, 84)
+        mt, mx = self._batch_monomials(t, x)
         return np.einsum('in,in->n', mt, self.coefficients @ mx).reshape(
             shape)
 

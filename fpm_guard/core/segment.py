@@ -36,9 +36,11 @@ from functools import lru_cache
 from math import comb
 from math import isfinite
 
+from fpm_guard.core.polynomial import TOTAL_DEGREE
 import numpy as np
 
-DEGREE = 9
+#: Degree of ``N(s)`` along a segment: the total degree of ``N``.
+DEGREE = TOTAL_DEGREE
 
 #: Halvings of [0, 1] before an undecided piece is called a touch: pieces
 #: of 2**-40 ~ 1e-12 of the segment.
