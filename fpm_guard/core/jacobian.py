@@ -1,10 +1,15 @@
 """The Jacobian of a fully-parallel mechanism and its determinant three ways.
 
-Conventions (Di Gregorio, Eqs. 5-10): ``u_i = P_i - B_i``,
-``v_i = (P_i - P) x u_i`` and ``J = [U; V]`` with column ``i`` equal to
-``(u_i; v_i)``.  The array functions broadcast over leading axes;
-:func:`columns_floats` and :func:`det_floats` are the plain-float path for
-one pose.
+Conventions (Di Gregorio, Eqs. 6.4-6.8): ``u_i = P_i - B_i`` (6.6),
+``v_i = (P_i - P) x u_i`` (6.8) and ``J = [U; V]`` (6.4) with column ``i``
+equal to ``(u_i; v_i)``; ``J^T`` maps the platform twist to ``D`` times the
+leg rates (Eq. 5), so ``det J = 0`` (Eq. 7) is the singularity.  ``det J``
+by LU, by the 20-term Laplace expansion of Eq. (8) with the third-order
+minors of Eq. (9), and by the 10 terms of Eq. (10) (moments about
+``P_1``).  The normalized determinant ``det J_n = det J / (prod d_i L^3)``
+is :func:`det_normalized`.  The array functions broadcast over leading
+axes; :func:`columns_floats`, :func:`det_floats` and
+:func:`det_normalized_floats` are the plain-float path for one pose.
 """
 
 from itertools import combinations
@@ -42,6 +47,8 @@ def platform_points_in_base(position, rotation, platform_points):
 
 def jacobian(points, base_points, reference):
     """Build the 6x6 matrix ``J = [U; V]`` of Eq. (6.4).
+
+    ``u_i = P_i - B_i`` (Eq. 6.6), ``v_i = (P_i - P) x u_i`` (Eq. 6.8).
 
     Parameters
     ----------
@@ -103,6 +110,9 @@ def minors(j):
 
 def det_laplace(j):
     """``det J`` by Eq. (8): the 20-term Laplace expansion on the U rows.
+
+    One term ``sign u_ijk v_lmn`` per split of :data:`SPLITS` (minors of
+    Eq. 9).
 
     Parameters
     ----------
@@ -179,6 +189,60 @@ def columns_floats(position, rotation, legs):
                         px * uy - py * ux])
         lengths.append(math.sqrt(ux * ux + uy * uy + uz * uz))
     return columns, lengths
+
+
+def det_normalized(det, leg_lengths, characteristic_length):
+    r"""Return the normalized determinant ``det J / (prod_i d_i L^3)``.
+
+    .. math::
+
+        \det J_n = \frac{\det J}{L^3 \prod_{i=1}^{6} d_i}
+
+    The determinant of ``J`` with its columns scaled to unit leg lines,
+    ``(u_i / d_i; v_i / (d_i L))``: unit-free, the same in metres or
+    millimetres (``det J`` scales as L^9).
+
+    Parameters
+    ----------
+    det : array-like, shape (...)
+        ``det J``.
+    leg_lengths : array-like, shape (..., 6)
+        ``d_i = |P_i - B_i|``.
+    characteristic_length : float
+        ``L``.
+
+    Returns
+    -------
+    ndarray, shape (...)
+
+    Notes
+    -----
+    :func:`det_normalized_floats` is the one-pose twin; with
+    ``leg_product = math.prod(d)`` and ``length_cubed = L ** 3`` both
+    compute the same operations, so the same bits (the product of the legs
+    in order, then ``det / (prod * L^3)``).
+
+    >>> float(det_normalized(2.0, [1.0] * 6, 0.5))
+    16.0
+    """
+    d = np.asarray(leg_lengths, dtype=float)
+    length = float(characteristic_length)
+    return np.asarray(det, dtype=float) / (np.prod(d, axis=-1) * length ** 3)
+
+
+def det_normalized_floats(det, leg_product, length_cubed):
+    """Return :func:`det_normalized` of one pose, in plain floats.
+
+    Parameters
+    ----------
+    det : float
+        ``det J``.
+    leg_product : float
+        ``math.prod(d_i)`` (the caller reuses it for its rounding bound).
+    length_cubed : float
+        ``L ** 3``, computed once per mechanism.
+    """
+    return det / (leg_product * length_cubed)
 
 
 def det_floats(rows):
