@@ -6,6 +6,7 @@ guard's cheap step certificate is :mod:`fpm_guard.core.certificate`.
 """
 
 import math
+from typing import NamedTuple
 
 from fpm_guard.core import loading as _loading
 from fpm_guard.core import rotations as _rot
@@ -19,6 +20,9 @@ from fpm_guard.core.jacobian import columns_floats as _columns_floats
 from fpm_guard.core.jacobian import det_floats as _det_floats
 from fpm_guard.core.jacobian import det_laplace
 from fpm_guard.core.jacobian import det_laplace_first_leg
+from fpm_guard.core.jacobian import det_normalized as _det_normalized
+from fpm_guard.core.jacobian import det_normalized_floats as \
+    _det_normalized_floats
 from fpm_guard.core.jacobian import jacobian as _jacobian
 from fpm_guard.core.jacobian import minors as _minors
 from fpm_guard.core.jacobian import platform_points_in_base
@@ -31,7 +35,11 @@ from fpm_guard.core.loading import LENGTH_FACTORS
 from fpm_guard.core.loading import SIZE_LIMIT
 from fpm_guard.core.polynomial import build_coefficients
 from fpm_guard.core.polynomial import coefficient_bounds
+from fpm_guard.core.polynomial import distance as _distance
+from fpm_guard.core.polynomial import POSITION_DEGREE
+from fpm_guard.core.polynomial import ROTATION_DEGREE
 from fpm_guard.core.polynomial import SingularityPolynomial
+from fpm_guard.core.polynomial import TOTAL_DEGREE
 from fpm_guard.core.rotations import InvalidPoseError
 import numpy as np
 
@@ -58,6 +66,50 @@ POSITION_RANGE = 1e6
 _GE_COLUMN = 1.1e-13
 _POINT_ROUNDING = 4e-15
 _LEG_ROUNDING = 1e-14
+
+
+class RoundingModel(NamedTuple):
+    r"""The constants of :meth:`Mechanism.evaluate`'s rounding bound.
+
+    Per geometry, computed once (derivation: docs/safety.md, "det J at one
+    pose").  With the leg lengths ``d_i`` of a pose, ``reach = |t_1| +
+    |t_2| + |t_3|`` and ``s = 1 + x.x``:
+
+    .. math::
+
+        \rho = e_{base} + \frac{e_{elim} \max_i d_i + e_{metre} \,
+                reach + e_{leg}}{\min_i d_i}
+
+        |N_{computed} - N| \le \left(e_{scale} \prod_i d_i \,
+            \mathrm{expm1}(2.02 \rho) + 1.1 \cdot 10^{-15}
+            |\det J|\right) s^3
+
+    (infinite where ``rho > 0.01``).  ``rho`` bounds the sum over the legs
+    of each column's relative error, in the frame where the moments are
+    divided by ``L``.
+    """
+
+    #: ``sum_i 4e-15 |a_i|_1 / L`` (unit-free): the rounding of the
+    #: columns from the rounded rotation matrix, the part independent of
+    #: the pose.
+    error_base: float
+    #: ``6 * 1.1e-13 * max_i sqrt(1 + |a_i|^2 / L^2)`` (unit-free): the
+    #: pivoted elimination's error in a leg's row, per unit of
+    #: ``d_max / d_i``.
+    error_elimination: float
+    #: ``sum_i 1e-14 (1 + |a_i| / L)`` (unit-free): the rounding of ``u_i =
+    #: t + R a_i - B_i`` per metre of ``reach``, per metre of ``d_min``.
+    error_per_metre: float
+    #: ``sum_i 1e-14 (1 + |a_i| / L) (|a_i|_1 + |B_i|_1)`` (metres): the
+    #: same from the geometry's own coordinates.
+    error_per_leg: float
+    #: ``prod_i sqrt(1 + |a_i|^2 / L^2) L^3 (1 + 1e-12) (1 + 1e-13)``
+    #: (metres^3): Hadamard's bound, ``prod_i ||(u_i; v_i / L)|| L^3 <=
+    #: error_scale prod_i d_i``, with the rounding of ``s^3``.
+    error_scale: float
+    #: ``L ** 3`` (metres^3), the denominator of ``det J_n`` with the legs'
+    #: product.
+    length_cubed: float
 
 
 def _floats(value, size, name):
@@ -201,7 +253,8 @@ class Mechanism:
         self.size = float(size)
         self.position_limit = POSITION_RANGE * max(size, length)
         self._short_leg = tol
-        # The rounding model of evaluate() (docs/safety.md), per leg.
+        # The rounding model of evaluate() (docs/safety.md), per leg; the
+        # public view is rounding_model.
         a_norm = np.linalg.norm(self.platform_points, axis=1)
         a_one = np.abs(self.platform_points).sum(axis=1)
         b_one = np.abs(self.base_points).sum(axis=1)
@@ -219,6 +272,9 @@ class Mechanism:
             1.0 + (a_norm / length) ** 2)) * (1.0 + 1e-12))
         #: The bound's constant factor: L^3 and the rounding of s^3.
         self._error_scale = self._column_factor * length ** 3 * (1 + 1e-13)
+        self._rounding_model = RoundingModel(
+            self._error_base, self._error_elimination, self._error_per_metre,
+            self._error_per_leg, self._error_scale, self._length_cubed)
         #: ``|N|`` of a pose with ``|det J_n| = 1`` and home leg lengths.
         self.polynomial_scale = float(np.prod(home_legs) * length ** 3)
         self.polynomial = SingularityPolynomial(
@@ -232,6 +288,16 @@ class Mechanism:
                                 'singularity polynomial overflows floating '
                                 'point (coordinates too large)')
         self._check_architecture()
+
+    @property
+    def rounding_model(self):
+        """Return the constants of :meth:`evaluate`'s rounding bound.
+
+        A read-only :class:`RoundingModel`; what each field bounds is
+        documented there.  Batched code that must reproduce :meth:`evaluate` bit for
+        bit reads them here.
+        """
+        return self._rounding_model
 
     # -- construction -----------------------------------------------------
     @classmethod
@@ -345,7 +411,7 @@ class Mechanism:
                 f'of range (|t_1| + |t_2| + |t_3| <= '
                 f'{self.position_limit:.3g} m, '
                 f'{POSITION_RANGE:g} mechanism sizes)')
-        q, x, r = _rot.pose_terms(orientation, self._home)
+        q, x, r = _rot.pose_floats(orientation, self._home)
         # N = (1 + x.x)^3 det J (Di Gregorio, section 3.3), det J by
         # pivoted elimination in plain floats: the polynomial's own value to
         # round-off (tested), at a fraction of numpy's per-call cost.  The
@@ -362,7 +428,7 @@ class Mechanism:
         s = 1.0 + x[0] * x[0] + x[1] * x[1] + x[2] * x[2]
         s3 = s * s * s
         prod = math.prod(lengths)
-        det_n = det / (prod * self._length_cubed)
+        det_n = _det_normalized_floats(det, prod, self._length_cubed)
         # Rounding bound (docs/safety.md), derived with the moments divided
         # by L (the elimination runs on J^T, legs as rows, and makes the
         # same choices whatever the scale of its moment columns): the rows'
@@ -411,14 +477,9 @@ class Mechanism:
         if q.shape != (t.shape[0], 4):
             raise ValueError('Expected `orientations` to have shape '
                              f'({t.shape[0]}, 4), got {q.shape}.')
-        rel = _rot.quaternion_multiply(
-            _rot.quaternion_conjugate(self.home_orientation), q)
-        w = rel[:, 3]
-        sign = np.where(w < 0.0, -1.0, 1.0)
-        w = w * sign
-        valid = w >= _rot.REPRESENTATION_TOLERANCE
-        x = rel[:, :3] * (sign / np.where(valid, w, 1.0))[:, None]
-        x[~valid] = np.nan
+        x = _rot.rodrigues_from_quaternion(q, self.home_orientation,
+                                           errors='nan')
+        valid = ~np.isnan(x[:, 0])
         n = t.shape[0]
         r = _rot.matrix_from_quaternion(q)
         # legs u_i = t + R a_i - B_i as (n, 3, 6): one BLAS product for R a_i
@@ -429,12 +490,9 @@ class Mechanism:
         s = 1.0 + np.einsum('ni,ni->n', x, x)
         det = value / (s * s * s)
         length = self.characteristic_length
-        det_n = det / (np.prod(d, axis=1) * length ** 3)
-        gt, gx = grad[:, :3], grad[:, 3:]
-        norm = np.sqrt(np.einsum('ni,ni->n', gt, gt)
-                       + np.einsum('ni,ni->n', gx, gx) / length ** 2)
-        with np.errstate(divide='ignore', invalid='ignore'):
-            distance = np.abs(value) / norm
+        det_n = _det_normalized(det, d, length)
+        distance = _distance(value, grad, length)
+        distance[~valid] = np.nan
         return {'det_j': det, 'det_normalized': det_n, 'distance': distance,
                 'polynomial': value, 'gradient': grad, 'rodrigues': x,
                 'leg_lengths': d, 'valid': valid}
@@ -561,16 +619,47 @@ class Mechanism:
         p = t[:, None, :] + np.einsum('npq,iq->nip', self.rotation(x),
                                       self.platform_points)
         legs = p - self.base_points
-        d = np.prod(np.sqrt(np.einsum('nij,nij->ni', legs, legs)), axis=1)
+        d = np.sqrt(np.einsum('nij,nij->ni', legs, legs))
         scale = (1.0 + np.einsum('ni,ni->n', x, x)) ** 3
-        return _seg.evaluate_polynomial(coeffs, s) / (
-            scale * d * self.characteristic_length ** 3)
+        return _det_normalized(_seg.evaluate_polynomial(coeffs, s) / scale,
+                               d, self.characteristic_length)
 
     def info(self):
-        """Summarize: name, type, L, home pose, polynomial terms."""
+        """Summarize: name, type, L, home pose, the number of terms of ``N``.
+
+        ``polynomial_terms`` counts the non-zero terms (coefficient times
+        monomial, :meth:`SingularityPolynomial.terms`).
+        """
         return {'name': self.name, 'mechanism_type': self.mechanism_type,
                 'characteristic_length': self.characteristic_length,
                 'home': {'position': self.home_position.tolist(),
                          'orientation': self.home_orientation.tolist()},
                 'polynomial_terms': len(self.polynomial.terms(1e-12)),
-                'degrees': {'position': 3, 'rodrigues': 6, 'total': 9}}
+                'degrees': {'position': POSITION_DEGREE,
+                            'rodrigues': ROTATION_DEGREE,
+                            'total': TOTAL_DEGREE}}
+
+    # -- forward kinematics -----------------------------------------------
+    def forward(self, lengths, near=None, **kw):
+        """Pose from six leg lengths: :func:`fpm_guard.core.forward.forward`.
+
+        ``mechanism.forward(lengths, near, ...)`` is ``forward(mechanism,
+        lengths, near, ...)``; the keywords (``tolerance``,
+        ``max_iterations``, ``limits``) are passed on.
+
+        Returns
+        -------
+        fpm_guard.core.forward.ForwardResult
+        """
+        from fpm_guard.core.forward import forward   # forward imports us
+        return forward(self, lengths, near, **kw)
+
+    def forward_batch(self, lengths, near=None, **kw):
+        """Poses of many length sets: :func:`fpm_guard.core.forward.forward_batch`.
+
+        Returns
+        -------
+        fpm_guard.core.forward.ForwardBatch
+        """
+        from fpm_guard.core.forward import forward_batch
+        return forward_batch(self, lengths, near, **kw)
