@@ -24,7 +24,9 @@ The rules checked on every command:
 * a clamped pose lies on that step, at its ``executable_fraction``, with
   the command's header; a hold repeats the previous forwarded pose.
 
-The bugs these attacks found are kept as ``xfail(strict=True)`` tests.
+The bugs these attacks found (a hold across the locus from the measured
+pose, a measurement solved to another assembly mode, partial and repeated
+leg names) are fixed; their tests stay as regression tests.
 """
 
 import math
@@ -982,8 +984,9 @@ class TestWide:
         measured = [r for r in wide.records if r['reference'] == 'measured']
         assert len(measured) > 150
         assert counts.get('clamp', 0) > 30, counts
+        # the locus is met: rejected, or clamped short of it
         assert counts.get('reject_crossing', 0) + counts.get(
-            'reject_band', 0) > 15, counts
+            'reject_band', 0) + counts.get('clamp/crossing', 0) > 15, counts
         assert counts.get('pass', 0) + counts.get('flag', 0) > 30, counts
 
     def test_clamp_toward_the_locus(self, wide):
@@ -1090,12 +1093,6 @@ class TestWide:
             assert time.monotonic() < deadline, got[-1:]
             time.sleep(0.02)
 
-    @pytest.mark.xfail(strict=True, reason=(
-        'forward kinematics from the last measured pose solves the leg '
-        'lengths of a pose across the locus to another assembly mode on '
-        'the near side (the same lengths, det J of the other sign): '
-        'reference: measured then checks steps from a pose the platform '
-        'is not at, and lets through steps that cross the locus'))
     def test_measurement_across_the_locus(self, wide):
         """A measurement across the locus: refused, or the true pose."""
         wide.configure(reference='commanded', on_reject='clamp', mode='filter')
@@ -1151,18 +1148,12 @@ class TestWide:
         problems, counts = wide.check(holds_from_measured=True)
         _report(problems, counts)
 
-    @pytest.mark.xfail(strict=True, reason=(
-        'measured.lengths_of: names that hold some leg names but not all '
-        'six are read as six positions in order'))
     def test_partial_names_are_not_read_in_order(self, wide):
         """Names without leg_6: refused, not leg_2's length as leg 1."""
         self._refused(wide, lambda names, lengths: (
             ['leg_2', 'leg_1', 'leg_4', 'leg_3', 'leg_6', 'wrist'],
             [lengths[k] for k in (1, 0, 3, 2, 5, 4)]))
 
-    @pytest.mark.xfail(strict=True, reason=(
-        'measured.lengths_of: a leg named twice with two lengths is '
-        'ambiguous, and the last one is taken'))
     def test_duplicate_names_are_refused(self, wide):
         """A leg named twice with different lengths: refused."""
         self._refused(wide, lambda names, lengths: (

@@ -379,11 +379,22 @@ class TestMeasured:
             assert client.set_parameters(reference='commanded') == [(True, '')]
             assert _exchange(client, z_twist(110.0), 61)['verdict'] == 'pass'
             # the platform is measured at 60 deg, on the other side of the
-            # Fichter locus (90 deg)
+            # Fichter locus (90 deg).  From a measurement at 7 deg that
+            # is too far to be trusted (another assembly mode?): refused, then
+            # solved from home after a reset
+            lengths_pub.publish(_joint_state(data, z_twist(7.0), 68))
+            listen.wait('/fpm_guard/pose_measured',
+                        where=lambda m: m.header.stamp.sec == 68)
             listen.clear()
+            lengths_pub.publish(_joint_state(data, z_twist(60.0), 67))
+            time.sleep(0.5)
+            assert not listen.got['/fpm_guard/pose_measured']
+            _reset(client)
             lengths_pub.publish(_joint_state(data, z_twist(60.0), 62))
             listen.wait('/fpm_guard/pose_measured',
                         where=lambda m: m.header.stamp.sec == 62)
+            # the reset forgot the last forwarded pose too: 110 deg again
+            assert _exchange(client, z_twist(110.0), 69)['verdict'] == 'pass'
             assert client.set_parameters(reference='measured') == [(True, '')]
             values = _exchange(client, z_twist(120.0), 63)
             assert values['verdict'] == 'reject_crossing', values

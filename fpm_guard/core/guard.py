@@ -288,11 +288,12 @@ class Guard:
                                        f': {exc}): held')
             if clamped is not None:
                 verdict = clamped
-            else:                       # a fraction of 0 is a hold
+            elif self.last_pose is not None:    # a fraction of 0: a hold
                 verdict.forwarded = self.last_pose
                 verdict.held = True
                 verdict.executable_fraction = 0.0
-        elif self.config.on_reject == 'hold' and self.last is not None:
+        elif self.config.on_reject == 'hold' and self.last is not None and \
+                self.last_pose is not None:
             verdict.forwarded = self.last_pose
             verdict.held = True
         return verdict

@@ -30,21 +30,31 @@ class Measurement:
 def lengths_of(msg):
     """Return the six leg lengths of a ``sensor_msgs/JointState``.
 
-    By the names ``leg_1`` ... ``leg_6`` when all six are present (other
-    joints may be there too), else the positions in order when there are
-    exactly six.
+    By the names ``leg_1`` ... ``leg_6`` when any of them is present (then
+    all six must be, once each; other joints may be there too), else the
+    positions in order when there are exactly six and no leg name.
 
     Raises
     ------
     ValueError
-        Any other count, or names that do not give the six legs.
+        Any other count, a leg name missing or repeated, or names and
+        positions of different counts.
     """
     names = list(msg.name)
     position = list(msg.position)
     if len(names) != len(position) and names:
         raise ValueError(f'{len(names)} names for {len(position)} '
                          'positions')
-    if names and all(n in names for n in LEG_NAMES):
+    legs = [n for n in names if n in LEG_NAMES]
+    if legs:
+        repeated = sorted({n for n in legs if legs.count(n) > 1})
+        missing = [n for n in LEG_NAMES if n not in legs]
+        if repeated or missing:
+            raise ValueError(
+                'leg names must be leg_1 ... leg_6, once each: '
+                + ', '.join(filter(None, (
+                    repeated and 'repeated ' + ' '.join(repeated),
+                    missing and 'missing ' + ' '.join(missing)))))
         index = {n: k for k, n in enumerate(names)}
         return [float(position[index[n]]) for n in LEG_NAMES]
     if len(position) != 6:
@@ -59,10 +69,21 @@ class MeasuredPose:
     Parameters
     ----------
     mechanism : Mechanism
+    max_translation, max_rotation : float
+        The farthest (m, deg) a measured pose may be from the previous one:
+        farther is refused as a failure (forward kinematics started from
+        the previous pose can converge to another assembly mode with the
+        same leg lengths when the platform moved far between two
+        measurements, e.g. across the locus).  After a failure the next
+        measurement is still compared with the last converged one, so a
+        platform that really moved that far is refused until
+        :meth:`forget`.
     """
 
-    def __init__(self, mechanism):
+    def __init__(self, mechanism, max_translation=0.05, max_rotation=10.0):
         self.mechanism = mechanism
+        self.max_translation = max_translation
+        self.max_rotation = max_rotation
         limits = getattr(mechanism, 'limits', None)
         strokes = None if limits is None else limits.leg_length
         self._strokes = None if strokes is None else (strokes[:, 0],
@@ -91,10 +112,29 @@ class MeasuredPose:
             self.failures += 1
             self.stale = True
             return None, result.reason or 'forward kinematics did not converge'
+        if self.last is not None:
+            moved, turned = self.following_error((result.position,
+                                                  result.orientation))
+            if not (moved <= self.max_translation
+                    and turned <= self.max_rotation):
+                self.failures += 1
+                self.stale = True
+                bound = (f'{self.max_translation:g} m or '
+                         f'{self.max_rotation:g} deg')
+                return None, (
+                    f'the measured pose moved {moved:.3g} m and {turned:.3g}'
+                    f' deg from the last one (more than {bound}): another '
+                    'assembly mode? refused until a nearer measurement or '
+                    '~/reset')
         stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
         self.last = Measurement(result, now_ns, stamp, msg.header.frame_id)
         self.stale = False
         return result, ''
+
+    def forget(self):
+        """Forget the last measured pose: the next is solved from home."""
+        self.last = None
+        self.stale = False
 
     def fresh(self, now_ns, timeout):
         """Return the last measured evaluation if fresher than ``timeout`` s."""

@@ -127,6 +127,17 @@ class GuardNode(Node):
                             'reference: measured',
                 floating_point_range=[FloatingPointRange(
                     from_value=0.0, to_value=BIG, step=0.0)])).value
+        jump = [
+            self.declare_parameter(name, default, ParameterDescriptor(
+                description=text, floating_point_range=[FloatingPointRange(
+                    from_value=0.0, to_value=BIG, step=0.0)])).value
+            for name, default, text in (
+                ('measured_max_translation', 0.05,
+                 'farthest (m) a measured pose may be from the last one; '
+                 'farther is refused (another assembly mode?) until ~/reset'),
+                ('measured_max_rotation', 10.0,
+                 'farthest (deg) a measured pose may turn from the last one; '
+                 'farther is refused until ~/reset'))]
         budget = self.declare_parameter(
             'certify_time_budget', 2.0, ParameterDescriptor(
                 description='seconds spent at start certifying the '
@@ -164,7 +175,7 @@ class GuardNode(Node):
         self.markers = MarkerBuilder(
             self.mechanism, near=self._params['det_normalized.warn_band'])
         self._markers_ns = None
-        self.measured = MeasuredPose(self.mechanism)
+        self.measured = MeasuredPose(self.mechanism, *jump)
         self._measured_msg = PoseStamped()
         self.measured_sub = self.create_subscription(
             JointState, 'leg_lengths_measured', self._on_lengths,
@@ -222,6 +233,10 @@ class GuardNode(Node):
                 self.reference = p.value
             elif p.name == 'measured_timeout':
                 self.measured_timeout = float(p.value)
+            elif p.name == 'measured_max_translation':
+                self.measured.max_translation = float(p.value)
+            elif p.name == 'measured_max_rotation':
+                self.measured.max_rotation = float(p.value)
 
     def _merged(self, changes):
         values = dict(self._params)
@@ -236,13 +251,16 @@ class GuardNode(Node):
 
         For a platform moved by other means (by hand, another controller):
         the next command is then checked at its own pose only, as the first
-        after start-up.  Parameters and totals are kept.
+        after start-up, and the next measurement is solved from home.
+        Parameters and totals are kept.
         """
         self.guard.reset()
+        self.measured.forget()
         self.last_safe = None
         response.success = True
-        response.message = 'last forwarded pose forgotten'
-        self.get_logger().info('reset: last forwarded pose forgotten')
+        response.message = 'last forwarded and measured poses forgotten'
+        self.get_logger().info('reset: last forwarded and measured poses '
+                               'forgotten')
         return response
 
     # -- the per-message path ---------------------------------------------
