@@ -558,11 +558,6 @@ def test_point_regions_next_to_the_locus_exact_judge():
     assert kinds == {'certified', 'singular'}
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'workspace: cap = room / 3 can put a corner of the cube centre +- cap '
-    'one rounding past the position range, and certify (make_region) '
-    'raises a ValueError about position_min/position_max out of '
-    'workspace, for a valid centre (certify.py, workspace: cap)'))
 def test_workspace_near_the_position_range_does_not_raise():
     mech = Mechanism.from_file(DEMO)
     # A valid centre (inside the position range), found by a search for a

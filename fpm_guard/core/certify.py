@@ -895,7 +895,9 @@ def workspace(mechanism, rotation_max_deg, center=None,
     if time_budget is not None:
         time_budget = _positive(time_budget, 'time_budget')
     reach = float(np.sum(np.abs(c)))
-    room = mechanism.position_limit - reach
+    # a margin of 1e-12 of the range: centre +- cap rounds to at most a few
+    # ulps past it, which make_region would refuse
+    room = mechanism.position_limit * (1.0 - 1e-12) - reach
     cap = 100.0 * mechanism.characteristic_length
     if max_half_width is not None:
         cap = _positive(max_half_width, 'max_half_width')
