@@ -1,5 +1,6 @@
 """The fpm-guard command line: every command and its error paths."""
 
+import functools
 import json
 import os
 from pathlib import Path
@@ -239,3 +240,289 @@ def test_broken_pipe_is_quiet(tmp_path, capsys):
         shell=True, capture_output=True, text=True, cwd=tmp_path,
         env=_env(), timeout=60)
     assert proc.stdout == '{"z": 0.0,' and proc.stderr == ''
+
+
+# -- limits in the geometry (issue 9): check, segment, trajectory ----------
+
+#: Limits of the test geometries (the demo's joints, home 0.343 m legs).
+CLI_LIMITS = {'leg_length': [0.30, 0.40], 'base_joint_angle': 40,
+              'platform_joint_angle': 42,
+              'position': {'min': [-0.02, -0.02, 0.28],
+                           'max': [0.02, 0.02, 0.33]},
+              'rotation': 20}
+
+
+def _geometry(tmp_path, limits, name='g.yaml'):
+    """Write the demo geometry with ``limits`` (None: no limits at all)."""
+    text = (geometry_dir() / 'demo_hexapod.yaml').read_text()
+    if '\nlimits:' in text:                  # the demo's own, dropped
+        head, _, tail = text.partition('\nlimits:')
+        rest = [ln for ln in tail.splitlines()[1:]
+                if ln and not ln.startswith((' ', '#'))]
+        text = head + '\n' + '\n'.join(rest) + '\n'
+    if limits is not None:
+        text += f'limits: {json.dumps(limits)}\n'
+    path = tmp_path / name
+    path.write_text(text)
+    return str(path)
+
+
+@functools.lru_cache(maxsize=None)
+def _demo_points():
+    import yaml
+    data = yaml.safe_load((geometry_dir() / 'demo_hexapod.yaml').read_text())
+    return np.array(data['base_points']), np.array(data['platform_points'])
+
+
+def _legs(t, q):
+    """Leg vectors u_i = t + R a_i - B_i, R from the unit quaternion."""
+    base, plat = _demo_points()
+    x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w),
+                   2 * (x * z + y * w)],
+                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z),
+                   2 * (y * z - x * w)],
+                  [2 * (x * z - y * w), 2 * (y * z + x * w),
+                   1 - 2 * (x * x + y * y)]])
+    return np.asarray(t, dtype=float) + plat @ r.T - base, r, w
+
+
+def _excess(t, q, limits):
+    """Code -> (value, bound, how far past the bound), the test's formulas.
+
+    Metres and degrees; the joint axes are the defaults (+z of the base,
+    -z of the platform).
+    """
+    u, r, w = _legs(t, q)
+    out = {}
+    lo, hi = limits['leg_length']
+    for i in range(6):
+        d = float(np.linalg.norm(u[i]))
+        out[f'leg_length_max:{i + 1}'] = (d, hi, d - hi)
+        out[f'leg_length_min:{i + 1}'] = (d, lo, lo - d)
+        for side, axis in (('base', np.array([0.0, 0.0, 1.0])),
+                           ('platform', r @ [0.0, 0.0, -1.0])):
+            v = u[i] if side == 'base' else -u[i]
+            a = float(np.degrees(np.arccos(v @ axis / np.linalg.norm(v))))
+            bound = limits[f'{side}_joint_angle']
+            out[f'{side}_joint_angle:{i + 1}'] = (a, bound, a - bound)
+    for k, axis in enumerate('xyz'):
+        top, bottom = (limits['position']['max'][k],
+                       limits['position']['min'][k])
+        out[f'position_max:{axis}'] = (t[k], top, t[k] - top)
+        out[f'position_min:{axis}'] = (t[k], bottom, bottom - t[k])
+    angle = float(np.degrees(2 * np.arccos(min(1.0, abs(w)))))
+    out['rotation'] = (angle, limits['rotation'], angle - limits['rotation'])
+    return out
+
+
+def _tilt(deg, axis=(1.0, 0.0, 0.0)):
+    h = np.radians(deg) / 2
+    return [float(v) for v in (*(np.sin(h) * np.asarray(axis)), np.cos(h))]
+
+
+CHECK_POSES = [([0.0, 0.0, 0.3], [0.0, 0.0, 0.0, 1.0]),        # home: inside
+               ([0.0, 0.0, 0.345], [0.0, 0.0, 0.0, 1.0]),      # too high
+               ([0.0, 0.0, 0.3], _tilt(25.0)),                 # tilted
+               ([0.04, -0.03, 0.27], [0.0, 0.0, 0.0, 2.0]),    # off the box
+               ([0.01, 0.0, 0.31], _tilt(35.0, (0, 0, 1)))]    # twisted
+
+
+def test_check_gives_limits_and_leg_lengths(tmp_path, capsys):
+    geometry = _geometry(tmp_path, CLI_LIMITS)
+    path = tmp_path / 'p.csv'
+    path.write_text(''.join(','.join(map(repr, [*t, *q])) + '\n'
+                            for t, q in CHECK_POSES))
+    code, out, _ = run(capsys, 'check', '--geometry', geometry, '--poses',
+                       str(path), '--json')
+    rows = [json.loads(ln) for ln in out.splitlines()]
+    assert code == 0 and len(rows) == len(CHECK_POSES)
+    seen = set()
+    for (t, q), row in zip(CHECK_POSES, rows):
+        u, _, _ = _legs(t, q)
+        assert row['leg_lengths'] == pytest.approx(np.linalg.norm(u, axis=1),
+                                                   abs=1e-12)
+        want = {c: v for c, v in _excess(t, q, CLI_LIMITS).items()
+                if v[2] > 0}
+        assert all(abs(v[2]) > 1e-6 for v in _excess(t, q,
+                                                     CLI_LIMITS).values())
+        got = {d['code']: d for d in row['limits']}
+        assert set(got) == set(want), (t, q)
+        for c, (value, bound, _) in want.items():
+            assert got[c]['value'] == pytest.approx(value, abs=1e-9)
+            assert got[c]['bound'] == pytest.approx(bound, abs=1e-15)
+            seen.add(c.partition(':')[0])
+    assert rows[0]['limits'] == []
+    assert {'leg_length_max', 'leg_length_min', 'position_max',
+            'position_min', 'rotation', 'base_joint_angle',
+            'platform_joint_angle'} <= seen
+    # text: one line of limits per pose; --fields and --csv
+    t, q = CHECK_POSES[1]
+    code, out, _ = run(capsys, 'check', '--geometry', geometry, '--pose',
+                       *map(str, t + q))
+    line = next(ln for ln in out.splitlines() if ln.strip().startswith(
+        'limits'))
+    assert 'position_max:z 0.345 (bound 0.33)' in line
+    code, out, _ = run(capsys, 'check', '--geometry', geometry, '--pose',
+                       *map(str, CHECK_POSES[0][0] + CHECK_POSES[0][1]))
+    assert any(ln.split() == ['limits', 'none'] for ln in out.splitlines())
+    code, out, _ = run(capsys, 'check', '--geometry', geometry, '--poses',
+                       str(path), '--json', '--fields', 'limits,line')
+    assert [set(json.loads(ln)) for ln in out.splitlines()] == [
+        {'line', 'limits'}] * len(CHECK_POSES)
+    code, out, _ = run(capsys, 'check', '--geometry', geometry, '--poses',
+                       str(path), '--csv', '--fields', 'leg_lengths,limits')
+    table = out.splitlines()
+    assert table[0] == ','.join([f'leg_{i}' for i in range(1, 7)]
+                                + ['limits'])
+    for (t, q), row in zip(CHECK_POSES, table[1:]):
+        cells = row.split(',')
+        u, _, _ = _legs(t, q)
+        assert [float(c) for c in cells[:6]] == pytest.approx(
+            np.linalg.norm(u, axis=1), abs=1e-12)
+        want = {c for c, v in _excess(t, q, CLI_LIMITS).items() if v[2] > 0}
+        assert set(filter(None, cells[6].split(';'))) == want
+
+
+def test_check_without_limits_is_as_before(tmp_path, capsys):
+    geometry = _geometry(tmp_path, None)
+    t, q = CHECK_POSES[1]
+    code, out, _ = run(capsys, 'check', '--geometry', geometry, '--pose',
+                       *map(str, t + q), '--json')
+    assert code == 0 and 'limits' not in json.loads(out)
+    code, out, _ = run(capsys, 'check', '--geometry', geometry, '--pose',
+                       *map(str, t + q))
+    assert 'limits' not in out
+    code, out, _ = run(capsys, 'check', '--geometry', geometry, '--pose',
+                       *map(str, t + q), '--csv')
+    assert 'limits' not in out.splitlines()[0]
+    # asked for: nothing is violated where there are no limits
+    code, out, _ = run(capsys, 'check', '--geometry', geometry, '--pose',
+                       *map(str, t + q), '--json', '--fields', 'limits')
+    assert json.loads(out) == {'limits': []}
+
+
+def _first_past(t0, t1, q0, q1, limits, hi=1.0, samples=257, code=None):
+    """First s of the segment where the test's formulas find a limit past.
+
+    Positions and (unnormalized) quaternions are interpolated: for the
+    segments here (fixed orientation) that is the guard's segment.  With
+    ``code``, that limit only.
+    """
+    def worst(s):
+        t = (1 - s) * np.asarray(t0) + s * np.asarray(t1)
+        q = (1 - s) * np.asarray(q0) + s * np.asarray(q1)
+        return max(v[2] for c, v in _excess(t, q, limits).items()
+                   if code in (None, c))
+    s = np.linspace(0.0, hi, samples)
+    bad = [v for v in s if worst(v) > 0]
+    if not bad:
+        return None
+    lo, up = max(0.0, bad[0] - hi / (samples - 1)), bad[0]
+    for _ in range(50):
+        mid = 0.5 * (lo + up)
+        lo, up = (lo, mid) if worst(mid) > 0 else (mid, up)
+    return up
+
+
+def test_segment_gives_limit_crossings_and_fraction(tmp_path, capsys):
+    geometry = _geometry(tmp_path, CLI_LIMITS)
+    home, one = [0.0, 0.0, 0.3], [0.0, 0.0, 0.0, 1.0]
+    top = [0.0, 0.0, 0.37]
+    code, out, _ = run(capsys, 'segment', '--geometry', geometry, '--json',
+                       '--from', *map(str, home + one),
+                       '--to', *map(str, top + one))
+    obj = json.loads(out)
+    exact = _first_past(home, top, one, one, CLI_LIMITS)    # z = 0.33
+    assert exact == pytest.approx(3 / 7, abs=1e-9)
+    assert exact - 1e-9 <= obj['executable_fraction'] <= exact
+    assert obj['stopped_by'] == 'position_max:z'
+    codes = {c['code'] for c in obj['limit_crossings']}
+    # the legs reach 0.40 further on, by the test's leg lengths
+    assert codes == {'position_max:z'} | {
+        f'leg_length_max:{i}' for i in range(1, 7)}
+    for c in obj['limit_crossings']:
+        want = _first_past(home, top, one, one, CLI_LIMITS, code=c['code'])
+        assert want >= exact
+        assert c['kind'] == 'exit' and c['s'] == pytest.approx(want,
+                                                               abs=1e-9)
+    # the stroke of leg 1 left and re-entered between admissible ends
+    stroke = {'leg_length': [[0.31, 0.6]] + [[0.1, 0.6]] * 5}
+    geometry = _geometry(tmp_path, stroke, 'stroke.yaml')
+    base, plat = _demo_points()
+    c = base[0] - plat[0]
+    a, b = [c[0] + 0.05, c[1] - 0.1, 0.3], [c[0] - 0.05, c[1] + 0.1, 0.3]
+    code, out, _ = run(capsys, 'segment', '--geometry', geometry, '--json',
+                       '--from', *map(str, a + one), '--to', *map(str, b + one))
+    obj = json.loads(out)
+    # |u_1(s)|^2 = 0.09 + 0.0125 (1 - 2 s)^2, from the test's leg vectors
+    for s in (0.0, 0.3, 0.5):
+        u, _, _ = _legs((1 - s) * np.array(a) + s * np.array(b), one)
+        assert u[0] @ u[0] == pytest.approx(0.09 + 0.0125 * (1 - 2 * s) ** 2)
+    d = np.sqrt((0.31 ** 2 - 0.09) / 0.0125)
+    assert [(x['code'], x['kind']) for x in obj['limit_crossings']] == [
+        ('leg_length_min:1', 'exit'), ('leg_length_min:1', 'entry')]
+    assert [x['s'] for x in obj['limit_crossings']] == pytest.approx(
+        [(1 - d) / 2, (1 + d) / 2], abs=1e-9)
+    assert obj['executable_fraction'] <= (1 - d) / 2
+    code, out, _ = run(capsys, 'segment', '--geometry', geometry,
+                       '--from', *map(str, a + one), '--to', *map(str, b + one))
+    assert 'inside the limits: no' in out
+    assert 'leg_length_min:1 exit at s = ' in out
+    # without limits: as before
+    geometry = _geometry(tmp_path, None, 'none.yaml')
+    code, out, _ = run(capsys, 'segment', '--geometry', geometry, '--json',
+                       '--from', *map(str, home + one),
+                       '--to', *map(str, top + one))
+    obj = json.loads(out)
+    assert 'executable_fraction' not in obj and 'limit_crossings' not in obj
+
+
+def test_trajectory_reports_segments_leaving_the_limits(tmp_path, capsys):
+    geometry = _geometry(tmp_path, CLI_LIMITS)
+    n = 120
+    z = 0.3 + 0.045 * np.sin(np.linspace(0.0, 2.0 * np.pi, n))
+    one = [0.0, 0.0, 0.0, 1.0]
+    poses = [([0.0, 0.0, float(v)], one) for v in z]
+    path = tmp_path / 't.csv'
+    path.write_text(''.join(','.join(map(repr, [*t, *q])) + '\n'
+                            for t, q in poses))
+    code, out, _ = run(capsys, 'trajectory', '--geometry', geometry,
+                       '--poses', str(path), '--json')
+    lines = [json.loads(ln) for ln in out.splitlines()]
+    reported, summary = lines[:-1], lines[-1]['summary']
+    outside = [max(v[2] for v in _excess(t, q, CLI_LIMITS).values()) > 0
+               for t, q in poses]
+    # a segment at a fixed orientation leaves the limits where an end
+    # does (z is linear, the legs grow with it); none touches a bound
+    want = [k for k in range(n - 1) if outside[k] or outside[k + 1]]
+    assert [r['segment'] for r in reported] == want and len(want) > 10
+    for r in reported:
+        k = r['segment']
+        (t0, _), (t1, _) = poses[k], poses[k + 1]
+        first = _first_past(t0, t1, one, one, CLI_LIMITS, samples=33)
+        assert first is not None
+        assert first - 1e-9 <= r['executable_fraction'] <= first
+        if first > 0:
+            assert r['limit_crossings'][0]['kind'] == 'exit'
+        assert r['status'] == 'clear' and r['lines'] == [k + 1, k + 2]
+    assert summary['limit_segments'] == len(want)
+    assert summary['limit_poses'] == sum(outside)
+    assert summary['crossing_segments'] == 0 and code == 1
+    code, out, _ = run(capsys, 'trajectory', '--geometry', geometry,
+                       '--poses', str(path))
+    assert 'executable' in out.splitlines()[0]
+    assert f'{len(want)} leave the limits, {sum(outside)} poses outside' \
+        in out
+    # without limits: as before (nothing to report, exit 0)
+    geometry = _geometry(tmp_path, None, 'none.yaml')
+    code, out, _ = run(capsys, 'trajectory', '--geometry', geometry,
+                       '--poses', str(path), '--json')
+    lines = [json.loads(ln) for ln in out.splitlines()]
+    assert code == 0 and len(lines) == 1
+    assert set(lines[0]['summary']) == {
+        'poses', 'segments', 'crossing_segments', 'singular_poses',
+        'first_singular_line', 'min_abs_det_normalized'}
+    code, out, _ = run(capsys, 'trajectory', '--geometry', geometry,
+                       '--poses', str(path))
+    assert 'executable' not in out and 'limits' not in out

@@ -7,6 +7,12 @@ Poses are read in chunks and evaluated in batches
 bit for bit; the gradient, the distance and the smallest singular value
 to rounding), and the classification of :func:`classify` itself for every
 pose that its batched screen cannot call plain (rank 6, no condition).
+
+With limits in the geometry (``limits:``), every pose also gets
+``limits``: the limits not proved at the pose, ``{code, value, bound}``
+(:meth:`Limits.violations`; empty when the pose is inside every limit),
+found in bulk where :meth:`Limits.clear_many` proves the pose inside.
+Without limits the output is unchanged.
 """
 
 from fpm_guard.cli import common
@@ -20,8 +26,9 @@ CHUNK = 1 << 14
 #: Every field of a pose, in output order (``line``: only with --poses).
 FIELDS = ('line', 'position', 'orientation', 'det_j', 'det_normalized',
           'distance', 'polynomial', 'polynomial_error', 'certain',
-          'gradient', 'rodrigues', 'leg_lengths', 'mechanism_type', 'rank',
-          'min_singular_value', 'conditions', 'twist')
+          'gradient', 'rodrigues', 'leg_lengths', 'limits',
+          'mechanism_type', 'rank', 'min_singular_value', 'conditions',
+          'twist')
 
 #: CSV columns of the fields that are vectors.
 COLUMNS = {
@@ -45,7 +52,8 @@ def register(command):
     g.add_argument('--poses', metavar='FILE', help=pose_files.POSES_HELP)
     p.add_argument('--fields', metavar='LIST', type=_fields,
                    help='comma-separated fields to print (--json, --csv; '
-                   'default all): ' + ', '.join(FIELDS))
+                   'default all, limits only when the geometry has '
+                   'limits): ' + ', '.join(FIELDS))
     p.add_argument('--csv', action='store_true',
                    help='print a CSV table (one row per pose, a header '
                    'first; vectors as one column per component)')
@@ -77,12 +85,33 @@ def _dumps():
     return dumps
 
 
-def _rows(mech, ev, lines, path):
-    """Yield the field dicts of a chunk's poses, in order."""
+def _limit_rows(limits, ev):
+    """Return the violations of every pose of a chunk (lists of tuples).
+
+    :meth:`Limits.clear_many` proves most poses inside at once (then
+    :meth:`Limits.violations` finds nothing there either); the others are
+    asked one by one.
+    """
+    import numpy as np
+    out = [[] for _ in range(len(ev))]
+    clear = limits.clear_many(ev.t, ev.x)
+    for i in np.flatnonzero(~clear).tolist():
+        out[i] = limits.violations(tuple(ev.t[i].tolist()),
+                                   tuple(ev.x[i].tolist()))
+    return out
+
+
+def _rows(mech, ev, lines, path, limits=None):
+    """Yield the field dicts of a chunk's poses, in order.
+
+    With ``limits`` (a :class:`Limits`), each dict gets ``limits``: the
+    :class:`Violation` tuples at the pose.
+    """
     import numpy as np
 
     from fpm_guard.core import batch
     n = len(ev)
+    found = _limit_rows(limits, ev) if limits is not None else None
     plain, sigma = batch.classify_screen(ev, np.arange(n))
     value, grad = mech.polynomial.value_and_gradient(ev.t, ev.x)
     length = mech.characteristic_length
@@ -119,6 +148,8 @@ def _rows(mech, ev, lines, path):
             row['certain'] = e.certain
         if lines is not None:
             row['line'] = lines[i]
+        if found is not None:
+            row['limits'] = found[i]
         yield row
 
 
@@ -130,6 +161,9 @@ def _text(where, result):
     for key in ('gradient', 'rodrigues', 'leg_lengths'):
         out.append(f'  {key:<16}' + ' '.join(common.fmt(v)
                                              for v in result[key]) + '\n')
+    if 'limits' in result:
+        out.append(f'  {"limits":<16}{common.limits_text(result["limits"])}'
+                   '\n')
     out.append(f'  {"type":<16}{result["mechanism_type"]}\n'
                f'  {"rank":<16}{result["rank"]}\n'
                f'  {"certain":<16}{"yes" if result["certain"] else "no"}\n'
@@ -167,6 +201,8 @@ def _csv_row(row, fields):
                 [_csv_cell(c) for c in v]
         elif f == 'conditions':
             cells.append(';'.join(v))
+        elif f == 'limits':
+            cells.append(';'.join(x.code for x in v))
         else:
             cells.append(_csv_cell(v))
     return ','.join(cells) + '\n'
@@ -183,9 +219,17 @@ def cmd_check(args, out):
         chunks = [pose_files.PoseChunk(None, np.array([p]), np.array([q]))]
     else:
         chunks = pose_files.read_chunks(args.poses, CHUNK)
+    limits = common.limits_of(mech)
     fields = list(args.fields or FIELDS)
     if args.pose is not None and 'line' in fields:
         fields.remove('line')
+    if limits is None and not args.fields:
+        fields.remove('limits')          # no limits: the output as before
+    if 'limits' not in fields:
+        limits = None
+    elif limits is None:                 # asked for, and there are none
+        from fpm_guard.core.limits import Limits
+        limits = Limits(mech.base_points, mech.platform_points)
     dumps = _dumps()
     if args.csv:
         out.write(_csv_header(fields))
@@ -202,10 +246,12 @@ def cmd_check(args, out):
             ev = batch.evaluate(mech, chunk.positions[:stop],
                                 chunk.orientations[:stop])
         text = []
-        for row in _rows(mech, ev, lines, args.poses):
+        for row in _rows(mech, ev, lines, args.poses, limits):
             if args.csv:
                 text.append(_csv_row(row, fields))
             elif args.json:
+                if limits is not None:
+                    row['limits'] = common.violation_dicts(row['limits'])
                 text.append(dumps({f: row[f] for f in fields}))
             else:
                 text.append(_text('--pose' if lines is None else

@@ -86,6 +86,24 @@ def load_mechanism(args):
             from None
 
 
+def limits_of(mech):
+    """Return the mechanism's :class:`Limits`, or None when it has none."""
+    limits = getattr(mech, 'limits', None)
+    return None if limits is None or limits.empty else limits
+
+
+def violation_dicts(found):
+    """Return :class:`Violation` tuples as JSON-ready dicts."""
+    return [{'code': v.code, 'value': float(v.value), 'bound': float(v.bound)}
+            for v in found]
+
+
+def limits_text(found):
+    """Describe violations on one line (``none`` when there are none)."""
+    return '; '.join(f'{v.code} {v.value:.6g} (bound {v.bound:.6g})'
+                     for v in found) or 'none'
+
+
 def fmt(v):
     """Format a figure for the text output."""
     return f'{v: .6g}'
