@@ -476,6 +476,8 @@ def test_bag_command_is_guard_step(tmp_path, capsys):
         v = g.step(tuple(a), tuple(b), frame)
         line = lines[k]
         assert (line['verdict'], line['reason']) == (v.verdict, v.reason), k
+        assert (line['codes'], line['executable_fraction']) == (
+            list(v.codes), v.executable_fraction), k
         sent = line['forwarded']
         assert (sent is None) == (v.forwarded is None), k
         if sent is not None:
@@ -483,3 +485,42 @@ def test_bag_command_is_guard_step(tmp_path, capsys):
                 == v.forwarded
     assert code == 1 and lines[-1]['summary']['messages'] == 10000
     assert lines[-1]['summary']['counts']['reject_invalid'] >= 1428
+
+
+def test_bag_command_with_limits_and_clamp_is_guard_step(tmp_path, capsys):
+    pytest.importorskip('rosbags')
+    from fpm_guard.core import geometry_dir
+    text = (geometry_dir() / 'demo_hexapod.yaml').read_text()
+    text = text.partition('\nlimits:')[0] + '\n'       # the demo's own off
+    geometry = tmp_path / 'g.yaml'
+    geometry.write_text(text + f'limits: {json.dumps(LIMITS)}\n')
+    t, q = _hostile(2000, every=300, first=150)
+    path = tmp_path / 'run'
+    _write_bag(path, t, q)
+    code = main(['bag', str(path), '--geometry', str(geometry), '--json',
+                 '--quiet', '--on-reject', 'clamp'])
+    lines = [json.loads(ln) for ln in capsys.readouterr().out.splitlines()]
+    g = Guard(Mechanism.from_file(geometry), GuardConfig(on_reject='clamp'))
+    families = {}
+    for k, (a, b) in enumerate(zip(t.tolist(), q.tolist())):
+        frame = 'base' if k % 7 else 'base_link_long_name'
+        v = g.step(tuple(a), tuple(b), frame)
+        line = lines[k]
+        assert (line['verdict'], line['reason'], line['codes'],
+                line['executable_fraction']) == (
+                    v.verdict, v.reason, list(v.codes),
+                    v.executable_fraction), k
+        assert [tuple(d.values()) for d in line['limits']] == [
+            tuple(x) for x in v.limits], k
+        sent = line['forwarded']
+        assert (sent is None) == (v.forwarded is None), k
+        if sent is not None:
+            assert (tuple(sent['position']), tuple(sent['orientation'])) \
+                == v.forwarded, k
+        for c in v.codes:
+            families[c.partition(':')[0]] = families.get(
+                c.partition(':')[0], 0) + 1
+    summary = lines[-1]['summary']
+    assert code == 1 and summary['messages'] == 2000
+    assert summary['codes'] == dict(sorted(families.items()))
+    assert summary['counts']['clamp'] > 5 and 'rotation' in families

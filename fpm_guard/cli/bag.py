@@ -27,8 +27,9 @@ def register(command):
                    f'{defaults.mode})')
     p.add_argument('--on-reject', default=defaults.on_reject,
                    choices=ON_REJECT, help='in filter mode, what goes out '
-                   'for a rejected command: nothing, or the last forwarded '
-                   f'pose again (default {defaults.on_reject})')
+                   'for a rejected command: nothing, the last forwarded '
+                   'pose again, or the farthest admissible pose along its '
+                   f'step (clamp; default {defaults.on_reject})')
     p.add_argument('--reject-band', type=common.number,
                    default=defaults.reject_band,
                    help=f'(default {defaults.reject_band})')
@@ -195,9 +196,14 @@ def cmd_bag(args, out):
     total = 0
     bar = progress.Bar(args, unit='msg')
     names = ('forward', 'hold', 'drop')
+    families = {}
     for stamps, frames, t, q in _read_bag(args.bag, args.topic):
         ev = batch.evaluate(mech, t, q)
         result = replay.feed(ev, frames)
+        for v in result.details.values():
+            for code in v.codes:
+                family = code.partition(':')[0]
+                families[family] = families.get(family, 0) + 1
         counts += np.bincount(result.verdict, minlength=len(counts))
         actions += np.bincount(result.action, minlength=3)
         metric = result.metric.copy()
@@ -222,6 +228,7 @@ def cmd_bag(args, out):
                'on_reject': config.on_reject,
                'forwarded': int(actions[0]), 'held': int(actions[1]),
                'dropped': int(actions[2]),
+               'codes': dict(sorted(families.items())),
                'history_dependent': replay.checker.history_dependent}
     if args.json:
         out.write(common.json_line({'summary': summary}))
@@ -247,6 +254,7 @@ def _write(out, args, base, stamps, result, ev, replay, names):
             if not (args.json or args.verbose or verdict != 'pass'):
                 continue
             m, reason, crossing, action = metric[i], '', [], 'forward'
+            codes, fraction, found = [], None, []
             sent = (ev.raw_t[i].tolist(), ev.raw_q[i].tolist())
         else:
             verdict, m, reason, crossing = (v.verdict, v.metric, v.reason,
@@ -254,6 +262,9 @@ def _write(out, args, base, stamps, result, ev, replay, names):
             if not (args.json or args.verbose or verdict != 'pass'):
                 continue
             action = names[result.action[i]]
+            codes, fraction = list(v.codes), v.executable_fraction
+            found = [{'code': c, 'value': float(x), 'bound': float(b)}
+                     for c, x, b in v.limits]
             sent = None if v.forwarded is None else tuple(
                 map(list, v.forwarded))
         k = base + i
@@ -261,6 +272,8 @@ def _write(out, args, base, stamps, result, ev, replay, names):
             text.append(common.json_line({
                 'index': k, 'time_ns': int(stamps[i]), 'verdict': verdict,
                 'metric': m, 'reason': reason, 'crossing_s': crossing,
+                'codes': codes, 'executable_fraction': fraction,
+                'limits': found,
                 'action': action, 'forwarded': None if sent is None else {
                     'position': list(sent[0]),
                     'orientation': list(sent[1])}}))
