@@ -775,3 +775,31 @@ def test_clear_many_with_step_limits_is_the_cheap_test(mech):
                                               0, 1)))
     assert np.all(moved[fast] < 0.004) and np.all(turned[fast] < 2.0)
     assert (moved > 0.004).any() and (turned > 2.0).any()
+
+
+@pytest.mark.parametrize('data', [
+    dict(DEMO, step={'translation': 0.004, 'rotation': 2}),
+    {'rotation': 30, 'step': {'rotation': 5}},
+    {'position': {'max': [0.1, 0.1, 0.4]}, 'step': {'translation': 0.01}},
+    {'platform_joint_angle': 60, 'step': {'translation': 0.01}}])
+def test_step_rows_alone_are_the_whole_sets_rows(mech, data):
+    """``violations`` with step limits builds their rows alone: the same.
+
+    The whole set's rows are elevated to the largest degree; the step rows
+    alone to :meth:`Limits._degree`, which must be that degree.
+    """
+    limits = without_home(mech, data)
+    rng = np.random.default_rng(13)
+    for _ in range(20):
+        ta, xa = random_pose(rng, mech, 0.03, 0.2)
+        tb = ta + rng.normal(size=3) * 0.01
+        xb = xa + rng.normal(size=3) * 0.05
+        codes, b, e = limits._conditions(ta, xa, tb, xb)
+        assert b.shape[1] - 1 == limits._degree(True)
+        steps, b2, e2 = limits._conditions(ta, xa, tb, xb, limits=False)
+        whole = [(c, cl) for c, cl in codes if c.startswith('step_')]
+        assert [c for c, _ in steps] == [c for c, _ in whole]
+        for (_, cl), (_, cl2) in zip(whole, steps):
+            rows, rows2 = sum(cl, []), sum(cl2, [])
+            assert np.array_equal(b[rows], b2[rows2])
+            assert np.array_equal(e[rows], e2[rows2])
