@@ -25,8 +25,8 @@ from dataclasses import field
 import math
 
 from fpm_guard.core import certificate as _cert
-from fpm_guard.core import PoseEvaluation
 from fpm_guard.core.classify import DEFAULT_TOLERANCE
+from fpm_guard.core.evaluation import PoseEvaluation
 from fpm_guard.core.guard import Guard
 from fpm_guard.core.rotations import REPRESENTATION_TOLERANCE
 from fpm_guard.core.segment import CLEAR_NEGATIVE
@@ -40,13 +40,11 @@ WINDOW = 256
 def _model(mech):
     """Return the per-pose rounding model of :meth:`Mechanism.evaluate`.
 
-    Read from the mechanism (its attributes are the bound's constants,
+    :attr:`Mechanism.rounding_model` (the bound's constants,
     docs/safety.md), so that the batched bound is the per-pose one bit for
     bit; ``test_cli_batch`` compares the two on every field.
     """
-    return (mech._error_base, mech._error_elimination,
-            mech._error_per_metre, mech._error_per_leg, mech._error_scale,
-            mech._length_cubed)
+    return tuple(mech.rounding_model)
 
 
 @dataclass
