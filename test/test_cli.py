@@ -152,9 +152,28 @@ def test_bad_command_line_pose(capsys):
 
 
 def _env():
-    env = dict(os.environ)
-    env.pop('PYTHONPATH', None)
-    return env
+    # as given: under colcon test the installed package is on PYTHONPATH
+    return dict(os.environ)
+
+
+def _script():
+    """Return the installed ``fpm-guard`` console script.
+
+    Beside the interpreter (a venv), on PATH, or where an ament/colcon
+    install puts it (``<prefix>/lib/fpm_guard``, setup.cfg).
+    """
+    import fpm_guard
+    candidates = [Path(sys.executable).parent / 'fpm-guard']
+    found = shutil.which('fpm-guard')
+    if found:
+        candidates.append(Path(found))
+    for prefix in Path(fpm_guard.__file__).resolve().parents:
+        candidates.append(prefix / 'lib' / 'fpm_guard' / 'fpm-guard')
+    for c in candidates:
+        if c.is_file():
+            return str(c)
+    pytest.fail('no fpm-guard console script installed (looked in '
+                + ', '.join(map(str, candidates[:3])) + ', ...)')
 
 
 def test_python_dash_m_runs_in_a_fresh_process(tmp_path):
@@ -166,15 +185,14 @@ def test_python_dash_m_runs_in_a_fresh_process(tmp_path):
 
 
 def test_installed_console_script():
-    script = Path(sys.executable).parent / 'fpm-guard'
-    assert script.exists() or shutil.which('fpm-guard')
-    proc = subprocess.run([str(script) if script.exists() else 'fpm-guard',
+    script = _script()
+    proc = subprocess.run([script,
                            'check', '--pose', '0', '0', '0.3', '0', '0', '0',
                            '1', '--json'], capture_output=True, text=True,
                           env=_env(), timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)['rank'] == 6
-    bad = subprocess.run([str(script) if script.exists() else 'fpm-guard',
+    bad = subprocess.run([script,
                           'info', '--geometry', '/nonexistent.yaml'],
                          capture_output=True, text=True, env=_env(),
                          timeout=60)

@@ -86,7 +86,7 @@ def test_colcon_test_runs_the_suite_with_pytest(workspace):
     env = dict(os.environ)
     proc = subprocess.run(
         [str(COLCON), 'test', '--base-paths', 'src', '--pytest-args',
-         'test/test_core.py', 'test/test_guard.py', '-p',
+         'test/test_core.py', 'test/test_guard.py', 'test/test_cli.py', '-p',
          'no:cacheprovider'],
         cwd=workspace, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -95,7 +95,7 @@ def test_colcon_test_runs_the_suite_with_pytest(workspace):
          '--verbose'], cwd=workspace, capture_output=True, text=True,
         timeout=60)
     summary = result.stdout.strip().splitlines()[-1]
-    # "Summary: 80 tests, 0 errors, 0 failures, 0 skipped"
+    # "Summary: 113 tests, 0 errors, 0 failures, 0 skipped"
     assert result.returncode == 0, result.stdout + result.stderr
     tests, errors, failures = (int(summary.split()[k]) for k in (1, 3, 5))
-    assert tests >= 50 and errors == 0 and failures == 0, result.stdout
+    assert tests >= 100 and errors == 0 and failures == 0, result.stdout
