@@ -65,6 +65,11 @@ def test_bag_clear_run_and_options(tmp_path, capsys):
     lines = capsys.readouterr().out.splitlines()
     assert code == 1 and json.loads(lines[-1])['summary']['counts'] == {
         'reject_invalid': 12}
+    # the bands default to the node's for the metric: home passes with
+    # every metric (0.02 of det_raw, about 2e-5 at home, would reject all)
+    for metric in ('det_raw', 'distance'):
+        assert main(['bag', str(bag), '--metric', metric]) == 0, metric
+        assert 'pass 12' in capsys.readouterr().out
 
 
 @pytest.mark.parametrize('argv,match', [

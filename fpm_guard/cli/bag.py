@@ -5,6 +5,7 @@ import math
 from fpm_guard.cli import common
 from fpm_guard.cli import progress
 from fpm_guard.cli.common import InputError
+from fpm_guard.core.guard import default_bands
 from fpm_guard.core.guard import GuardConfig
 from fpm_guard.core.guard import METRICS
 from fpm_guard.core.guard import MODES
@@ -30,12 +31,13 @@ def register(command):
                    'for a rejected command: nothing, the last forwarded '
                    'pose again, or the farthest admissible pose along its '
                    f'step (clamp; default {defaults.on_reject})')
-    p.add_argument('--reject-band', type=common.number,
-                   default=defaults.reject_band,
-                   help=f'(default {defaults.reject_band})')
-    p.add_argument('--warn-band', type=common.number,
-                   default=defaults.warn_band,
-                   help=f'(default {defaults.warn_band})')
+    p.add_argument('--reject-band', type=common.number, default=None,
+                   help="(default: the node's for --metric: "
+                   f'{defaults.reject_band} for det_normalized, the same '
+                   'fraction of the home value for det_raw and distance)')
+    p.add_argument('--warn-band', type=common.number, default=None,
+                   help=f'(default: likewise; {defaults.warn_band} for '
+                   'det_normalized)')
     p.add_argument('--leave-factor', type=common.number,
                    default=defaults.leave_factor,
                    help=f'(default {defaults.leave_factor})')
@@ -181,9 +183,13 @@ def cmd_bag(args, out):
     from fpm_guard.core import batch
     mech = common.load_mechanism(args)
     try:
+        # the node's defaults: bands per metric (default_bands)
+        bands = default_bands(mech).get(args.metric, (None, None))
+        reject = bands[0] if args.reject_band is None else args.reject_band
+        warn = bands[1] if args.warn_band is None else args.warn_band
         config = GuardConfig(
-            metric=args.metric, reject_band=args.reject_band,
-            warn_band=args.warn_band, leave_factor=args.leave_factor,
+            metric=args.metric, reject_band=reject,
+            warn_band=warn, leave_factor=args.leave_factor,
             mode=args.mode, on_reject=args.on_reject,
             check_segment=not args.no_segment, allow_escape=not args.no_escape,
             expected_frame_id=args.expected_frame_id).validated()
