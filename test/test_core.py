@@ -1,5 +1,7 @@
 """Identities of the core on seeded random geometries and poses."""
 
+import math
+
 from fpm_guard.core import det_laplace
 from fpm_guard.core import GeometryError
 from fpm_guard.core import jacobian
@@ -97,6 +99,41 @@ def test_det_floats_against_lapack():
     assert det_floats(swapped.tolist()) == -1.0
     rank5 = rng.normal(size=(6, 5)) @ rng.normal(size=(5, 6))
     assert abs(det_floats(rank5.tolist())) < 1e-12
+
+
+def test_det_floats_unrolled_is_the_loop_bit_for_bit():
+    # det_floats runs a 6x6 through the generated elimination; it must make
+    # the loop's choices and roundings exactly (the rounding bound of
+    # Mechanism.evaluate is derived for that elimination).
+    from fpm_guard.core.jacobian import det_floats_loop
+    rng = np.random.default_rng(11)
+    cases = [rng.normal(size=(6, 6)) * 10.0 ** rng.integers(-8, 8)
+             for _ in range(300)]
+    for _ in range(100):                  # ties, zeros, repeated entries
+        a = rng.integers(-2, 3, size=(6, 6)).astype(float)
+        cases.append(a)
+    for _ in range(50):                   # a zero column, then later ones
+        a = rng.normal(size=(6, 6))
+        a[:, rng.integers(0, 6)] = 0.0
+        cases.append(a)
+    for _ in range(50):                   # rank deficient, NaN and inf
+        a = rng.normal(size=(6, 3)) @ rng.normal(size=(3, 6))
+        cases.append(a)
+        b = rng.normal(size=(6, 6))
+        b[rng.integers(0, 6), rng.integers(0, 6)] = rng.choice(
+            [np.nan, np.inf, -np.inf])
+        cases.append(b)
+    for a in cases:
+        rows = a.tolist()
+        got = det_floats([r[:] for r in rows])
+        want = det_floats_loop([r[:] for r in rows])
+        assert (got == want and math.copysign(1.0, got)
+                == math.copysign(1.0, want)) or (
+                    math.isnan(got) and math.isnan(want)), (a, got, want)
+    # and the same answer as LAPACK where it is well conditioned
+    a = rng.normal(size=(6, 6))
+    assert det_floats(a.tolist()) == pytest.approx(np.linalg.det(a),
+                                                   rel=1e-12)
 
 
 def test_polynomial_with_a_home_orientation():

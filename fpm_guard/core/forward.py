@@ -48,6 +48,8 @@ import weakref
 from fpm_guard.core.batch import step_slopes
 from fpm_guard.core.certificate import StepCertificate
 from fpm_guard.core.classify import normalized_jacobian
+from fpm_guard.core.jacobian import compile_source
+from fpm_guard.core.jacobian import elimination_lines
 from fpm_guard.core.polynomial import SingularityPolynomial
 from fpm_guard.core.rotations import matrix_from_quaternion
 from fpm_guard.core.rotations import normalize_quaternions
@@ -98,6 +100,15 @@ BLOCK = 8192
 #: :func:`_predict`).
 PREDICTOR_ITERATIONS = 12
 
+#: The predictor stops at this many times the tolerance: its answers are
+#: only starting points, which must agree with pass 2's answers to
+#: :data:`AGREEMENT` times the tolerance.
+PREDICTOR_SLACK = 10.0
+
+#: How close (times the tolerance, position plus size times rotation) a
+#: pass-1 answer must be to pass 2's answer for the chain to go on.
+AGREEMENT = 1e4
+
 _CACHE = weakref.WeakKeyDictionary()
 
 
@@ -117,6 +128,9 @@ class _Geometry:
                 c = float(np.linalg.norm(plat[i] - plat[j]))
                 pairs.append((i, j, b + c, abs(b - c)))
         self.pairs = tuple(pairs)
+        #: Bounds over the pairs for the quick test in :func:`_check`.
+        self.least_total = min(p[2] for p in pairs)
+        self.largest_gap = max(p[3] for p in pairs)
         self.short = mech.coincidence_tolerance
         home = mech.evaluate(mech.home_position, mech.home_orientation)
         #: Shortest leg at home (the scale of the legs' curvature).
@@ -234,6 +248,12 @@ def _check(geo, lengths, limits):
             if not lo <= v <= hi:
                 raise ValueError(f'lengths: leg {i + 1} is {v:.6g} m, '
                                  f'outside its stroke [{lo:.6g}, {hi:.6g}] m')
+    # Quick test, sufficient for every pair (rounding is monotonic and the
+    # slack is not negative): |l_i - l_j| <= max - min <= the least b + c,
+    # and l_i + l_j >= 2 min >= the largest |b - c|.
+    low, high = min(out), max(out)
+    if high - low <= geo.least_total and low + low >= geo.largest_gap:
+        return out
     for i, j, total, gap in geo.pairs:
         li, lj = out[i], out[j]
         slack = REACH_SLACK * (total + li + lj)
@@ -336,47 +356,6 @@ class ForwardResult:
 # variable, the joint centres as literals (``repr`` of a float reads back
 # exactly).  Compiled once per mechanism, on first use.
 
-def _elimination(add, fail):
-    """Lines of the pivoted elimination of locals ``a{i}{j}`` (6 x 7).
-
-    Gaussian elimination with partial pivoting (the first largest pivot of
-    each column), the rows swapped as tuples of locals, then back
-    substitution; leaves ``x0 .. x5`` and ``det`` (the pivots' product with
-    the permutation's sign).  ``fail`` is the statement run on a zero pivot
-    column.
-    """
-    add('det = 1.0')
-    for k in range(6):
-        add(f'p = {k}')
-        add(f's = abs(a{k}{k})')
-        for i in range(k + 1, 6):
-            add(f'v = abs(a{i}{k})')
-            add('if v > s:')
-            add(f'    p = {i}')
-            add('    s = v')
-        add('if s == 0.0:')
-        add(f'    {fail}')
-        if k < 5:
-            add(f'if p != {k}:')
-            add('    det = -det')
-            for n, i in enumerate(range(k + 1, 6)):
-                add(f'    {"if" if n == 0 else "elif"} p == {i}:')
-                mine = ', '.join(f'a{k}{j}' for j in range(k, 7))
-                other = ', '.join(f'a{i}{j}' for j in range(k, 7))
-                add(f'        {mine}, {other} = {other}, {mine}')
-        add(f'det *= a{k}{k}')
-        for i in range(k + 1, 6):
-            add(f'f = a{i}{k} / a{k}{k}')
-            add('if f != 0.0:')
-            for j in range(k + 1, 7):
-                add(f'    a{i}{j} -= f * a{k}{j}')
-    for k in range(5, -1, -1):
-        add(f's = a{k}6')
-        for j in range(k + 1, 6):
-            add(f's -= a{k}{j} * x{j}')
-        add(f'x{k} = s / a{k}{k}')
-
-
 def _solve_source():
     """Source of ``solve(m)``: a 6x7 augmented system, ``(x, det)``."""
     lines = ['def solve(m):']
@@ -385,7 +364,7 @@ def _solve_source():
         lines.append('    ' + line)
     add('(' + ', '.join(f'a{i}{j}' for i in range(6) for j in range(7))
         + ',) = [v for row in m for v in row]')
-    _elimination(add, 'return None, 0.0')
+    elimination_lines(add, 'return None, 0.0')
     add('return [x0, x1, x2, x3, x4, x5], det')
     return '\n'.join(lines) + '\n'
 
@@ -443,16 +422,13 @@ def _step_source(legs):
     add('worst = max(' + ', '.join(f'abs(a{i}6)' for i in range(6)) + ')')
     add('if worst <= tol:')
     add('    return norm, worst, None, None')
-    _elimination(add, 'return norm, worst, None, 0.0')
+    elimination_lines(add, 'return norm, worst, None, 0.0')
     add('return norm, worst, (x0, x1, x2, x3, x4, x5), det')
     return '\n'.join(lines) + '\n'
 
 
 def _compile(source, name):
-    namespace = {'sqrt': math.sqrt, 'inf': math.inf}
-    exec(compile(source, f'<fpm_guard.core.forward.{name}>', 'exec'),
-         namespace)
-    return namespace[name]
+    return compile_source(source, name, {'sqrt': math.sqrt, 'inf': math.inf})
 
 
 _SOLVE = []
@@ -462,7 +438,8 @@ def solve6(matrix):
     """Solve a 6x7 augmented system ``[A | b]`` in plain floats.
 
     Gaussian elimination with partial pivoting, unrolled (the single-pose
-    Newton step's own elimination, :func:`_elimination`).
+    Newton step's own elimination,
+    :func:`fpm_guard.core.jacobian.elimination_lines`).
 
     Parameters
     ----------
@@ -1150,7 +1127,7 @@ def _predict(mech, seed_t, seed_q, target, tol):
         for i in range(PREDICTOR_ITERATIONS + 1):
             _, _, d = _legs_batch(mech, t, q)
             e = target - d
-            done = np.max(np.abs(e), axis=1) <= tol
+            done = np.max(np.abs(e), axis=1) <= PREDICTOR_SLACK * tol
             if i == PREDICTOR_ITERATIONS or np.all(done):
                 break
             t, q = _apply_batch(t, q, np.einsum('ij,nj->ni', inverse, e),
@@ -1190,7 +1167,7 @@ def _chain(mech, geo, target, seed_t, seed_q, positive0, tol,
             dq = np.minimum(np.linalg.norm(q2 - q1, axis=1),
                             np.linalg.norm(q2 + q1, axis=1))
             agree = (c1 == 0) & (np.linalg.norm(t2 - t1, axis=1)
-                                 + geo.scale * dq <= max(1e4 * tol,
+                                 + geo.scale * dq <= max(AGREEMENT * tol,
                                                          1e-6 * geo.scale))
         # While every earlier pose agrees, pose j's pass-2 start (pass 1's
         # answer j - 1) agrees with the sequential answer j - 1.  Up to

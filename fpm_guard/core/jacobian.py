@@ -245,13 +245,102 @@ def det_normalized_floats(det, leg_product, length_cubed):
     return det / (leg_product * length_cubed)
 
 
+def elimination_lines(add, fail, width=7):
+    """Emit the pivoted elimination of locals ``a{i}{j}`` (6 rows), unrolled.
+
+    The one definition of the plain-float elimination that code generators
+    here write out (every matrix entry a local variable, no lists): for
+    each column ``k`` the first largest ``|a_ik|`` (``i >= k``) is the
+    pivot, the rows are swapped as tuples of locals, and ``a_ij -= f *
+    a_kj`` with ``f = a_ik / a_kk`` for ``j > k`` (skipped when ``f`` is
+    zero): the operations of :func:`det_floats`, in its order, so the same
+    bits.  Leaves ``det`` (the pivots' product with the permutation's
+    sign); with ``width = 7`` (an augmented ``[A | b]``) back substitution
+    then leaves ``x0 .. x5``.
+
+    Parameters
+    ----------
+    add : callable
+        Called with each line of source (no indentation of its own).
+    fail : str
+        The statement run on a zero pivot column.
+    width : int
+        6 (the determinant alone) or 7 (an augmented system, solved).
+    """
+    add('det = 1.0')
+    for k in range(6):
+        add(f'p = {k}')
+        add(f's = abs(a{k}{k})')
+        for i in range(k + 1, 6):
+            add(f'v = abs(a{i}{k})')
+            add('if v > s:')
+            add(f'    p = {i}')
+            add('    s = v')
+        add('if s == 0.0:')
+        add(f'    {fail}')
+        if k < 5:
+            add(f'if p != {k}:')
+            add('    det = -det')
+            for n, i in enumerate(range(k + 1, 6)):
+                add(f'    {"if" if n == 0 else "elif"} p == {i}:')
+                mine = ', '.join(f'a{k}{j}' for j in range(k, width))
+                other = ', '.join(f'a{i}{j}' for j in range(k, width))
+                add(f'        {mine}, {other} = {other}, {mine}')
+        add(f'det *= a{k}{k}')
+        for i in range(k + 1, 6):
+            add(f'f = a{i}{k} / a{k}{k}')
+            add('if f != 0.0:')
+            for j in range(k + 1, width):
+                add(f'    a{i}{j} -= f * a{k}{j}')
+    if width == 7:
+        for k in range(5, -1, -1):
+            add(f's = a{k}6')
+            for j in range(k + 1, 6):
+                add(f's -= a{k}{j} * x{j}')
+            add(f'x{k} = s / a{k}{k}')
+
+
+def compile_source(source, name, namespace=None):
+    """Compile generated ``source`` and return its function ``name``."""
+    namespace = dict(namespace or {})
+    exec(compile(source, f'<fpm_guard.generated.{name}>', 'exec'),
+         namespace)
+    return namespace[name]
+
+
+def _det6_source():
+    lines = ['def det6(rows):']
+
+    def add(line):
+        lines.append('    ' + line)
+    add('(' + ', '.join(f'a{i}{j}' for i in range(6) for j in range(6))
+        + ',) = [v for row in rows for v in row]')
+    elimination_lines(add, 'return 0.0', width=6)
+    add('return det')
+    return '\n'.join(lines) + '\n'
+
+
+_det6 = compile_source(_det6_source(), 'det6')
+
+
 def det_floats(rows):
     """Return the determinant of a small square matrix of plain floats.
 
     Gaussian elimination with partial pivoting (what LAPACK's ``getrf``
-    does for ``np.linalg.det``), in Python arithmetic.  ``rows`` is
+    does for ``np.linalg.det``), in Python arithmetic.  ``rows`` may be
     overwritten.  Returns exactly 0.0 when a pivot column is all zeros.
+    A 6 x 6 matrix goes through the unrolled elimination
+    (:func:`elimination_lines`): the same operations, so the same bits,
+    at a third of the loop's cost.
     """
+    n = len(rows)
+    if n == 6:
+        return _det6(rows)
+    return det_floats_loop(rows)
+
+
+def det_floats_loop(rows):
+    """Return :func:`det_floats` by the plain loop (any size; overwrites)."""
     n = len(rows)
     det = 1.0
     for k in range(n):
