@@ -614,6 +614,34 @@ def test_unreachable_pairs(demo):
         check_lengths(demo, lengths)
 
 
+def test_reach_quick_test_agrees_with_every_pair(demo):
+    # check_lengths passes most lengths by a quick test on the extremes;
+    # it must accept exactly what the test's own pair inequalities accept
+    # (slack aside: cases within 1e-9 of a bound are skipped).
+    base, plat = demo.base_points, demo.platform_points
+    pairs = [(i, j, np.linalg.norm(base[i] - base[j]),
+              np.linalg.norm(plat[i] - plat[j]))
+             for i in range(6) for j in range(i + 1, 6)]
+    rng = np.random.default_rng(5)
+    seen = {True: 0, False: 0}
+    for _ in range(3000):
+        lengths = rng.uniform(0.02, 0.6, 6)
+        margin = min(min(b + c - abs(lengths[i] - lengths[j]),
+                         lengths[i] + lengths[j] - abs(b - c))
+                     for i, j, b, c in pairs)
+        if abs(margin) < 1e-9:
+            continue
+        try:
+            check_lengths(demo, lengths)
+            ok = True
+        except ValueError as e:
+            assert 'no pose reaches' in str(e)
+            ok = False
+        assert ok == (margin > 0), (lengths, margin)
+        seen[ok] += 1
+    assert seen[True] > 100 and seen[False] > 100, seen
+
+
 def test_strokes_and_options(demo):
     lengths = ik(demo, [0.0, 0.0, 0.3], [0.0, 0.0, 0.0, 1.0])
     assert forward(demo, lengths, limits=(0.2, 0.5)).converged
