@@ -112,10 +112,29 @@ def in_region(mech, pose, lo, hi, deg, slack=1e-9):
                 and np.all(np.abs(x) <= r * (1 + slack) + slack))
 
 
+def check_pose_entry(mech, pose):
+    """Check a reported pose: the orientation of its Rodrigues parameters.
+
+    ``home (x, 1) / |(x, 1)|`` (the test's own), a unit quaternion, and
+    its ``det_normalized`` is the test's own det J_n at it (unless it was
+    not evaluated).
+    """
+    q = np.asarray(pose['orientation'], dtype=float)
+    assert np.allclose(q, _quaternions(mech, pose['rodrigues'])[0], rtol=0,
+                       atol=1e-15)
+    if 'reason' not in pose:               # evaluated (no zero leg)
+        own = det_normalized(mech, [pose['position']], [q])[0]
+        assert pose['det_normalized'] == pytest.approx(own, rel=1e-8,
+                                                       abs=1e-12)
+
+
 def check_singular(mech, result, lo, hi, deg):
     """Verify a singular answer's witnesses with the test's own det J."""
     assert result.result == 'singular', result.reason
     assert result.witness is not None or result.witness_pair is not None
+    for pose in [result.witness] + list(result.witness_pair or []):
+        if pose is not None:
+            check_pose_entry(mech, pose)
     if result.witness is not None:
         w = result.witness
         assert in_region(mech, w, lo, hi, deg)

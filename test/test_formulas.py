@@ -18,6 +18,10 @@ from fpm_guard.core import Mechanism
 from fpm_guard.core import polynomial as poly
 from fpm_guard.core import rotations as rot
 from fpm_guard.core import RoundingModel
+from fpm_guard.core.certify import _pose_dict
+from fpm_guard.core.certify import _sample
+from fpm_guard.core.jacobian import columns_floats
+from fpm_guard.core.jacobian import det_floats
 from fpm_guard.core.jacobian import det_normalized
 from fpm_guard.core.jacobian import det_normalized_floats
 from fpm_guard.core.mechanism import _POINT_ROUNDING
@@ -152,6 +156,98 @@ def test_quaternion_from_rodrigues_inverts():
         assert np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-15)
         assert np.allclose(rot.rodrigues_from_quaternion(q, home), x,
                            rtol=1e-12, atol=1e-14)
+
+
+def _hamilton(p, q):
+    """Hamilton product ``p q`` of quaternions (x, y, z, w), written here."""
+    px, py, pz, pw = p
+    qx, qy, qz, qw = q
+    return np.array([pw * qx + qw * px + py * qz - pz * qy,
+                     pw * qy + qw * py + pz * qx - px * qz,
+                     pw * qz + qw * pz + px * qy - py * qx,
+                     pw * qw - px * qx - py * qy - pz * qz])
+
+
+def _rodrigues_rows(rng, n):
+    x = rng.normal(size=(n, 3)) * 10.0 ** rng.uniform(-8, 3, (n, 1))
+    x[:4] = [[0.0, 0.0, 0.0], [-0.0, 0.0, 1e-300], [1e8, 0.0, 0.0],
+             [-1.0, 1.0, -1.0]]
+    return x
+
+
+@pytest.mark.parametrize('home', HOMES)
+def test_quaternion_from_rodrigues_rows_agree_bit_for_bit(home):
+    # certify turns one pose (_pose_dict) and many (_sample) into
+    # quaternions with this one function: a row of a batch is the
+    # single call, bit for bit, and both are home (x, 1) / |(x, 1)|
+    # written here.
+    rng = np.random.default_rng(14)
+    x = _rodrigues_rows(rng, 500)
+    batch = rot.quaternion_from_rodrigues(x, home)
+    for xi, row in zip(x, batch):
+        assert np.array_equal(
+            _bits(rot.quaternion_from_rodrigues(xi, home)), _bits(row))
+        rel = np.r_[xi, 1.0]
+        assert np.allclose(row, _hamilton(home, rel / np.linalg.norm(rel)),
+                           rtol=0, atol=1e-15)
+
+
+def test_certify_poses_use_the_one_definition():
+    # _pose_dict (witnesses, the bisection) and _sample (the sampled
+    # smallest |det J_n|) turn (t, x) into a pose by
+    # quaternion_from_rodrigues, bit for bit, and evaluate it as
+    # Mechanism.evaluate / evaluate_batch do.
+    rng = np.random.default_rng(16)
+    mech = random_mechanism(rng, HOMES[2])
+    x = _rodrigues_rows(rng, 40) * 1e-3
+    v = np.c_[mech.home_position + rng.normal(scale=0.05, size=(40, 3)), x]
+    q = rot.quaternion_from_rodrigues(x, mech.home_orientation)
+    for vi, qi in zip(v, q):
+        entry = _pose_dict(mech, vi)
+        assert np.array_equal(_bits(entry['orientation']), _bits(qi))
+        assert entry['rodrigues'] == vi[3:].tolist()
+        e = mech.evaluate(vi[:3], qi)
+        assert entry['det_normalized'] == e.det_normalized
+        assert entry['certain'] == e.certain
+    least, where = _sample(mech, v)
+    det = np.abs(mech.evaluate_batch(v[:, :3], q)['det_normalized'])
+    assert least == det.min() and np.array_equal(where, v[np.argmin(det)])
+
+
+def test_single_pose_det_normalized_is_evaluates():
+    # The per-pose chain as ros/markers.py calls it (pose_floats,
+    # columns_floats, det_floats, det_normalized_floats with the rounding
+    # model's L^3) is Mechanism.evaluate's det_normalized bit for bit, the
+    # batch's to rounding, and the test's own det of the unit leg lines.
+    rng = np.random.default_rng(15)
+    for home in (None, HOMES[2]):
+        mech = random_mechanism(rng, home)
+        length = mech.characteristic_length
+        legs = tuple(zip(map(tuple, mech.platform_points.tolist()),
+                         map(tuple, mech.base_points.tolist())))
+        home_q = tuple(map(float, mech.home_orientation))
+        poses = []
+        for _ in range(40):
+            t, q = random_pose(rng)
+            q = rot.quaternion_multiply(mech.home_orientation, q)
+            poses.append((t, q * rng.uniform(0.5, 3.0)))     # not unit
+        batch = mech.evaluate_batch([t for t, _ in poses],
+                                    [q for _, q in poses])
+        for k, (t, q) in enumerate(poses):
+            unit, _, r = rot.pose_floats(q.tolist(), home_q)
+            columns, lengths = columns_floats(tuple(t.tolist()), r, legs)
+            one = det_normalized_floats(
+                det_floats([c[:] for c in columns]), math.prod(lengths),
+                mech.rounding_model.length_cubed)
+            assert _bits(one) == _bits(mech.evaluate(t, q).det_normalized)
+            assert one == pytest.approx(batch['det_normalized'][k],
+                                        rel=1e-9)
+            p = t + mech.platform_points @ _matrix(np.array(unit)).T
+            u = p - mech.base_points
+            d = np.linalg.norm(u, axis=1)[:, None]
+            own = np.linalg.det(np.c_[u / d, np.cross(p - t, u) / (
+                d * length)])
+            assert one == pytest.approx(own, rel=1e-9, abs=1e-12)
 
 
 def test_matrix_twins_agree_bit_for_bit():

@@ -552,9 +552,7 @@ def _halve(wlo, whi, axis, mid):
 def _pose_dict(mechanism, v):
     """Evaluate ``(t, x)`` as a pose: a dict for reports, or None."""
     t, x = v[:3], v[3:]
-    q = rot.quaternion_multiply(
-        mechanism.home_orientation,
-        np.concatenate([x, [1.0]]) / np.sqrt(1.0 + float(x @ x)))
+    q = rot.quaternion_from_rodrigues(x, mechanism.home_orientation)
     out = {'position': [float(c) for c in t],
            'orientation': [float(c) for c in q],
            'rodrigues': [float(c) for c in x]}
@@ -619,10 +617,8 @@ def _sample(mechanism, poses):
     """Smallest computed ``|det J_n|`` at poses ``(t, x)`` and where."""
     if len(poses) == 0:
         return None, None
-    x = poses[:, 3:]
-    rel = np.concatenate([x, np.ones((len(x), 1))], axis=1)
-    rel /= np.sqrt(1.0 + np.sum(x * x, axis=1))[:, None]
-    q = rot.quaternion_multiply(mechanism.home_orientation, rel)
+    q = rot.quaternion_from_rodrigues(poses[:, 3:],
+                                      mechanism.home_orientation)
     out = mechanism.evaluate_batch(poses[:, :3], q)
     det = np.abs(out['det_normalized'])
     det = np.where(np.isfinite(det), det, np.inf)
