@@ -330,6 +330,28 @@ def test_near_threshold(mech, data):
                  ).markers[3].action == Marker.DELETE
 
 
+def test_near_threshold_is_the_guards_det_normalized(mech, data):
+    """The arrow's test is ``|det J_n| < near`` on evaluate's own bits.
+
+    The markers compute ``det J_n`` by the core's single-pose path: near
+    one ulp above ``|det_normalized|`` of :meth:`Mechanism.evaluate`
+    draws the arrow, near equal to it does not, at poses around the
+    Fichter twist (which the test's own det J_n puts below 0.25).
+    """
+    rng = np.random.default_rng(3)
+    for degrees in rng.uniform(80.0, 100.0, 12):
+        r, q = axis_angle(rng.normal(scale=0.05, size=3) + [0, 0, 1],
+                          degrees)
+        t = tuple(rng.normal(scale=0.01, size=3) + [0.0, 0.0, 0.3])
+        assert abs(own_det_normalized(data, t, r)) < 0.25
+        det = abs(mech.evaluate(t, q).det_normalized)
+        above = float(np.nextafter(det, np.inf))
+        assert build(MarkerBuilder(mech, near=above), 'flag', (t, q)
+                     ).markers[3].action == Marker.ADD
+        assert build(MarkerBuilder(mech, near=det), 'flag', (t, q)
+                     ).markers[3].action == Marker.DELETE
+
+
 @pytest.mark.parametrize('degrees', [90.0, -90.0])
 def test_fichter_twist_axis_is_the_null_twist(mech, data, degrees):
     """At the Fichter singularity the arrow's axis carries J's null twist."""

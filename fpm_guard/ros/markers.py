@@ -1,11 +1,14 @@
 """RViz markers of the pose that went out (``~/markers``).
 
-Only message building here: the legs ``u_i``, their moments and ``det J``
-come from the core's single-pose path
-(:func:`fpm_guard.core.jacobian.columns_floats` and
-:func:`~fpm_guard.core.jacobian.det_floats`, what
-:meth:`fpm_guard.core.Mechanism.evaluate` uses); the SVD of ``J_n`` is
-taken only near the locus.  One
+Only message building here: the rotation, the legs ``u_i``, their moments
+and ``det J_n`` come from the core's single-pose path
+(:func:`fpm_guard.core.rotations.pose_floats`,
+:func:`fpm_guard.core.jacobian.columns_floats`,
+:func:`~fpm_guard.core.jacobian.det_floats` and
+:func:`~fpm_guard.core.jacobian.det_normalized_floats`, what
+:meth:`fpm_guard.core.Mechanism.evaluate` uses, so ``det J_n`` here is
+its ``det_normalized`` bit for bit); the SVD of ``J_n`` is taken only
+near the locus.  One
 ``visualization_msgs/MarkerArray`` per forwarded pose, namespace
 ``fpm_guard``, fixed ids (so RViz replaces the markers in place), in the
 frame of the input:
@@ -41,7 +44,8 @@ import math
 
 from fpm_guard.core.jacobian import columns_floats
 from fpm_guard.core.jacobian import det_floats
-from fpm_guard.core.rotations import pose_terms
+from fpm_guard.core.jacobian import det_normalized_floats
+from fpm_guard.core.rotations import pose_floats
 from geometry_msgs.msg import Point
 import numpy as np
 from std_msgs.msg import ColorRGBA
@@ -252,7 +256,8 @@ class MarkerBuilder:
             (tuple(map(float, a)) for a in np.asarray(
                 mechanism.platform_points)), self._base_list))
         self._home = tuple(map(float, mechanism.home_orientation))
-        self._length_cubed = length ** 3
+        # evaluate's L^3 (det J_n's denominator with the legs' product)
+        self._length_cubed = mechanism.rounding_model.length_cubed
         self.header = Header()          # shared by the markers
         self.legs = self._marker(LEGS, Marker.LINE_LIST, width, GREEN, 12)
         self.legs.colors = [_colour(GREEN) for _ in range(12)]
@@ -310,7 +315,7 @@ class MarkerBuilder:
             return None
         position, orientation = pose
         t = tuple(map(float, position))
-        _, _, rotation = pose_terms(orientation, self._home)
+        _, _, rotation = pose_floats(orientation, self._home)
         columns, lengths = columns_floats(t, rotation, self._legs)
         header = self.header
         header.frame_id = str(frame_id)
@@ -324,7 +329,8 @@ class MarkerBuilder:
         self._fill_poses(points)
         self._fill_colours(verdict)
         det = det_floats([c[:] for c in columns])
-        det_n = det / (math.prod(lengths) * self._length_cubed)
+        det_n = det_normalized_floats(det, math.prod(lengths),
+                                      self._length_cubed)
         if abs(det_n) < self.near:
             self._fill_twist(columns, lengths, points, t)
         else:                           # also NaN
