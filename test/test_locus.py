@@ -195,6 +195,46 @@ def test_det_normalized_grid_is_the_definition(geometry, orientation,
     assert det_n[0, -1] == pytest.approx(corner, rel=1e-9, abs=1e-12 * top)
 
 
+def test_det_normalized_grid_in_blocks_is_the_definition():
+    # 300 points a side: the grid goes through det_normalized in blocks of
+    # rows (BLOCK points each); points of every block, the rows at the
+    # blocks' edges among them, against the test's own det J_n.
+    from fpm_guard.cli.locus import det_normalized_grid
+    from fpm_guard.core.locus import BLOCK
+    mech = Mechanism.from_file()
+    r = 300
+    rows = BLOCK // r
+    assert 1 < rows < r - 1                  # more than one block
+    axis, values = slice_grid(mech, TILT, 0.25, 0.3, r)
+    det_n = det_normalized_grid(mech, TILT, 0.25, axis, values)
+    assert det_n.shape == (r, r) and np.all(np.isfinite(det_n))
+    top = np.max(np.abs(det_n))
+    rng = np.random.default_rng(12)
+    picks = [(j, i) for j in (0, rows - 1, rows, r - 1)
+             for i in rng.integers(0, r, 3)]
+    picks += [tuple(p) for p in rng.integers(0, r, size=(10, 2))]
+    for j, i in picks:
+        own = _own_det_n(mech, [axis[i], axis[j], 0.25], TILT)
+        assert det_n[j, i] == pytest.approx(own, rel=1e-9, abs=1e-12 * top)
+
+
+def test_det_normalized_grid_is_nan_where_a_leg_has_zero_length():
+    # A grid point where P_1 = B_1 (leg 1 of zero length): NaN there only.
+    from fpm_guard.cli.locus import det_normalized_grid
+    mech = Mechanism.from_file()
+    q = [0.0, 0.0, 0.0, 1.0]
+    # R a_1 - b_1 at the identity, read from the geometry (home is the
+    # identity in the demo file)
+    ox, oy, oz = np.asarray(mech.platform_points[0]) - np.asarray(
+        mech.base_points[0])
+    axis = np.array(sorted([-ox, -oy, 0.05, -0.05]))
+    det_n = det_normalized_grid(mech, q, -oz, axis, np.ones((4, 4)))
+    j, i = int(np.flatnonzero(axis == -oy)[0]), int(
+        np.flatnonzero(axis == -ox)[0])
+    assert np.isnan(det_n[j, i])
+    assert np.sum(np.isnan(det_n)) == 1
+
+
 def _drawn(mech, orientation, height, extent, resolution, overlay=None):
     from fpm_guard.cli.locus import check_overlay, det_normalized_grid
     from fpm_guard.cli.locus import draw, LOCUS_ZERO, png_bytes

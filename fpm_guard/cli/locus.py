@@ -19,6 +19,8 @@ from xml.sax.saxutils import escape
 
 from fpm_guard.cli import common
 from fpm_guard.cli.common import InputError
+from fpm_guard.core.jacobian import det_normalized
+from fpm_guard.core.locus import BLOCK
 from fpm_guard.core.locus import RESOLUTION_LIMIT
 import numpy as np
 
@@ -177,9 +179,11 @@ def cmd_locus(args, out):
 def det_normalized_grid(mechanism, orientation, height, axis, values):
     """``det J_n`` on a slice grid, from its ``N`` values.
 
-    ``det J_n = N / ((1 + x.x)^3 d_1 ... d_6 L^3)`` with the leg lengths
-    ``d_i = |t + R a_i - b_i|`` at each grid point (one orientation: ``R``
-    and ``x`` are shared by the whole slice).
+    ``det J = N / (1 + x.x)^3`` (one orientation: ``R`` and ``x`` are
+    shared by the whole slice), then
+    :func:`fpm_guard.core.jacobian.det_normalized` with the leg lengths
+    ``d_i = |t + R a_i - b_i|`` at each grid point, :data:`BLOCK` points
+    at a time.
 
     Parameters
     ----------
@@ -196,19 +200,21 @@ def det_normalized_grid(mechanism, orientation, height, axis, values):
         ``det J_n[j, i]``; NaN where a leg has zero length.
     """
     x = mechanism.rodrigues(orientation)
-    offset = (mechanism.platform_points @ mechanism.rotation(x).T
-              - mechanism.base_points)                      # R a_i - b_i
+    ox, oy, oz = (mechanism.platform_points @ mechanism.rotation(x).T
+                  - mechanism.base_points).T                # R a_i - b_i
     axis = np.asarray(axis, dtype=float)
-    gx, gy = axis[None, :], axis[:, None]
-    lengths = np.ones(np.shape(values))
-    for ox, oy, oz in offset:
-        lengths *= np.sqrt((gx + ox) ** 2 + (gy + oy) ** 2
-                           + (height + oz) ** 2)
-    s = 1.0 + float(x @ x)
-    scale = s ** 3 * mechanism.characteristic_length ** 3
-    with np.errstate(divide='ignore', invalid='ignore'):
-        det_n = np.asarray(values, dtype=float) / (lengths * scale)
-    det_n[lengths == 0.0] = np.nan
+    det_j = np.asarray(values, dtype=float) / (1.0 + float(x @ x)) ** 3
+    det_n = np.empty(det_j.shape)
+    gx = axis[None, :, None]
+    rows = max(1, BLOCK // len(axis))
+    for j in range(0, len(axis), rows):
+        gy = axis[j:j + rows, None, None]
+        d = np.sqrt((gx + ox) ** 2 + (gy + oy) ** 2 + (height + oz) ** 2)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            block = det_normalized(det_j[j:j + rows], d,
+                                   mechanism.characteristic_length)
+        block[np.any(d == 0.0, axis=-1)] = np.nan
+        det_n[j:j + rows] = block
     return det_n
 
 
