@@ -2,10 +2,12 @@
 
 Test support only: ``test/`` is not a package and is not installed
 (``setup.py`` finds packages without it); ``conftest.py`` puts this folder
-on ``sys.path``.  The ROS-side helpers the demo needs too (``z_twist``,
-the node client) are in :mod:`fpm_guard.ros.client`.
+on ``sys.path``.  The node client, and the demo's own ``z_twist``, are in
+:mod:`fpm_guard.ros.client`; the tests make their twists with
+:func:`twist`.
 """
 
+import math
 from pathlib import Path
 
 from fpm_guard.core import Mechanism
@@ -34,6 +36,43 @@ def random_pose(rng, max_angle=1.5):
     """Draw a position near the usual workspace and an orientation."""
     t = rng.normal(scale=0.1, size=3) + [0.0, 0.0, 0.4]
     return t, random_quaternion(rng, max_angle)
+
+
+def quaternion_product(a, b):
+    """Return the Hamilton product ``a * b`` of ``(x, y, z, w)`` quaternions."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz])
+
+
+def twist(degrees, height=0.3, position=None, tilt=(0.0, 0.0)):
+    """Return a pose turned ``degrees`` about z from home, then tilted.
+
+    The test poses about the Fichter twist (singular at +-90 degrees on
+    the demo hexapod).  The position is ``(0, 0, height)``, or
+    ``position``; ``tilt`` ``(ax, ay)`` (radians) is a rotation about the
+    horizontal axis ``(ax, ay, 0)`` by ``|(ax, ay)|``, applied after the
+    twist (in the base frame).
+
+    Returns
+    -------
+    tuple of tuple of float
+        ``(position, quaternion)``: ``(x, y, z)`` and ``(x, y, z, w)``.
+    """
+    h = math.radians(degrees) / 2
+    q = (0.0, 0.0, math.sin(h), math.cos(h))
+    ax, ay = tilt
+    a = math.hypot(ax, ay)
+    if a > 0:
+        q = quaternion_product((ax / a * math.sin(a / 2),
+                                ay / a * math.sin(a / 2), 0.0,
+                                math.cos(a / 2)), q)
+    if position is None:
+        position = (0.0, 0.0, height)
+    return tuple(map(float, position)), tuple(map(float, q))
 
 
 def z_rotation(degrees):

@@ -11,6 +11,7 @@ import re
 
 from fpm_guard.cli import main
 from fpm_guard.ros.client import pose_msg
+from helpers import twist
 import pytest
 from rclpy.serialization import serialize_message
 
@@ -36,15 +37,10 @@ def _write_bag(path, poses, storage='sqlite3', frame='base'):
         writer.write(other, 5000, serialize_message(String(data='x')))
 
 
-def _twist(deg):
-    h = math.radians(deg) / 2
-    return (0.0, 0.0, 0.3), (0.0, 0.0, math.sin(h), math.cos(h))
-
-
 @pytest.mark.parametrize('storage', ['sqlite3', 'mcap'])
 def test_bag_replay_gives_the_guard_verdicts(tmp_path, capsys, storage):
     bag = tmp_path / 'run'
-    _write_bag(bag, [_twist(a) for a in (0, 60, 85, 90, 95, 80)], storage)
+    _write_bag(bag, [twist(a) for a in (0, 60, 85, 90, 95, 80)], storage)
     code = main(['bag', str(bag), '--json'])
     lines = [json.loads(ln) for ln in capsys.readouterr().out.splitlines()]
     verdicts = [ln['verdict'] for ln in lines[:-1]]
@@ -58,7 +54,7 @@ def test_bag_replay_gives_the_guard_verdicts(tmp_path, capsys, storage):
 
 def test_bag_clear_run_and_options(tmp_path, capsys):
     bag = tmp_path / 'clear'
-    _write_bag(bag, [_twist(a) for a in range(0, 60, 5)])
+    _write_bag(bag, [twist(a) for a in range(0, 60, 5)])
     assert main(['bag', str(bag)]) == 0
     assert '12 messages on /pose_cmd: pass 12' in capsys.readouterr().out
     code = main(['bag', str(bag), '--expected-frame-id', 'world', '--json'])
@@ -79,7 +75,7 @@ def test_bag_clear_run_and_options(tmp_path, capsys):
 ])
 def test_bag_errors(tmp_path, capsys, argv, match):
     bag = tmp_path / 'b'
-    _write_bag(bag, [_twist(0)])
+    _write_bag(bag, [twist(0)])
     assert main(['bag', str(bag), *argv]) == 2
     assert re.search(match, capsys.readouterr().err)
 
@@ -100,7 +96,7 @@ STREAM = [0, 60, 85, 90, 95, 80, 40, 100, 30]
 def test_bag_replay_is_the_node_policy(tmp_path, capsys, mode, on_reject):
     """Each message's verdict and what goes out: a Guard stepped by hand."""
     from fpm_guard.core import Guard, GuardConfig, Mechanism
-    poses = [_twist(a) for a in STREAM]
+    poses = [twist(a) for a in STREAM]
     poses.insert(3, ((0.0, math.nan, 0.3), (0.0, 0.0, 0.0, 1.0)))
     bag = tmp_path / 'run'
     _write_bag(bag, poses)
@@ -140,7 +136,7 @@ def test_bag_replay_is_the_node_policy(tmp_path, capsys, mode, on_reject):
 
 def test_bag_text_output_names_the_action(tmp_path, capsys):
     bag = tmp_path / 'run'
-    _write_bag(bag, [_twist(a) for a in (0, 90, 10)])
+    _write_bag(bag, [twist(a) for a in (0, 90, 10)])
     assert main(['bag', str(bag), '--on-reject', 'hold']) == 1
     out = capsys.readouterr().out
     assert re.search(r'reject_\w+ +hold', out)

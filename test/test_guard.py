@@ -5,13 +5,9 @@ import math
 from fpm_guard.core import Mechanism
 from fpm_guard.core.guard import Guard
 from fpm_guard.core.guard import GuardConfig
+from helpers import twist
 import numpy as np
 import pytest
-
-
-def twist(deg, height=0.3):
-    h = math.radians(deg) / 2
-    return (0.0, 0.0, height), (0.0, 0.0, math.sin(h), math.cos(h))
 
 
 def run(guard, angles):
@@ -184,8 +180,7 @@ def test_verdicts_carry_codes():
         'invalid:zero_quaternion',)
     assert g.step((0, 0, 0.3), (0, 0, 1, 0)).codes == ('invalid:half_turn',)
     assert g.step((0, 0, 0.3), (0, 0, 0, 1)).codes == ()
-    h = math.radians(100) / 2
-    v = g.step((0, 0, 0.3), (0, 0, math.sin(h), math.cos(h)))
+    v = g.step(*twist(100))
     assert v.verdict == 'reject_crossing' and v.codes == ('crossing:crossing',)
 
 
@@ -194,10 +189,6 @@ def test_two_guards_on_one_mechanism_keep_their_own_certificates():
     near, far = Guard(m), Guard(m)
     assert near.certificate is not far.certificate
     lone = Guard(Mechanism.from_file())          # the same stream, alone
-
-    def twist(deg, z=0.3):
-        h = math.radians(deg) / 2
-        return (0.0, 0.0, z), (0.0, 0.0, math.sin(h), math.cos(h))
 
     for k in range(60):             # interleaved: the boxes differ
         a = near.step(*twist(0.5 * k))

@@ -34,10 +34,10 @@ from fpm_guard.ros.client import ros_environment
 from fpm_guard.ros.client import start_node
 from fpm_guard.ros.client import status_values
 from fpm_guard.ros.client import stop_node
-from fpm_guard.ros.client import z_twist
 from fpm_guard.ros.node import GuardNode
 from geometry_msgs.msg import PoseStamped
 from helpers import demo_figures
+from helpers import twist
 import numpy as np
 import pytest
 import rclpy
@@ -224,7 +224,7 @@ def test_generic_pose_passes_unchanged(guard):
 def test_margin_for_every_input(guard):
     c = guard()
     for angle in (0, 85, 90, 95):
-        c.send(*z_twist(angle))
+        c.send(*twist(angle))
     c.send((math.nan, 0.0, 0.3), (0, 0, 0, 1))
     got, v = answers(c)
     assert len(v) == 5
@@ -267,8 +267,8 @@ def test_qos_is_overridable_from_parameters(guard, own):
 
 def test_near_singular_is_flagged_and_singular_dropped(guard):
     c = guard()
-    c.send(*z_twist(85))
-    c.send(*z_twist(90))
+    c.send(*twist(85))
+    c.send(*twist(90))
     got, v = answers(c)
     assert len(v) == 2
     assert v[0]['verdict'] == 'flag'
@@ -280,8 +280,8 @@ def test_near_singular_is_flagged_and_singular_dropped(guard):
 
 def test_hold_republishes_the_last_accepted_pose(guard):
     c = guard(on_reject='hold')
-    first = c.send(*z_twist(80), stamp_ns=10)
-    bad = c.send(*z_twist(90), stamp_ns=20)
+    first = c.send(*twist(80), stamp_ns=10)
+    bad = c.send(*twist(90), stamp_ns=20)
     got, v = answers(c)
     assert [x['verdict'] for x in v] == ['pass', 'reject_band']
     assert len(got.safe) == 2
@@ -313,10 +313,10 @@ def test_hold_across_encodings(guard):
     # The held pose arrived big-endian, the rejected one little-endian:
     # the node cannot patch the stamp into the held bytes and builds it.
     c = guard(on_reject='hold')
-    position, orientation = z_twist(80)
+    position, orientation = twist(80)
     c.pub.publish(wire.write_pose_stamped(
         3, 4, 'held', (*position, *orientation), b'\x00\x00'))
-    bad = c.send(*z_twist(90), stamp_ns=20)
+    bad = c.send(*twist(90), stamp_ns=20)
     got, v = answers(c)
     assert [x['verdict'] for x in v] == ['pass', 'reject_band']
     safe = got.safe
@@ -329,8 +329,8 @@ def test_hold_across_encodings(guard):
 
 def test_segment_crossing_between_safe_poses_is_rejected(guard):
     c = guard()
-    c.send(*z_twist(85))
-    c.send(*z_twist(95))              # both outside the reject band
+    c.send(*twist(85))
+    c.send(*twist(95))              # both outside the reject band
     got, v = answers(c)
     assert len(v) == 2
     assert v[1]['verdict'] == 'reject_crossing'
@@ -341,8 +341,8 @@ def test_segment_crossing_between_safe_poses_is_rejected(guard):
 
 def test_segment_check_can_be_disabled(guard):
     c = guard(check_segment=False)
-    c.send(*z_twist(85))
-    c.send(*z_twist(95))
+    c.send(*twist(85))
+    c.send(*twist(95))
     got, v = answers(c)
     assert [x['verdict'] for x in v] == ['flag', 'flag']
     assert len(got.safe) == 2
@@ -350,18 +350,18 @@ def test_segment_check_can_be_disabled(guard):
 
 def test_escape_after_the_band_is_tightened(guard):
     c = guard()
-    c.send(*z_twist(80))                                  # metric ~0.27
+    c.send(*twist(80))                                  # metric ~0.27
     assert verdicts(c, 1)[0]['verdict'] == 'pass'
     ok, reason = c.set_parameters_atomically(**bands(0.5, 1.0))
     assert ok, reason
-    c.send(*z_twist(75))                  # ~0.44: inside, moving away
-    c.send(*z_twist(77))                  # smaller than the last accepted
+    c.send(*twist(75))                  # ~0.44: inside, moving away
+    c.send(*twist(77))                  # smaller than the last accepted
     v = verdicts(c, 3)
     assert v[1]['verdict'] == 'escape'
     assert v[2]['verdict'] == 'reject_band'
     ok, _ = c.set_parameters(allow_escape=False)[0]
     assert ok
-    c.send(*z_twist(74))                  # moving away, but no escape now
+    c.send(*twist(74))                  # moving away, but no escape now
     assert verdicts(c, 4)[3]['verdict'] == 'reject_band'
     got, v = answers(c)
     assert len(v) == 4 and len(got.safe) == 2
@@ -389,10 +389,10 @@ def test_invalid_inputs_are_rejected_with_reasons(guard, pose, frame, match):
 
 def test_parameter_updates(guard):
     c = guard()
-    c.send(*z_twist(80))
+    c.send(*twist(80))
     assert verdicts(c, 1)[0]['verdict'] == 'pass'
     assert c.set_parameters(**{WARN: 0.3}) == [(True, '')]
-    c.send(*z_twist(80))
+    c.send(*twist(80))
     assert verdicts(c, 2)[1]['verdict'] == 'flag'
     ok, reason = c.set_parameters(**{WARN: 0.01})[0]
     assert not ok and 'warn_band' in reason and 'reject_band' in reason
@@ -407,12 +407,12 @@ def test_parameter_updates(guard):
     ok, reason = c.set_parameters_atomically(**bands(0.001, 0.001),
                                              mode='nope')
     assert not ok and 'mode' in reason
-    c.send(*z_twist(80))                  # nothing changed: still flagged
+    c.send(*twist(80))                  # nothing changed: still flagged
     assert verdicts(c, 3)[2]['verdict'] == 'flag'
     assert c.set_parameters(metric='distance', **bands(0.005, 0.05,
                                                        'distance')) == [
         (True, '')] * 3
-    c.send(*z_twist(80))                   # distance ~0.038 m: flag
+    c.send(*twist(80))                   # distance ~0.038 m: flag
     v = verdicts(c, 4)[3]
     assert v['verdict'] == 'flag' and float(v['metric']) == pytest.approx(
         float(v['distance']))
@@ -420,8 +420,8 @@ def test_parameter_updates(guard):
 
 def test_flag_only_republishes_everything(guard):
     c = guard(mode='flag_only')
-    c.send(*z_twist(80))
-    c.send(*z_twist(90))
+    c.send(*twist(80))
+    c.send(*twist(90))
     assert len(c.wait_status(2)) == 2
     # the singular pose went out, so no step from it can be proved safe:
     # the sentinel would be refused (and still go out) without a reset
@@ -435,7 +435,7 @@ def test_flag_only_republishes_everything(guard):
 def test_hysteresis(guard):
     c = guard()
     for angle in (80, 85, 80, 75, 80):
-        c.send(*z_twist(angle))
+        c.send(*twist(angle))
     _, v = answers(c)
     # 80 deg (0.27) is above warn 0.25 but below 0.25 x 1.2 = 0.3
     assert [x['verdict'] for x in v] == ['pass', 'flag', 'flag', 'pass',
@@ -453,13 +453,13 @@ def test_exactly_one_status_per_input_over_a_long_mixed_stream(own):
     for i in range(600):
         k = i % 6
         if k == 0:
-            pose = z_twist(90)
+            pose = twist(90)
         elif k == 1:
             pose = ((math.nan, 0, 0.3), (0, 0, 0, 1))
         elif k == 2:
             pose = ((0, 0, 0.3), (0, 0, 0, 0))
         else:
-            pose = z_twist(10 * (k - 3))
+            pose = twist(10 * (k - 3))
         c.send(*pose, frame_id='base', stamp_ns=i + 1)
         if i % 50 == 49:
             time.sleep(0.02)            # paced: ~/status keeps 100
@@ -491,7 +491,7 @@ def test_diagnostics_summary(guard):
     # this test's command only
     c.wait_diagnostics(lambda d: d.get('metric') == c.last_probe['metric'])
     c.clear()                           # (and those that came before it)
-    c.send(*z_twist(85))
+    c.send(*twist(85))
     [v] = verdicts(c, 1)
     assert v['verdict'] == 'flag'
     st, vals = c.wait_diagnostics(lambda d: d.get('metric') == v['metric'])
@@ -606,7 +606,7 @@ def test_warnings_are_throttled_per_reason(ros):
         client.wait_ready(proc=proc)
         for _ in range(20):
             client.send((math.nan, 0.0, 0.3), (0, 0, 0, 1))
-            client.send(*z_twist(90))
+            client.send(*twist(90))
         client.send((0.0, 0.0, 0.3), (0, 0, 0, 0))
         assert len(client.sync().status) == 41
     finally:
@@ -862,7 +862,7 @@ def test_signal_during_a_burst_exits_cleanly(ros, sig):
     stop = threading.Event()
     good = wire.write_pose_stamped(1, 2, 'base', GENERIC_VALUES)
     singular = wire.write_pose_stamped(
-        3, 4, 'base', (*z_twist(90)[0], *z_twist(90)[1]))
+        3, 4, 'base', (*twist(90)[0], *twist(90)[1]))
 
     def burst():
         for k in range(10**9):
@@ -899,7 +899,7 @@ def test_a_consistent_set_of_bands_loads_in_any_order(guard):
     both = c.set_parameters(**{REJECT: 0.2, WARN: 0.1})    # inconsistent
     assert [ok for ok, _ in both] == [False, True]
     assert c.get_parameters(REJECT, WARN) == {REJECT: 0.01, WARN: 0.1}
-    c.send(*z_twist(80))                 # the bands now: 0.01 and 0.1
+    c.send(*twist(80))                 # the bands now: 0.01 and 0.1
     v = verdicts(c, 1)[0]
     assert v['verdict'] == 'pass', v
 
@@ -914,7 +914,7 @@ def test_params_file_in_dump_order_loads(ros, tmp_path):
     client = GuardClient()
     try:
         client.wait_ready(proc=proc)
-        client.send(*z_twist(80))                        # metric ~0.27
+        client.send(*twist(80))                        # metric ~0.27
         v = verdicts(client, 1)[0]
         assert v['verdict'] == 'reject_band' and '0.3' in v['reason']
     finally:
@@ -928,7 +928,7 @@ def test_switching_the_metric_alone_keeps_home_passing(guard, metric):
     c = guard()
     assert c.set_parameters(metric=metric) == [(True, '')]
     c.send(*HOME)
-    c.send(*z_twist(89.8))             # near the Fichter twist: rejected
+    c.send(*twist(89.8))             # near the Fichter twist: rejected
     _, v = answers(c)
     assert len(v) == 2
     assert v[0]['verdict'] == 'pass', v[0]
@@ -940,9 +940,9 @@ def test_switching_the_metric_alone_keeps_home_passing(guard, metric):
 def test_status_carries_reason_codes(guard):
     c = guard()
     c.send((math.nan, 0.0, 0.3), (0, 0, 0, 1))
-    c.send(*z_twist(80))
-    c.send(*z_twist(100))                          # crosses at 90 degrees
-    c.send(*z_twist(89.9))
+    c.send(*twist(80))
+    c.send(*twist(100))                          # crosses at 90 degrees
+    c.send(*twist(89.9))
     _, v = answers(c)
     assert len(v) == 4
     assert v[0]['codes'] == 'invalid:non_finite'

@@ -43,6 +43,8 @@ from fpm_guard.ros.client import status_values
 from fpm_guard.ros.client import stop_node
 from fpm_guard.ros.wire import write_pose_stamped
 from geometry_msgs.msg import PoseStamped
+from helpers import quaternion_product
+from helpers import twist
 import numpy as np
 import pytest
 import rclpy
@@ -221,28 +223,6 @@ def geometry(limits):
     if limits is not None:
         data['limits'] = limits
     return data
-
-
-def twist(degrees, position=(0.0, 0.0, 0.3), tilt=(0.0, 0.0)):
-    """Pose turned ``degrees`` about z, then tilted (small angles, rad)."""
-    h = math.radians(degrees) / 2
-    qz = np.array([0.0, 0.0, math.sin(h), math.cos(h)])
-    ax, ay = tilt
-    a = math.hypot(ax, ay)
-    if a > 0:
-        qt = np.array([ax / a * math.sin(a / 2), ay / a * math.sin(a / 2),
-                       0.0, math.cos(a / 2)])
-        qz = quaternion_product(qt, qz)
-    return tuple(map(float, position)), tuple(map(float, qz))
-
-
-def quaternion_product(a, b):
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array([aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw,
-                     aw * bw - ax * bx - ay * by - az * bz])
 
 
 def encode(values, sec, nanosec, frame_id, encoding):
@@ -750,7 +730,7 @@ def wide_commands(rng, n, around):
         t = (rng.normal(scale=0.02), rng.normal(scale=0.02),
              0.3 + rng.normal(scale=0.03))
         tilt = tuple(rng.normal(scale=0.05, size=2))
-        p, q = twist(deg, t, tilt)
+        p, q = twist(deg, position=t, tilt=tilt)
         out.append(_command(rng, p + q))
     return out
 
@@ -995,8 +975,8 @@ class TestWide:
         wide.reset()
         cmds = [(twist(60.0)[0] + twist(60.0)[1], 'rclpy', 'base')]
         for k in range(40):
-            p, q = twist(120.0 + k % 7, (0.002 * (k % 3), 0.0, 0.3),
-                         (0.01 * (k % 5), 0.0))
+            p, q = twist(120.0 + k % 7, position=(0.002 * (k % 3), 0.0, 0.3),
+                         tilt=(0.01 * (k % 5), 0.0))
             cmds.append((p + q, ENCODINGS[k % 5], 'base'))
         batch = wide.send(cmds)
         problems, counts = wide.check()
@@ -1034,7 +1014,7 @@ class TestWide:
     def test_joint_states(self, wide):
         """Hostile JointStates: refused, or solved to the lengths they name."""
         wide.configure(reference='commanded', on_reject='clamp', mode='filter')
-        truth = twist(20.0, (0.01, -0.005, 0.3))
+        truth = twist(20.0, position=(0.01, -0.005, 0.3))
         lengths = [float(v) for v in wide.lengths(*truth)]
         names = [f'leg_{i}' for i in range(1, 7)]
         good = [  # (names, positions, lengths the pose must have)
@@ -1219,8 +1199,8 @@ def test_judge():
     assert any('det J' in p for p in wide.segment(
         a[0], rodrigues(a[1]), b[0], rodrigues(b[1])))
     assert not wide.segment(a[0], rodrigues(a[1]), c[0], rodrigues(c[1]))
-    a = twist(-22.1, (0.021, -0.028, 0.244))
-    b = twist(73.1, (-0.049, 0.007, 0.248))
+    a = twist(-22.1, position=(0.021, -0.028, 0.244))
+    b = twist(73.1, position=(-0.049, 0.007, 0.248))
     assert not wide.pose(*a)[0] and not wide.pose(*b)[0]
     problems = wide.segment(a[0], rodrigues(a[1]), b[0], rodrigues(b[1]))
     assert len(problems) == 1 and "['leg_length_min']" in problems[0], \

@@ -32,8 +32,8 @@ from fpm_guard.ros.client import ros_environment
 from fpm_guard.ros.client import start_node
 from fpm_guard.ros.client import status_values
 from fpm_guard.ros.client import stop_node
-from fpm_guard.ros.client import z_twist
 from geometry_msgs.msg import PoseStamped
+from helpers import twist
 import pytest
 import rclpy
 from rclpy.qos import HistoryPolicy
@@ -175,7 +175,7 @@ class Stream:
                         r.uniform(0.26, 0.34))
             half = math.radians(r.uniform(0, 20)) / 2
         elif choice < 0.7:                    # about the Fichter twist
-            return self.pose(*z_twist(r.uniform(70, 110)))
+            return self.pose(*twist(r.uniform(70, 110)))
         else:                                 # anywhere, anyhow
             position = (r.uniform(-0.2, 0.2), r.uniform(-0.2, 0.2),
                         r.uniform(-0.1, 0.6))

@@ -18,8 +18,8 @@ from fpm_guard.ros.client import ros_environment
 from fpm_guard.ros.client import start_node
 from fpm_guard.ros.client import status_values
 from fpm_guard.ros.client import stop_node
-from fpm_guard.ros.client import z_twist
 from geometry_msgs.msg import PoseStamped
+from helpers import twist
 import numpy as np
 import pytest
 import rclpy
@@ -243,9 +243,8 @@ class TestLimited:
         data, proc, client, listen, _ = limited
         _reset(client)
         listen.clear()
-        poses = [((0.01 * k, -0.005 * k, 0.3 + 0.002 * k),
-                  (0.0, 0.0, math.sin(math.radians(k) / 2),
-                   math.cos(math.radians(k) / 2))) for k in range(5)]
+        poses = [twist(k, position=(0.01 * k, -0.005 * k, 0.3 + 0.002 * k))
+                 for k in range(5)]
         for k, pose in enumerate(poses):
             assert _exchange(client, pose, 20 + k)['verdict'] == 'pass'
         got = listen.wait('/fpm_guard/leg_lengths', count=5,
@@ -329,7 +328,7 @@ class TestMeasured:
     def test_measured_pose_from_leg_lengths(self, free):
         data, proc, client, listen, lengths_pub = free
         listen.clear()
-        pose = ((0.004, -0.003, 0.31), z_twist(7.0)[1])
+        pose = twist(7.0, position=(0.004, -0.003, 0.31))
         lengths_pub.publish(_joint_state(data, pose, 50, order=[3, 0, 5, 1, 4, 2]))
         got = listen.wait('/fpm_guard/pose_measured',
                           where=lambda m: m.header.stamp.sec == 50)[0]
@@ -377,32 +376,32 @@ class TestMeasured:
             # under the commanded reference, 110 deg is accepted (the first
             # command after a reset has no step to check)
             assert client.set_parameters(reference='commanded') == [(True, '')]
-            assert _exchange(client, z_twist(110.0), 61)['verdict'] == 'pass'
+            assert _exchange(client, twist(110.0), 61)['verdict'] == 'pass'
             # the platform is measured at 60 deg, on the other side of the
             # Fichter locus (90 deg).  From a measurement at 7 deg that
             # is too far to be trusted (another assembly mode?): refused, then
             # solved from home after a reset
-            lengths_pub.publish(_joint_state(data, z_twist(7.0), 68))
+            lengths_pub.publish(_joint_state(data, twist(7.0), 68))
             listen.wait('/fpm_guard/pose_measured',
                         where=lambda m: m.header.stamp.sec == 68)
             listen.clear()
-            lengths_pub.publish(_joint_state(data, z_twist(60.0), 67))
+            lengths_pub.publish(_joint_state(data, twist(60.0), 67))
             time.sleep(0.5)
             assert not listen.got['/fpm_guard/pose_measured']
             _reset(client)
-            lengths_pub.publish(_joint_state(data, z_twist(60.0), 62))
+            lengths_pub.publish(_joint_state(data, twist(60.0), 62))
             listen.wait('/fpm_guard/pose_measured',
                         where=lambda m: m.header.stamp.sec == 62)
             # the reset forgot the last forwarded pose too: 110 deg again
-            assert _exchange(client, z_twist(110.0), 69)['verdict'] == 'pass'
+            assert _exchange(client, twist(110.0), 69)['verdict'] == 'pass'
             assert client.set_parameters(reference='measured') == [(True, '')]
-            values = _exchange(client, z_twist(120.0), 63)
+            values = _exchange(client, twist(120.0), 63)
             assert values['verdict'] == 'reject_crossing', values
             assert not [m for _, m in client.safe]
             # hold would send the last forwarded pose (110 deg) again: the
             # step to it from the measured pose crosses too, so nothing
             assert client.set_parameters(on_reject='hold') == [(True, '')]
-            values = _exchange(client, z_twist(120.0), 66)
+            values = _exchange(client, twist(120.0), 66)
             assert values['verdict'] == 'reject_crossing', values
             assert 'not held' in values['reason']
             time.sleep(0.2)
@@ -410,12 +409,12 @@ class TestMeasured:
             assert client.set_parameters(on_reject='drop') == [(True, '')]
             # from the last command (110 deg) the same step is clear
             assert client.set_parameters(reference='commanded') == [(True, '')]
-            assert _exchange(client, z_twist(120.0), 64)['verdict'] == 'pass'
+            assert _exchange(client, twist(120.0), 64)['verdict'] == 'pass'
             # a stale measurement: a short timeout
             assert client.set_parameters(reference='measured',
                                          measured_timeout=0.2) == [(True, '')] * 2
             time.sleep(0.4)
-            values = _exchange(client, z_twist(60.0), 65)
+            values = _exchange(client, twist(60.0), 65)
             assert values['verdict'] == 'reject_invalid', values
             assert 'none in the last 0.2 s' in values['reason']
         finally:

@@ -54,6 +54,7 @@ from fpm_guard.core import Guard
 from fpm_guard.core import GuardConfig
 from fpm_guard.core import Mechanism
 from fpm_guard.core.loading import read_geometry
+from helpers import twist
 from hypothesis import assume
 from hypothesis import given
 from hypothesis import HealthCheck
@@ -1330,11 +1331,6 @@ def test_regression_sign_change_early_in_segment():
         f'verdict {vb.verdict}, metric {vb.metric!r}')
 
 
-def _twist(deg):
-    h = math.radians(deg) / 2
-    return (0.0, 0.0, 0.3), (0.0, 0.0, math.sin(h), math.cos(h))
-
-
 def test_regression_band_zero_creep_to_fichter_then_jump():
     """Band 0: creep to 89.999999999 deg, then command 120 deg."""
     mech, _ = geometry('demo')
@@ -1344,10 +1340,10 @@ def test_regression_band_zero_creep_to_fichter_then_jump():
     last = None
     for deg in (0, 45, 80, 89, 89.9, 89.99, 89.999, 89.9999, 89.99999,
                 89.999999, 89.9999999, 89.99999999, 89.999999999):
-        if guard.step(*_twist(deg)).forwarded is not None:
+        if guard.step(*twist(deg)).forwarded is not None:
             last = deg
     assert last is not None and last >= 89.0
-    v = guard.step(*_twist(120))
+    v = guard.step(*twist(120))
     assert v.verdict != 'pass' and v.forwarded is None, (
         f'{last} -> 120 deg crosses Fichter: {v.verdict}, {v.reason}')
 
@@ -1356,11 +1352,11 @@ def test_regression_flag_only_near_locus_then_filter_across():
     """flag_only forwards 89.9999 deg; back in filter, 100 deg must not go."""
     mech, _ = geometry('demo')
     guard = Guard(mech, GuardConfig(mode='flag_only'))
-    guard.step(*_twist(60))
-    v = guard.step(*_twist(89.9999))
+    guard.step(*twist(60))
+    v = guard.step(*twist(89.9999))
     assert v.forwarded is not None
     guard.config = guard.config.updated(mode='filter')
-    v = guard.step(*_twist(100))
+    v = guard.step(*twist(100))
     assert v.forwarded is None, (v.verdict, v.reason)
 
 
@@ -1372,7 +1368,7 @@ def test_regression_huge_position():
     assert v.verdict == 'reject_invalid' and v.forwarded is None, (
         v.verdict, v.forwarded)
     guard = Guard(mech, GuardConfig())
-    assert guard.step(*_twist(10)).forwarded is not None
+    assert guard.step(*twist(10)).forwarded is not None
     v = guard.step((0.0, 0.0, 1e155), (0.0, 0.0, 0.0, 1.0))
     assert v.verdict == 'reject_invalid' and v.forwarded is None, (
         v.verdict, v.forwarded)
@@ -1386,7 +1382,7 @@ def test_regression_zero_length_leg():
     for first in (True, False):
         guard = Guard(mech, GuardConfig())
         if not first:
-            guard.step(*_twist(5))
+            guard.step(*twist(5))
         v = guard.step(*pose)
         assert v.verdict == 'reject_invalid' and v.forwarded is None, (
             v.verdict, v.reason)
