@@ -524,3 +524,23 @@ def test_bag_command_with_limits_and_clamp_is_guard_step(tmp_path, capsys):
     assert code == 1 and summary['messages'] == 2000
     assert summary['codes'] == dict(sorted(families.items()))
     assert summary['counts']['clamp'] > 5 and 'rotation' in families
+
+
+def test_batched_elimination_is_det_floats_bit_for_bit():
+    from fpm_guard.core.jacobian import det_floats_loop
+    rng = np.random.default_rng(11)
+    n = 3000
+    a = rng.normal(size=(n, 6, 6))
+    a[:300, 2, 3] = 0.0                      # zero multipliers
+    a[300:600] = np.round(a[300:600])        # ties of |pivot|, exact zeros
+    a[600:700, :, 1] = 0.0                   # a zero pivot column
+    a[700:800, 0] = -a[700:800, 1]           # equal |values| in a column
+    a[800:900, 3, 3] = -0.0
+    cols = [[a[:, i, j].copy() for j in range(6)] for i in range(6)]
+    det, bad = batch._eliminate(cols)
+    assert bad[600:700].all() and bad.sum() < 400
+    for k in range(n):
+        ref = det_floats_loop(a[k].tolist())
+        if bad[k]:
+            continue
+        assert np.float64(ref).tobytes() == det[k].tobytes(), k

@@ -90,36 +90,56 @@ class Evaluated:
 
 
 def _eliminate(m):
-    """``det`` of each (6, 6) ``m[k]`` as :func:`jacobian.det_floats` does.
+    """``det`` of each 6 x 6 matrix as :func:`jacobian.det_floats` does.
 
-    Partial pivoting, first largest pivot, the same updates; rows whose
-    pivot is zero or NaN are marked (the per-pose code decides those).
-    ``m`` is overwritten.
+    ``m[i][j]`` is the (n,) array of entry ``(i, j)`` of every matrix
+    (pose last, so that every step is a contiguous array operation).
+    Partial pivoting, the first largest pivot (``>``, as the per-pose
+    loop: a NaN candidate is never chosen), the same updates, skipped
+    where the multiplier is zero; rows whose pivot is zero or NaN are
+    marked (the per-pose code decides those).  ``m`` is overwritten.
     """
-    n = m.shape[0]
+    n = m[0][0].shape[0]
     det = np.ones(n)
     bad = np.zeros(n, dtype=bool)
-    rows = np.arange(n)
     for k in range(6):
-        column = np.abs(m[:, k:, k])
-        pivot = np.argmax(column, axis=1)
-        bad |= ~(column[rows, pivot] > 0.0)
-        pivot += k
-        swap = np.flatnonzero(pivot != k)
-        if swap.size:
-            other = pivot[swap]
-            top = m[swap, other].copy()
-            m[swap, other] = m[swap, k]
-            m[swap, k] = top
-            det[swap] = -det[swap]
-        p = m[:, k, k]
+        best = np.abs(m[k][k])
+        idx = None
+        for i in range(k + 1, 6):
+            c = np.abs(m[i][k])
+            up = c > best
+            if up.any():
+                best = np.where(up, c, best)
+                if idx is None:
+                    idx = np.full(n, k, dtype=np.int8)
+                idx[up] = i
+        bad |= ~(best > 0.0)
+        if idx is not None:
+            # the pivot row to the top, the top row to the pivot's place
+            det = np.where(idx != k, -det, det)
+            sel = idx - k
+            top = [np.choose(sel, [m[i][j] for i in range(k, 6)])
+                   for j in range(k, 6)]
+            for i in range(k + 1, 6):
+                s = idx == i
+                if s.any():
+                    m[i] = [None] * k + [np.where(s, m[k][j], m[i][j])
+                                         for j in range(k, 6)]
+            m[k] = [None] * k + top
+        p = m[k][k]
         det = det * p
         if k < 5:
-            f = m[:, k + 1:, k] / p[:, None]
-            rest = m[:, k + 1:, k + 1:]
-            rest[...] = np.where((f != 0.0)[:, :, None],
-                                 rest - f[:, :, None] * m[:, k, None, k + 1:],
-                                 rest)
+            top = m[k]
+            for i in range(k + 1, 6):
+                row = m[i]
+                f = row[k] / p
+                zero = f == 0.0
+                if zero.any():          # the per-pose loop skips the row
+                    for j in range(k + 1, 6):
+                        row[j] = np.where(zero, row[j], row[j] - f * top[j])
+                else:
+                    for j in range(k + 1, 6):
+                        row[j] = row[j] - f * top[j]
     return det, bad
 
 
@@ -169,7 +189,7 @@ def evaluate(mech, positions, orientations):
         r[:, 2, 1] = 2 * (y * z + x * w)
         r[:, 2, 2] = 1 - 2 * (x * x + y * y)
         rod = np.stack([rx / rw, ry / rw, rz / rw], axis=1)
-        m = np.empty((n, 6, 6))
+        m = []
         lengths = np.empty((n, 6))
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = (
             (r[:, i, 0], r[:, i, 1], r[:, i, 2]) for i in range(3))
@@ -181,12 +201,8 @@ def evaluate(mech, positions, orientations):
             ux = t1 + px - bx
             uy = t2 + py - by
             uz = t3 + pz - bz
-            m[:, i, 0] = ux
-            m[:, i, 1] = uy
-            m[:, i, 2] = uz
-            m[:, i, 3] = py * uz - pz * uy
-            m[:, i, 4] = pz * ux - px * uz
-            m[:, i, 5] = px * uy - py * ux
+            m.append([ux, uy, uz, py * uz - pz * uy, pz * ux - px * uz,
+                      px * uy - py * ux])
             lengths[:, i] = np.sqrt(ux * ux + uy * uy + uz * uz)
         short = lengths.min(axis=1)
         refer |= ~(short > mech.coincidence_tolerance)
