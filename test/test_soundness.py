@@ -18,15 +18,16 @@ pose) and that has a previous forwarded pose,
 
 (1) is checked on every forwarded command in filter mode (the first pose
 has no previous pose, so it cannot be an escape), (2) where the guarantee
-applies.  The judge is independent of the core: ``det J`` is built here
-from its definition (Rodrigues rotation, legs, moments, ``np.linalg.det``)
+applies.  The judge (:class:`soundness_common.Judge`, shared with
+``test_soundness_limits.py``) is independent of the core: ``det J`` is
+built from its definition (Rodrigues rotation, legs, moments, ``np.linalg.det``)
 and sampled densely along every judged segment, with adaptive refinement
 where ``|det J_n|`` gets small compared with its local curvature, so that
 narrow double crossings and grazing touches are found.  Only the geometry
 (``base_points``, ``platform_points``, ``home_orientation``,
 ``characteristic_length``, ``home_position``) is read from the mechanism.
 
-Round-off: ``det J_n`` is computed here to ~5e-15 (measured at bisected
+Round-off: ``det J_n`` is computed there to ~5e-15 (measured at bisected
 locus points), so a crossing is counted only where the samples show both
 signs beyond ``NOISE`` = 1e-13 (then ``det J`` vanishes in between, by
 continuity); a touch where an inner ``|det J_n|`` falls below ``TOUCH`` =
@@ -48,7 +49,6 @@ of three geometries.  Failures are reported with counts and reproducers.
 from collections import defaultdict
 import functools
 import math
-from pathlib import Path
 
 from fpm_guard.core import Guard
 from fpm_guard.core import GuardConfig
@@ -63,382 +63,23 @@ from hypothesis import settings
 from hypothesis import strategies as st
 import numpy as np
 import pytest
+from soundness_common import BAND_ABS
+from soundness_common import BAND_REL
+from soundness_common import FALSE_CROSSING_FLOOR
+from soundness_common import fmt_config
+from soundness_common import fmt_pose
+from soundness_common import GEOMETRIES
+from soundness_common import HostileStream
+from soundness_common import Judge
+from soundness_common import qmul
+from soundness_common import quaternion_matrix
+from soundness_common import random_rotation_x
+from soundness_common import rodrigues_matrix
+from soundness_common import same_pose
+from soundness_common import validity
+from soundness_common import Violations
 
-ROOT = Path(__file__).resolve().parents[1]
-GEOMETRIES = {
-    'demo': None,
-    '6-4': str(ROOT / 'config' / 'geometry' / 'hexapod_6_4.yaml'),
-    'irregular': str(Path(__file__).resolve().parent / 'data'
-                     / 'irregular_hexapod.yaml'),
-}
 COMMANDS_PER_GEOMETRY = 10000
-
-#: Relative and absolute slack (in units of the metric's scale) when the
-#: independent metric is compared with the band: only round-off.
-BAND_REL = 1e-8
-BAND_ABS = 1e-14
-#: An interior ``|det J_n|`` below this, and far below both ends, is a
-#: touch of the locus (round-off of ``det J_n`` is ~1e-15).
-TOUCH = 1e-12
-#: A sign of ``det J_n`` is certain where ``|det J_n|`` exceeds this: a
-#: crossing is counted where both signs are seen beyond it.
-NOISE = 1e-13
-#: ``|det J_n|`` above this all along, with one sign: no crossing at all.
-FALSE_CROSSING_FLOOR = 1e-3
-#: Smallest ``w`` of the relative quaternion the guard accepts.
-W_MIN = 1e-6
-EXAMPLES = 3
-
-
-# -- the independent math ---------------------------------------------------
-
-def qmul(p, q):
-    """Return the Hamilton product ``p * q`` of ``(x, y, z, w)`` quaternions."""
-    pv, pw = p[..., :3], p[..., 3:]
-    qv, qw = q[..., :3], q[..., 3:]
-    v = pw * qv + qw * pv + np.cross(pv, qv)
-    w = pw * qw - np.sum(pv * qv, axis=-1, keepdims=True)
-    return np.concatenate([v, w], axis=-1)
-
-
-def conj(q):
-    """Return the conjugate quaternion."""
-    return np.concatenate([-q[..., :3], q[..., 3:]], axis=-1)
-
-
-def rodrigues_matrix(x):
-    """Return ``[2 (x x^T + [x]_x) + (1 - x.x) I] / (1 + x.x)`` (Eq. 20)."""
-    xx = np.sum(x * x, axis=-1)[..., None, None]
-    outer = x[..., :, None] * x[..., None, :]
-    skew = np.zeros(x.shape[:-1] + (3, 3), dtype=x.dtype)
-    skew[..., 0, 1] = -x[..., 2]
-    skew[..., 0, 2] = x[..., 1]
-    skew[..., 1, 0] = x[..., 2]
-    skew[..., 1, 2] = -x[..., 0]
-    skew[..., 2, 0] = -x[..., 1]
-    skew[..., 2, 1] = x[..., 0]
-    return (2.0 * (outer + skew) + (1.0 - xx) * np.eye(3)) / (1.0 + xx)
-
-
-def quaternion_matrix(q):
-    """Return the rotation matrix of a unit quaternion ``(x, y, z, w)``."""
-    x, y, z, w = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
-class Judge:
-    """Independent ``det J`` of one geometry, and the segment judge."""
-
-    chunk = 8192
-
-    def __init__(self, mech):
-        self.B = np.array(mech.base_points, dtype=float)
-        self.A = np.array(mech.platform_points, dtype=float)
-        qh = np.array(mech.home_orientation, dtype=float)
-        self.qh = qh / np.linalg.norm(qh)
-        self.Rh = quaternion_matrix(self.qh)
-        self.L = float(mech.characteristic_length)
-        self.home_t = np.array(mech.home_position, dtype=float)
-        t0 = self.home_t[None]
-        x0 = np.zeros((1, 3))
-        #: Scales of the three metrics at home (to pick bands).
-        self.scale = {'det_normalized': 1.0,
-                      'det_raw': float(abs(self.det(t0, x0)[0][0])),
-                      'distance': float(self.distance(t0, x0)[0])}
-
-    # poses
-    def rodrigues(self, q):
-        """Return ``(x, w_rel)`` of raw quaternions (..., 4) from home."""
-        q = np.asarray(q, dtype=float)
-        with np.errstate(all='ignore'):
-            q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-            rel = qmul(conj(self.qh), q)
-            rel = rel * np.where(rel[..., 3:] < 0.0, -1.0, 1.0)
-            w = rel[..., 3]
-            return rel[..., :3] / w[..., None], w
-
-    def quaternion(self, x):
-        """Return the unit quaternion ``q_home * (x, 1) / |(x, 1)|``."""
-        x = np.asarray(x, dtype=float)
-        rel = np.concatenate([x, np.ones(x.shape[:-1] + (1,))], axis=-1)
-        rel /= np.linalg.norm(rel, axis=-1, keepdims=True)
-        return qmul(np.broadcast_to(self.qh, rel.shape), rel)
-
-    # det J from its definition
-    def det(self, t, x):
-        """Return ``(det J, leg lengths)`` at poses ``t``, ``x`` (..., 3)."""
-        shape = t.shape[:-1]
-        t = t.reshape(-1, 3)
-        x = x.reshape(-1, 3)
-        out = np.empty(len(t), dtype=np.result_type(t, x))
-        legs = np.empty((len(t), 6))
-        for i in range(0, len(t), self.chunk):
-            ti, xi = t[i:i + self.chunk], x[i:i + self.chunk]
-            r = self.Rh @ rodrigues_matrix(xi)
-            ra = np.einsum('npq,iq->nip', r, self.A)        # R a_i
-            jt = np.empty(ra.shape[:2] + (6,), dtype=ra.dtype)
-            u = jt[..., :3]
-            np.add(ti[:, None, :], ra, out=u)
-            u -= self.B                                     # u_i = P_i - B_i
-            # v_i = (P_i - t) x u_i; the rows of jt are the columns of J
-            jt[..., 3] = ra[..., 1] * u[..., 2] - ra[..., 2] * u[..., 1]
-            jt[..., 4] = ra[..., 2] * u[..., 0] - ra[..., 0] * u[..., 2]
-            jt[..., 5] = ra[..., 0] * u[..., 1] - ra[..., 1] * u[..., 0]
-            with np.errstate(all='ignore'):
-                out[i:i + self.chunk] = np.linalg.det(jt)
-                uu = u.real * u.real + u.imag * u.imag if np.iscomplexobj(
-                    u) else u * u
-                legs[i:i + self.chunk] = np.sqrt(np.sum(uu, axis=-1))
-        return out.reshape(shape), legs.reshape(shape + (6,))
-
-    def det_n(self, t, x):
-        """Return ``det J / (prod d_i L^3)``; NaN where unevaluable."""
-        d, legs = self.det(t, x)
-        with np.errstate(all='ignore'):
-            return d / (np.prod(legs, axis=-1) * self.L ** 3)
-
-    def polynomial(self, t, x):
-        """Return ``N = (1 + x.x)^3 det J`` (real or complex)."""
-        d, _ = self.det(t, x)
-        s = 1.0 + np.sum(x * x, axis=-1)
-        return s * s * s * d
-
-    def gradient(self, t, x):
-        """Return ``(N, grad N)`` over ``(t, x)`` by complex steps."""
-        h = 1e-20
-        n = self.polynomial(t, x).real
-        g = np.empty(t.shape[:-1] + (6,))
-        for k in range(6):
-            tc = t.astype(complex)
-            xc = x.astype(complex)
-            if k < 3:
-                tc[..., k] += 1j * h
-            else:
-                xc[..., k - 3] += 1j * h
-            g[..., k] = self.polynomial(tc, xc).imag / h
-        return n, g
-
-    def distance(self, t, x):
-        """Return ``|N| / sqrt(|dN/dt|^2 + |dN/dx|^2 / L^2)``."""
-        n, g = self.gradient(t, x)
-        norm = np.sqrt(np.sum(g[..., :3] ** 2, axis=-1)
-                       + np.sum(g[..., 3:] ** 2, axis=-1) / self.L ** 2)
-        with np.errstate(all='ignore'):
-            return np.abs(n) / norm
-
-    def metric(self, name, t, x):
-        """Return the named metric at poses ``t``, ``x``."""
-        if name == 'det_normalized':
-            return np.abs(self.det_n(t, x))
-        if name == 'det_raw':
-            return np.abs(self.det(t, x)[0])
-        return self.distance(t, x)
-
-    # the segment judge
-    @staticmethod
-    def _phi_samples(xa, xb, n):
-        """Return (m, n - 1) parameters uniform in the rotation angle.
-
-        ``x`` linear in ``s`` is a great-circle arc of unit quaternions
-        (``(x, 1)`` normalized): near a half turn almost all of the
-        rotation happens in a sliver of ``s``, so the segment is sampled
-        uniformly in the arc angle as well as in ``s``.
-        """
-        m = len(xa)
-        a = np.concatenate([xa, np.ones((m, 1))], axis=1)
-        b = np.concatenate([xb, np.ones((m, 1))], axis=1)
-        ah = a / np.linalg.norm(a, axis=1, keepdims=True)
-        bh = b / np.linalg.norm(b, axis=1, keepdims=True)
-        cos = np.clip(np.sum(ah * bh, axis=1), -1.0, 1.0)
-        phi = np.arccos(cos)
-        e = bh - cos[:, None] * ah
-        en = np.linalg.norm(e, axis=1)
-        ok = (en > 1e-14) & (phi > 1e-14)
-        e = e / np.where(ok, en, 1.0)[:, None]
-        k = np.arange(1, n) / n
-        ang = phi[:, None] * k[None, :]
-        c = (np.cos(ang)[:, :, None] * ah[:, None, :]
-             + np.sin(ang)[:, :, None] * e[:, None, :])
-        alpha = c[:, :, 3]
-        ba = b - a
-        bb = np.sum(ba * ba, axis=1)
-        with np.errstate(all='ignore'):
-            beta = np.einsum('mkj,mj->mk', c - alpha[:, :, None]
-                             * a[:, None, :], ba) / bb[:, None]
-            s = beta / alpha
-        s = np.where(ok[:, None] & np.isfinite(s), s,
-                     (np.arange(n - 1) + 0.5)[None, :] / (n - 1))
-        return np.clip(s, 0.0, 1.0)
-
-    def _line(self, seg, s, ta, xa, tb, xb):
-        t = ta[seg][:, None, :] + s[..., None] * (tb - ta)[seg][:, None, :]
-        x = xa[seg][:, None, :] + s[..., None] * (xb - xa)[seg][:, None, :]
-        v = self.det_n(t, x)
-        # 0/0 (a leg of zero length on the segment) is det J = 0 there.
-        return np.where(np.isnan(v), 0.0, v)
-
-    @staticmethod
-    def _scan(s, v, level):
-        """Return (change, refine) masks over the intervals of each row."""
-        sg = np.sign(v)
-        change = sg[:, :-1] * sg[:, 1:] <= 0.0
-        h = np.diff(s, axis=1)
-        with np.errstate(all='ignore'):
-            slope = np.where(h > 0.0, np.diff(v, axis=1) / h, 0.0)
-            curv = np.abs(2.0 * np.diff(slope, axis=1)
-                          / (h[:, :-1] + h[:, 1:]))
-        curv = np.where(np.isfinite(curv), curv, np.inf)
-        pad = np.zeros((len(v), 1))
-        left = np.concatenate([pad, curv], axis=1)
-        right = np.concatenate([curv, pad], axis=1)
-        c = np.maximum(left, right)
-        m = np.minimum(np.abs(v[:, :-1]), np.abs(v[:, 1:]))
-        # A dip below the chord of an interval is at most h^2 |f''| / 8.
-        refine = (m < 8.0 * h * h / 8.0 * c) & (h > 0.0)
-        if level < 2:
-            big = np.full((len(v), 1), np.inf)
-            lo = np.concatenate([big, m[:, :-1]], axis=1)
-            hi = np.concatenate([m[:, 1:], big], axis=1)
-            refine |= (m < FALSE_CROSSING_FLOOR) & (m <= lo) & (m <= hi) & (
-                h > 0.0)
-        return change, refine & ~change
-
-    def judge(self, ta, xa, tb, xb, n=64, depth=11, cap=60000, sub=8):
-        """Judge segments ``(ta, xa) -> (tb, xb)``, arrays (m, 3).
-
-        Returns
-        -------
-        dict of ndarray (m,)
-            ``cross`` (``det J_n`` takes both signs beyond ``NOISE``),
-            ``sign_change`` (any change of sign, or a zero, at the samples),
-            ``s_cross`` (the first change, bisected), ``min_abs`` (smallest
-            ``|det J_n|`` seen, ends included), ``min_inner`` (the same
-            inside), ``s_min``, ``d0``, ``d1`` (``det J_n`` at the ends),
-            ``touch`` (an inner ``|det J_n|`` below ``TOUCH`` and far below
-            both ends) and ``ambiguous`` (a change of sign lost in
-            round-off).
-        """
-        m = len(ta)
-        out = {'sign_change': np.zeros(m, bool),
-               's_cross': np.full(m, np.nan),
-               'max_pos': np.full(m, -np.inf), 'min_neg': np.full(m, np.inf),
-               'c_lo': np.zeros(m), 'c_hi': np.zeros(m), 'c_v': np.zeros(m),
-               'min_abs': np.full(m, np.inf),
-               'min_inner': np.full(m, np.inf), 's_min': np.full(m, np.nan),
-               'd0': np.zeros(m), 'd1': np.zeros(m), 'capped': 0}
-        if m == 0:
-            out['touch'] = out['cross'] = np.zeros(0, bool)
-            return out
-        ta, xa, tb, xb = (np.asarray(a, dtype=float) for a in (ta, xa, tb, xb))
-        block = max(1, 100000 // n)
-        cand = []
-        grid = np.linspace(0.0, 1.0, n + 1)
-        for i0 in range(0, m, block):
-            seg = np.arange(i0, min(m, i0 + block))
-            phi = self._phi_samples(xa[seg], xb[seg], n)
-            # where s and the rotation angle are far from proportional, the
-            # angle-uniform samples are added to the uniform ones
-            skew = np.max(np.abs(phi - grid[1:-1]), axis=1) > 2.0 / n
-            for group, extra in ((seg[~skew], None), (seg[skew], phi[skew])):
-                if len(group) == 0:
-                    continue
-                s = np.broadcast_to(grid, (len(group), n + 1))
-                if extra is not None:
-                    s = np.sort(np.concatenate([s, extra], axis=1), axis=1)
-                v = self._line(group, s, ta, xa, tb, xb)
-                out['d0'][group] = v[:, 0]
-                out['d1'][group] = v[:, -1]
-                self._record(out, group, s, v, inner_from=1, inner_to=-1)
-                change, refine = self._scan(s, v, 0)
-                self._crossings(out, group, s, v, change)
-                r, k = np.nonzero(refine & ~self._certain(out)[group][:, None])
-                cand.append((group[r], s[r, k], s[r, k + 1], v[r, k],
-                             v[r, k + 1]))
-        seg, lo, hi, vlo, vhi = (np.concatenate(c) for c in zip(*cand))
-        frac = np.arange(1, sub) / sub
-        for level in range(1, depth + 1):
-            keep = ~self._certain(out)[seg]
-            seg, lo, hi, vlo, vhi = (a[keep] for a in (seg, lo, hi, vlo, vhi))
-            if len(seg) == 0:
-                break
-            if len(seg) > cap:
-                # Keep the most suspicious (smallest |det| at the ends).
-                order = np.argsort(np.minimum(np.abs(vlo), np.abs(vhi)))
-                seg, lo, hi, vlo, vhi = (a[order[:cap]]
-                                         for a in (seg, lo, hi, vlo, vhi))
-                out['capped'] += 1
-            s_new = lo[:, None] + (hi - lo)[:, None] * frac[None, :]
-            v_new = self._line(seg, s_new, ta, xa, tb, xb)
-            s = np.concatenate([lo[:, None], s_new, hi[:, None]], axis=1)
-            v = np.concatenate([vlo[:, None], v_new, vhi[:, None]], axis=1)
-            self._record(out, seg, s, v, inner_from=1, inner_to=-1)
-            change, refine = self._scan(s, v, level)
-            self._crossings(out, seg, s, v, change)
-            r, k = np.nonzero(refine)
-            seg, lo, hi, vlo, vhi = (seg[r], s[r, k], s[r, k + 1], v[r, k],
-                                     v[r, k + 1])
-        ends = np.minimum(np.abs(out['d0']), np.abs(out['d1']))
-        out['cross'] = self._certain(out)
-        out['touch'] = ~out['cross'] & (out['min_inner'] < TOUCH) & (
-            out['min_inner'] < 1e-3 * ends)
-        out['ambiguous'] = out['sign_change'] & ~out['cross'] & ~out['touch']
-        self._locate(out, ta, xa, tb, xb)
-        return out
-
-    @staticmethod
-    def _certain(out):
-        """Tell where det J has taken both signs, clear of round-off."""
-        return (out['max_pos'] > NOISE) & (out['min_neg'] < -NOISE)
-
-    @staticmethod
-    def _record(out, seg, s, v, inner_from, inner_to):
-        a = np.abs(v)
-        k = np.argmin(a, axis=1)
-        rows = np.arange(len(seg))
-        best = a[rows, k]
-        better = best < out['min_abs'][seg]
-        np.minimum.at(out['min_abs'], seg, best)
-        # rows of one segment may repeat: the smallest is assigned last
-        order = np.argsort(-best)
-        order = order[better[order]]
-        out['s_min'][seg[order]] = s[rows[order], k[order]]
-        inner = a[:, inner_from:inner_to]
-        np.minimum.at(out['min_inner'], seg, np.min(inner, axis=1))
-        np.maximum.at(out['max_pos'], seg, np.max(v, axis=1))
-        np.minimum.at(out['min_neg'], seg, np.min(v, axis=1))
-
-    @staticmethod
-    def _crossings(out, seg, s, v, change):
-        r, k = np.nonzero(change)
-        if len(r) == 0:
-            return
-        hit = seg[r]
-        # keep the bracket of the first sign change (assigned last wins)
-        order = np.argsort(-s[r, k])
-        r, k, hit = r[order], k[order], hit[order]
-        better = ~out['sign_change'][hit] | (s[r, k] < out['c_lo'][hit])
-        r, k, hit = r[better], k[better], hit[better]
-        out['c_lo'][hit] = s[r, k]
-        out['c_hi'][hit] = s[r, k + 1]
-        out['c_v'][hit] = v[r, k]
-        out['sign_change'][hit] = True
-
-    def _locate(self, out, ta, xa, tb, xb):
-        """Bisect the first sign change of each crossing segment."""
-        seg = np.flatnonzero(out['sign_change'])
-        lo, hi, vlo = out['c_lo'][seg], out['c_hi'][seg], out['c_v'][seg]
-        for _ in range(60):
-            if len(seg) == 0:
-                break
-            mid = 0.5 * (lo + hi)
-            vm = self._line(seg, mid[:, None], ta, xa, tb, xb)[:, 0]
-            same = np.sign(vm) * np.sign(vlo) > 0.0
-            lo = np.where(same, mid, lo)
-            hi = np.where(same, hi, mid)
-        out['s_cross'][seg] = 0.5 * (lo + hi)
 
 
 @functools.lru_cache(maxsize=None)
@@ -453,82 +94,30 @@ def geometry(name):
     return mech, Judge(mech)
 
 
-# -- reproducers --------------------------------------------------------------
-
-def fmt_pose(p, q):
-    """Format a pose with every digit (pasteable)."""
-    return '(%s), (%s)' % (', '.join(repr(float(a)) for a in p),
-                           ', '.join(repr(float(a)) for a in q))
-
-
-class Violations:
-    """Counts and a few examples of each kind of violation."""
-
-    def __init__(self, title):
-        self.title = title
-        self.count = defaultdict(int)
-        self.by_tag = defaultdict(lambda: defaultdict(int))
-        self.examples = defaultdict(list)
-
-    def add(self, kind, text, tag=''):
-        self.count[kind] += 1
-        self.by_tag[kind][tag.split(' ')[0]] += 1
-        if len(self.examples[kind]) < EXAMPLES:
-            self.examples[kind].append(text)
-
-    def report(self):
-        lines = [f'{self.title}: {sum(self.count.values())} violations']
-        for kind in sorted(self.count):
-            tags = ', '.join(f'{t or "-"} {n}' for t, n in sorted(
-                self.by_tag[kind].items(), key=lambda a: -a[1]))
-            lines.append(f'  {kind}: {self.count[kind]} (by stream: {tags})')
-            lines.extend(f'    - {e}' for e in self.examples[kind])
-        return '\n'.join(lines)
-
-    def __bool__(self):
-        return bool(self.count)
-
-
 # -- the walks ------------------------------------------------------------
 
 METRIC_NAMES = ('det_normalized', 'det_raw', 'distance')
 VERDICTS = ('pass', 'flag', 'escape', 'reject_band', 'reject_crossing',
             'reject_invalid')
 BAND_LEVELS = (0.0, 1e-4, 0.005, 0.02, 0.05, 0.1)
-INVALID_KINDS = ('nan_p', 'nan_q', 'inf_p', 'ninf_q', 'big_p', 'big_px',
-                 'huge_p', 'zero_q', 'half_turn', 'zero_leg')
 
 
-class Walk:
-    """A seeded hostile command stream for one geometry.
+#: The episodes of :class:`Walk` and their weights.
+KINDS = [('jumps', 4), ('walk', 8), ('single', 10), ('double', 10),
+         ('graze', 12), ('near', 10), ('approach', 5), ('edge', 8),
+         ('escape', 8), ('twist', 6), ('half', 4), ('invalid', 5),
+         ('sign', 4), ('flag_only', 3)]
 
-    ``events`` holds ``('cfg', changes)`` and ``('cmd', index)``; the
-    commands are rows of ``p`` (n, 3) and ``q`` (n, 4), with ``tags``.
-    """
+
+class Walk(HostileStream):
+    """A seeded hostile command stream for one geometry (the locus)."""
 
     def __init__(self, name, judge, seed, target):
-        self.name = name
-        self.j = judge
-        self.rng = np.random.default_rng(seed)
-        self.p, self.q, self.tags, self.events = [], [], [], []
-        self.expect_invalid = []
-        self.cfg = {}
-        self._x = {}              # command -> (x, factor): q made at the end
+        super().__init__(name, judge, seed)
         self._edge = []           # band-edge commands, bisected at the end
         self._lines()
         self._safe()
-        kinds = [('jumps', 4), ('walk', 8), ('single', 10), ('double', 10),
-                 ('graze', 12), ('near', 10), ('approach', 5), ('edge', 8),
-                 ('escape', 8), ('twist', 6), ('half', 4), ('invalid', 5),
-                 ('sign', 4), ('flag_only', 3)]
-        names = [k for k, _ in kinds]
-        w = np.array([v for _, v in kinds], dtype=float)
-        w /= w.sum()
-        while len(self.p) < target:
-            kind = names[self.rng.choice(len(names), p=w)]
-            self._episode_config()
-            getattr(self, 'ep_' + kind)()
-        self._finish()
+        self.run(KINDS, target)
 
     # banks
     def _lines(self):
@@ -598,26 +187,6 @@ class Walk:
         return self.safe_t[i], self.safe_x[i]
 
     # commands and settings
-    def cmd(self, t, x=None, tag='', q=None, invalid=False, mangle=True):
-        """Queue a command from ``(t, x)`` (or a raw ``q``)."""
-        i = len(self.p)
-        if q is None:
-            factor = 1.0
-            if mangle:
-                r = self.rng.random()
-                if r < 0.12:
-                    factor = -1.0
-                elif r < 0.24:
-                    factor = 10.0 ** self.rng.uniform(-3.0, 3.0)
-            self._x[i] = (np.asarray(x, dtype=float), factor)
-            q = [math.nan] * 4
-        self.p.append([float(a) for a in t])
-        self.q.append([float(a) for a in q])
-        self.tags.append(tag)
-        self.expect_invalid.append(invalid)
-        self.events.append(('cmd', i))
-        return i
-
     def edge_cmd(self, line, s_lo, s_hi, metric, target, tag):
         """Queue a command where the metric is ``target`` on a line."""
         i = self.cmd(*self.at(line, s_lo), tag=tag)
@@ -649,17 +218,7 @@ class Walk:
                 self._x[idx[k]] = (x[k], self._x[idx[k]][1])
             for k in np.flatnonzero(~ok):
                 self.tags[idx[k]] += ' (no edge found: base pose)'
-        if self._x:
-            idx = np.array(list(self._x))
-            x = np.array([self._x[i][0] for i in idx])
-            f = np.array([self._x[i][1] for i in idx])
-            q = j.quaternion(x) * f[:, None]
-            for i, qi in zip(idx, q):
-                self.q[i] = [float(a) for a in qi]
-
-    def setting(self, **changes):
-        self.cfg.update(changes)
-        self.events.append(('cfg', dict(changes)))
+        super()._finish()
 
     def _band(self, metric, level=None):
         if level is None:
@@ -683,19 +242,6 @@ class Walk:
                      on_reject='drop' if rng.random() < 0.6 else 'hold',
                      check_segment=bool(rng.random() < 0.92),
                      allow_escape=bool(rng.random() < 0.85))
-
-    def teleport(self, t, x, tag='teleport'):
-        """Make ``(t, x)`` the last forwarded pose (through flag_only)."""
-        mode = self.cfg.get('mode', 'filter')
-        check = self.cfg.get('check_segment', True)
-        self.setting(mode='flag_only', check_segment=False)
-        self.cmd(t, x, tag)
-        self.setting(mode=mode, check_segment=check)
-
-    def strict(self):
-        """Filter mode with the segment check, for the judged step."""
-        if self.rng.random() < 0.9:
-            self.setting(mode='filter', check_segment=True)
 
     # episodes
     def ep_jumps(self):
@@ -874,54 +420,6 @@ class Walk:
             q = qmul(j.qh, rel) * 10.0 ** rng.uniform(-3.0, 3.0)
             self.cmd(t, q=q, tag=f'half_turn w={w:.1e}', invalid=invalid)
 
-    def ep_invalid(self):
-        rng, j = self.rng, self.j
-        for _ in range(rng.integers(1, 4)):
-            kind = INVALID_KINDS[rng.integers(len(INVALID_KINDS))]
-            t, x = self.safe()
-            t = t.copy()
-            q = j.quaternion(x)
-            if kind == 'nan_p':
-                t[rng.integers(3)] = math.nan
-            elif kind == 'nan_q':
-                q[rng.integers(4)] = math.nan
-            elif kind == 'inf_p':
-                t[rng.integers(3)] = math.inf * rng.choice([-1, 1])
-            elif kind == 'ninf_q':
-                q[rng.integers(4)] = -math.inf
-            elif kind == 'big_p':
-                t[2] = 1e155
-            elif kind == 'big_px':
-                t[rng.integers(3)] = -1e155
-            elif kind == 'huge_p':
-                t = np.array([1e100, -1e100, 1e100])
-            elif kind == 'zero_q':
-                q = np.zeros(4)
-            elif kind == 'half_turn':
-                axis = rng.normal(size=3)
-                axis /= np.linalg.norm(axis)
-                q = qmul(j.qh, np.r_[axis, 0.0])
-            elif kind == 'zero_leg':
-                i = rng.integers(6)
-                r = j.Rh @ rodrigues_matrix(x)
-                t = j.B[i] - r @ j.A[i]
-            # 1e100 is finite but det J overflows: never forwarded in filter
-            # mode (checked by validity), whatever the verdict
-            self.cmd(t, q=q, tag=f'invalid {kind}', invalid=kind != 'huge_p')
-        if rng.random() < 0.5:
-            self.cmd(*self.safe(), tag='after_invalid')
-
-    def ep_sign(self):
-        """Command one rotation as q, -q and scaled q; then move with -q."""
-        rng = self.rng
-        t, x = self.safe()
-        q = self.j.quaternion(x)
-        self.cmd(t, q=q, tag='sign q')
-        for f in (-1.0, 1e-3, -1e3, 10.0 ** rng.uniform(-3, 3)):
-            self.cmd(t, q=q * f, tag=f'sign q*{f:.3g}')
-        t2 = t + rng.normal(scale=0.05 * self.j.L, size=3)
-        self.cmd(t2, q=-q, tag='sign move -q')
-
     def ep_flag_only(self):
         """Run a stretch in flag_only mode, then go back to filter."""
         rng = self.rng
@@ -941,30 +439,12 @@ class Walk:
             self.cmd(t, random_rotation_x(rng, 1, 1.5)[0], tag='after_flag')
 
 
-def random_rotation_x(rng, n, max_angle):
-    """Return Rodrigues parameters of random rotations up to max_angle."""
-    axis = rng.normal(size=(n, 3))
-    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
-    ang = rng.uniform(0.0, max_angle, size=(n, 1))
-    return axis * np.tan(ang / 2.0)
-
-
 def twist_x(deg):
     """Return the Rodrigues parameters of a twist about z (from home)."""
     return np.array([0.0, 0.0, math.tan(math.radians(deg) / 2.0)])
 
 
 # -- driving the guard and judging ------------------------------------------
-
-def same_pose(a, b):
-    """Tell whether two poses are equal (NaN equal to NaN)."""
-    if a is None or b is None:
-        return a is b
-    fa = [float(v) for v in (*a[0], *a[1])]
-    fb = [float(v) for v in (*b[0], *b[1])]
-    return len(fa) == len(fb) and all(
-        u == v or (u != u and v != v) for u, v in zip(fa, fb))
-
 
 def same_rotation_pose(a, p, q):
     """Tell whether a (held) pose is the pose ``(p, q)`` (q up to scale)."""
@@ -980,25 +460,6 @@ def same_rotation_pose(a, p, q):
     qb = qb / np.linalg.norm(qb)
     return bool(np.allclose(ta, p, rtol=1e-12, atol=1e-15)
                 and abs(abs(qa @ qb) - 1.0) < 1e-12)
-
-
-def validity(judge, p, q):
-    """Return (valid, x, det_n) of commands: finite and evaluable here."""
-    p = np.array(p, dtype=float)
-    q = np.array(q, dtype=float)
-    with np.errstate(all='ignore'):
-        finite = np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(q),
-                                                         axis=1)
-        qn = np.linalg.norm(q, axis=1)
-        x, w = judge.rodrigues(np.where(finite[:, None], q, 1.0))
-        ok = finite & (qn > 1e-12) & (w >= W_MIN)
-        x = np.where(ok[:, None], x, 0.0)
-        pp = np.where(ok[:, None], p, 0.0)
-        d, legs = judge.det(pp, x)
-        dn = d / (np.prod(legs, axis=1) * judge.L ** 3)
-        ok &= np.isfinite(d) & np.isfinite(dn) & np.all(
-            legs > 1e-9 * judge.L, axis=1)
-    return ok, x, np.where(ok, dn, np.nan)
 
 
 def drive(mech, walk):
@@ -1042,12 +503,8 @@ def judge_walk(name, mech, walk):
     stats = defaultdict(int)
 
     def where(i, prev, cfg, verdict, extra=''):
-        c = (f'metric={cfg.metric} reject_band={cfg.reject_band:.6g} '
-             f'warn_band={cfg.warn_band:.6g} mode={cfg.mode} '
-             f'on_reject={cfg.on_reject} check_segment={cfg.check_segment} '
-             f'allow_escape={cfg.allow_escape}')
         pv = 'none' if prev < 0 else fmt_pose(walk.p[prev], walk.q[prev])
-        return (f'[{walk.tags[i]}] {c}; prev={pv}; '
+        return (f'[{walk.tags[i]}] {fmt_config(cfg)}; prev={pv}; '
                 f'cmd={fmt_pose(walk.p[i], walk.q[i])}; verdict={verdict}'
                 f'{extra}')
 

@@ -16,7 +16,8 @@ the pose not held):
 
 1. ``det J`` keeps one strict sign along the straight segment (linear in
    ``t`` and in the Rodrigues parameters from home; the det J judge of
-   ``test_soundness.py``), and the band rule holds at the end pose;
+   ``test_soundness.py``, in ``soundness_common.py``), and the band rule
+   holds at the end pose;
 2. every limit holds along it: leg lengths within their strokes, the
    joint angles within their cones (base: between ``u_i = P_i - B_i`` and
    the base axis; platform: between ``-u_i`` and ``R n_p``), the position
@@ -57,18 +58,22 @@ from fpm_guard.core import Mechanism
 from fpm_guard.core.loading import mechanism_from_dict
 import numpy as np
 import pytest
-from test_soundness import BAND_ABS
-from test_soundness import BAND_REL
-from test_soundness import conj
-from test_soundness import fmt_pose
-from test_soundness import GEOMETRIES
-from test_soundness import Judge
-from test_soundness import qmul
-from test_soundness import random_rotation_x
-from test_soundness import rodrigues_matrix
-from test_soundness import same_pose
-from test_soundness import validity
-from test_soundness import Violations
+from soundness_common import BAND_ABS
+from soundness_common import BAND_REL
+from soundness_common import conj
+from soundness_common import curvature
+from soundness_common import fmt_config
+from soundness_common import fmt_pose
+from soundness_common import GEOMETRIES
+from soundness_common import HostileStream
+from soundness_common import Judge
+from soundness_common import qmul
+from soundness_common import quaternion_matrix
+from soundness_common import random_rotation_x
+from soundness_common import rodrigues_matrix
+from soundness_common import same_pose
+from soundness_common import validity
+from soundness_common import Violations
 import yaml
 
 #: A limit is violated where its relative margin is below this.
@@ -381,15 +386,7 @@ class LimitJudge:
     @staticmethod
     def _refine(out, seg, s, v):
         """Return the intervals to cut: (seg, lo, hi, vlo, vhi)."""
-        h = np.diff(s, axis=1)
-        with np.errstate(all='ignore'):
-            slope = np.where(h > 0.0, np.diff(v, axis=1) / h, 0.0)
-            curv = np.abs(2.0 * np.diff(slope, axis=1)
-                          / (h[:, :-1] + h[:, 1:]))
-        curv = np.where(np.isfinite(curv), curv, np.inf)
-        pad = np.zeros((len(v), 1))
-        c = np.maximum(np.concatenate([pad, curv], axis=1),
-                       np.concatenate([curv, pad], axis=1))
+        h, c = curvature(s, v)
         low = np.minimum(v[:, :-1], v[:, 1:])
         refine = (low < h * h * c) & (h > 1e-15)
         # and the two intervals about each row's smallest sample, while it
@@ -406,37 +403,25 @@ class LimitJudge:
 
 # -- the hostile streams ------------------------------------------------------
 
-INVALID_KINDS = ('nan_p', 'nan_q', 'inf_p', 'ninf_q', 'zero_q', 'half_turn',
-                 'big_p')
+#: The episodes of :class:`LimitWalk` and their weights.
+KINDS = [('walk', 14), ('push', 5), ('graze', 14), ('bound', 6),
+         ('stroke', 5), ('jump', 3), ('step_edge', 6), ('band', 5),
+         ('invalid', 3), ('sign', 3), ('half', 2), ('outside', 3),
+         ('locus', 3)]
 
 
-class LimitWalk:
-    """A seeded hostile command stream for one limited geometry.
+class LimitWalk(HostileStream):
+    """A seeded hostile command stream for one limited geometry."""
 
-    ``events`` holds ``('cfg', changes)`` and ``('cmd', index)``; the
-    commands are rows of ``p`` (n, 3) and ``q`` (n, 4), with ``tags``.
-    """
+    invalid_kinds = ('nan_p', 'nan_q', 'inf_p', 'ninf_q', 'zero_q',
+                     'half_turn', 'big_p')
+    sign_move = 0.01
 
     def __init__(self, name, j, lj, seed, target):
-        self.name, self.j, self.lj = name, j, lj
-        self.rng = np.random.default_rng(seed)
-        self.p, self.q, self.tags, self.events = [], [], [], []
-        self.expect_invalid = []
-        self.cfg = {}
-        self._x = {}
+        super().__init__(name, j, seed)
+        self.lj = lj
         self._bank()
-        kinds = [('walk', 14), ('push', 5), ('graze', 14), ('bound', 6),
-                 ('stroke', 5), ('jump', 3), ('step_edge', 6), ('band', 5),
-                 ('invalid', 3), ('sign', 3), ('half', 2), ('outside', 3),
-                 ('locus', 3)]
-        names = [k for k, _ in kinds]
-        w = np.array([v for _, v in kinds], dtype=float)
-        w /= w.sum()
-        while len(self.p) < target:
-            kind = names[self.rng.choice(len(names), p=w)]
-            self._episode_config()
-            getattr(self, 'ep_' + kind)()
-        self._finish()
+        self.run(KINDS, target)
 
     # banks ---------------------------------------------------------------
     def _bank(self):
@@ -523,39 +508,6 @@ class LimitWalk:
                                0.5 * (s[kk] + s[kk + 1]), s[hi]))
 
     # commands and settings ------------------------------------------------
-    def cmd(self, t, x=None, tag='', q=None, invalid=False, mangle=True):
-        """Queue a command from ``(t, x)`` (or a raw ``q``)."""
-        i = len(self.p)
-        if q is None:
-            factor = 1.0
-            if mangle:
-                r = self.rng.random()
-                if r < 0.12:
-                    factor = -1.0
-                elif r < 0.24:
-                    factor = 10.0 ** self.rng.uniform(-3.0, 3.0)
-            self._x[i] = (np.asarray(x, dtype=float), factor)
-            q = [math.nan] * 4
-        self.p.append([float(a) for a in t])
-        self.q.append([float(a) for a in q])
-        self.tags.append(tag)
-        self.expect_invalid.append(invalid)
-        self.events.append(('cmd', i))
-        return i
-
-    def _finish(self):
-        if self._x:
-            idx = np.array(list(self._x))
-            x = np.array([self._x[i][0] for i in idx])
-            f = np.array([self._x[i][1] for i in idx])
-            q = self.j.quaternion(x) * f[:, None]
-            for i, qi in zip(idx, q):
-                self.q[i] = [float(a) for a in qi]
-
-    def setting(self, **changes):
-        self.cfg.update(changes)
-        self.events.append(('cfg', dict(changes)))
-
     def _episode_config(self):
         rng, j = self.rng, self.j
         metric = ('det_normalized', 'det_raw', 'distance')[
@@ -572,21 +524,12 @@ class LimitWalk:
                      check_segment=bool(rng.random() < 0.93),
                      allow_escape=bool(rng.random() < 0.85))
 
-    def teleport(self, t, x, tag='teleport'):
-        """Make ``(t, x)`` the last forwarded pose (through flag_only)."""
-        mode = self.cfg.get('mode', 'filter')
-        check = self.cfg.get('check_segment', True)
-        self.setting(mode='flag_only', check_segment=False)
-        self.cmd(t, x, tag)
-        self.setting(mode=mode, check_segment=check)
-
-    def strict(self):
-        if self.rng.random() < 0.9:
-            self.setting(mode='filter', check_segment=True)
-
     def pick(self, bank):
         i = self.rng.integers(len(bank[0]))
         return bank[0][i], bank[1][i]
+
+    def safe(self):
+        return self.pick(self.inner)
 
     # episodes ---------------------------------------------------------------
     def ep_walk(self):
@@ -735,43 +678,6 @@ class LimitWalk:
         for s in np.linspace(0.0, 1.0, int(rng.integers(2, 6)))[1:]:
             self.cmd(t + s * (t2 - t), x + s * (x2 - x), tag='band')
 
-    def ep_invalid(self):
-        rng, j = self.rng, self.j
-        for _ in range(int(rng.integers(1, 4))):
-            kind = INVALID_KINDS[rng.integers(len(INVALID_KINDS))]
-            t, x = self.pick(self.inner)
-            t = t.copy()
-            q = j.quaternion(x)
-            if kind == 'nan_p':
-                t[rng.integers(3)] = math.nan
-            elif kind == 'nan_q':
-                q[rng.integers(4)] = math.nan
-            elif kind == 'inf_p':
-                t[rng.integers(3)] = math.inf * rng.choice([-1, 1])
-            elif kind == 'ninf_q':
-                q[rng.integers(4)] = -math.inf
-            elif kind == 'zero_q':
-                q = np.zeros(4)
-            elif kind == 'half_turn':
-                axis = rng.normal(size=3)
-                q = qmul(j.qh, np.r_[axis / np.linalg.norm(axis), 0.0])
-            elif kind == 'big_p':
-                t[2] = 1e155
-            self.cmd(t, q=q, tag=f'invalid {kind}', invalid=True)
-        if rng.random() < 0.5:
-            self.cmd(*self.pick(self.inner), tag='after_invalid')
-
-    def ep_sign(self):
-        """One rotation as q, -q and scaled q; then a move with -q."""
-        rng = self.rng
-        t, x = self.pick(self.inner)
-        q = self.j.quaternion(x)
-        self.cmd(t, q=q, tag='sign q')
-        for f in (-1.0, 1e-3, -1e3, 10.0 ** rng.uniform(-3, 3)):
-            self.cmd(t, q=q * f, tag=f'sign q*{f:.3g}')
-        self.cmd(t + rng.normal(scale=0.01 * self.j.L, size=3), q=-q,
-                 tag='sign move -q')
-
     def ep_half(self):
         """Commands near a half turn from home (valid: w >= 1e-5)."""
         rng, j = self.rng, self.j
@@ -911,11 +817,7 @@ def judge_records(name, walk, recs, raised, sent):
     codes = lj.all_codes()
 
     def where(rec, extra=''):
-        c = rec.cfg
-        cfg = (f'metric={c.metric} reject_band={c.reject_band:.6g} '
-               f'warn_band={c.warn_band:.6g} mode={c.mode} '
-               f'on_reject={c.on_reject} check_segment={c.check_segment} '
-               f'allow_escape={c.allow_escape}')
+        cfg = fmt_config(rec.cfg)
         pv = 'none' if rec.prev < 0 else fmt_pose(*sent[rec.prev])
         fw = '' if rec.forwarded is None else (
             f'; forwarded={fmt_pose(*rec.forwarded)}')
@@ -1156,20 +1058,6 @@ def test_limited_walks_never_forward_an_inadmissible_step(name, part):
     assert not violations, violations.report() + '\nstats: ' + summary
 
 
-def _matrix_unnormalized(q):
-    """Apply the usual quaternion-to-matrix formula, as a reader may.
-
-    ``1 - 2 (y^2 + z^2)`` and so on, which is a rotation only for a unit
-    quaternion (Eigen's ``toRotationMatrix`` and many controllers assume
-    one).
-    """
-    x, y, z, w = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
 @pytest.mark.parametrize('name', list(LIMITS))
 def test_clamped_pose_is_a_unit_quaternion(name):
     """A clamped pose goes out as a unit quaternion (the guard makes it).
@@ -1196,7 +1084,7 @@ def test_clamped_pose_is_a_unit_quaternion(name):
         p, qc = (np.array(a, dtype=float) for a in v.forwarded)
         assert abs(np.linalg.norm(qc) - 1.0) < 1e-14, (
             f'clamped pose sent with |q| = {np.linalg.norm(qc)!r}')
-        legs = _norm(p + j.A @ _matrix_unnormalized(qc).T - j.B)
+        legs = _norm(p + j.A @ quaternion_matrix(qc).T - j.B)
         assert np.all(legs <= lj.legs[:, 1]), legs - lj.legs[:, 1]
 
 
