@@ -12,14 +12,22 @@ which adds its subparser (``command(name, summary)`` gives one with
 exit status; it may add lines to the ``--help`` limits (``LIMITS``).
 """
 
-import argparse
-import importlib
 import os
-import sys
 
-from fpm_guard.cli import common
-from fpm_guard.cli import poses
-from fpm_guard.core.loading import GEOMETRY_FILE_LIMIT
+# One BLAS thread unless the user asks for more (before numpy is loaded):
+# the batched paths make many small matrix products, and OpenBLAS threads
+# spinning between them made `fk --lengths-file` 2-7x slower on a loaded
+# 2-core machine (docs/performance.md).  Set OPENBLAS_NUM_THREADS to
+# override.
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+
+import argparse  # noqa: E402, I100
+import importlib  # noqa: E402
+import sys  # noqa: E402
+
+from fpm_guard.cli import common  # noqa: E402
+from fpm_guard.cli import poses  # noqa: E402
+from fpm_guard.core.loading import GEOMETRY_FILE_LIMIT  # noqa: E402
 
 #: The commands, in the order of ``--help``: modules of this package.
 COMMANDS = ('check', 'segment', 'trajectory', 'locus', 'bag', 'polynomial',

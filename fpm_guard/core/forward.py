@@ -49,13 +49,12 @@ from fpm_guard.core.batch import step_slopes
 from fpm_guard.core.certificate import StepCertificate
 from fpm_guard.core.classify import normalized_jacobian
 from fpm_guard.core.jacobian import compile_source
+from fpm_guard.core.jacobian import det_normalized
 from fpm_guard.core.jacobian import elimination_lines
 from fpm_guard.core.polynomial import SingularityPolynomial
 from fpm_guard.core.rotations import matrix_from_quaternion
 from fpm_guard.core.rotations import normalize_quaternions
-from fpm_guard.core.rotations import quaternion_conjugate
-from fpm_guard.core.rotations import quaternion_multiply
-from fpm_guard.core.rotations import REPRESENTATION_TOLERANCE
+from fpm_guard.core.rotations import rodrigues_from_quaternion
 import numpy as np
 
 #: Default residual tolerance: this fraction of the mechanism's size
@@ -90,7 +89,7 @@ EVALUATION_ROUNDING = 1e-13
 SLOPE_MARGIN = 1.001
 
 #: Poses per chunk of :func:`forward_batch` for a recording.
-CHUNK = 512
+CHUNK = 2048
 
 #: Poses of a recording whose answers are checked together (the proofs'
 #: polynomial evaluations amortized over one numpy call each).
@@ -145,6 +144,11 @@ class _Geometry:
         self.absolute = SingularityPolynomial(np.abs(c) + e)
         #: The Newton step of one pose, compiled for these joint centres.
         self.step = _compile(_step_source(self.legs), 'step')
+        #: ``a_i``'s components as three (6, 1) columns.
+        self.platform_columns = tuple(
+            np.ascontiguousarray(plat[:, j])[:, None] for j in range(3))
+        #: ``B_i`` as (3, 6, 1): component, leg, pose.
+        self.base_columns = np.ascontiguousarray(base.T)[:, :, None]
         #: The box certificate of :meth:`Mechanism.check_step` with its
         #: own cache of box bounds (the forward kinematics' own, shared by
         #: no guard): a box is kept while the next segments fit in it.
@@ -782,39 +786,69 @@ def solve_batch(a):
     return x.T, det
 
 
-def _legs_batch(mech, t, q):
-    """``u`` (n, 6, 3), ``r = R a`` (n, 6, 3), ``d`` (n, 6)."""
-    # (R a_i) for all legs as one stacked product (3x3 by 3x6 per pose).
-    r = (matrix_from_quaternion(q) @ mech.platform_points.T).swapaxes(1, 2)
-    u = t[:, None, :] + r - mech.base_points
-    d = np.sqrt(np.einsum('nij,nij->ni', u, u))
+def _legs_batch(geo, t, q):
+    """``u``, ``r = R a`` (3, 6, n) and ``d`` (6, n) at poses (3, n), (4, n).
+
+    Pose-last layout: every entry is one contiguous vector over the poses,
+    the legs' components as (6, n) products of ``R``'s entries (n,) by the
+    joint coordinates (6, 1).  No BLAS call: multi-threaded BLAS threads
+    spinning between small products slowed the whole batch 2-4x here.
+    """
+    rot = matrix_from_quaternion(q.T)
+    ax, ay, az = geo.platform_columns
+    r = np.empty((3,) + ax.shape[:1] + t.shape[1:])
+    for c in range(3):
+        np.multiply(rot[:, c, 0], ax, out=r[c])
+        r[c] += rot[:, c, 1] * ay
+        r[c] += rot[:, c, 2] * az
+    u = (r + t[:, None, :]) - geo.base_columns          # t + R a_i - B_i
+    d = np.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
     return u, r, d
 
 
 def _apply_batch(t, q, step, lam):
-    t = t + lam[:, None] * step[:, :3]
-    h = np.empty_like(q)
-    h[:, :3] = 0.5 * lam[:, None] * step[:, 3:]
-    h[:, 3] = 1.0
-    q = quaternion_multiply(h, q)
-    return t, q / np.linalg.norm(q, axis=1, keepdims=True)
+    """:func:`_apply` of poses ``t`` (3, n), ``q`` (4, n), ``step`` (6, n)."""
+    t = t + lam * step[:3]
+    hx, hy, hz = (0.5 * lam) * step[3:]
+    x, y, z, w = q
+    out = np.empty_like(q)
+    out[0] = x + hx * w + hy * z - hz * y
+    out[1] = y + hy * w + hz * x - hx * z
+    out[2] = z + hz * w + hx * y - hy * x
+    out[3] = w - hx * x - hy * y - hz * z
+    out /= np.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2]
+                   + out[3] * out[3])
+    return t, out
+
+
+def _rows(u, r, d, e):
+    """Return the systems ``[D^-1 J^T | l - d]``, (6, 7, n), of poses."""
+    unit = u / d
+    a = np.empty((6, 7, d.shape[1]))
+    a[:, 0], a[:, 1], a[:, 2] = unit
+    np.subtract(r[1] * unit[2], r[2] * unit[1], out=a[:, 3])   # r_i x n_i
+    np.subtract(r[2] * unit[0], r[0] * unit[2], out=a[:, 4])
+    np.subtract(r[0] * unit[1], r[1] * unit[0], out=a[:, 5])
+    a[:, 6] = e
+    return a
 
 
 def _newton_batch(mech, geo, t, q, positive, target, tol, max_iterations):
     """Vectorized :func:`forward` iteration; returns the final iterates.
 
-    Returns ``(t, q, iterations, code)``: ``code`` 0 where the residual
-    reached ``tol`` (the answer is still to be checked), else a key of
-    :data:`_REASONS`.
+    ``t`` (n, 3), ``q`` (n, 4), ``target`` (n, 6).  Returns ``(t, q,
+    iterations, code)``: ``code`` 0 where the residual reached ``tol``
+    (the answer is still to be checked), else a key of :data:`_REASONS`.
     """
     n = len(t)
-    t = np.array(t, dtype=float)
-    q = np.array(q, dtype=float)
+    t = np.array(np.asarray(t, dtype=float).T)          # (3, n)
+    q = np.array(np.asarray(q, dtype=float).T)          # (4, n)
+    target = np.ascontiguousarray(target.T)              # (6, n)
     iterations = np.zeros(n, dtype=np.int64)
     code = np.full(n, -1)
     base_t = np.empty_like(t)
     base_q = np.empty_like(q)
-    base_step = np.zeros((n, 6))
+    base_step = np.zeros((6, n))
     base_norm = np.full(n, math.inf)
     has_base = np.zeros(n, dtype=bool)
     lam = np.ones(n)
@@ -822,40 +856,39 @@ def _newton_batch(mech, geo, t, q, positive, target, tol, max_iterations):
     active = np.arange(n)
     scale = geo.scale
     while active.size:
-        ta, qa = t[active], q[active]
-        u, r, d = _legs_batch(mech, ta, qa)
-        e = target[active] - d
-        worst = np.max(np.abs(e), axis=1)
+        every = active.size == n
+        ta = t if every else t[:, active]
+        qa = q if every else q[:, active]
+        u, r, d = _legs_batch(geo, ta, qa)
+        e = (target if every else target[:, active]) - d
+        worst = np.max(np.abs(e), axis=0)
         done = worst <= tol
         code[active[done]] = 0
         out = (~done) & (iterations[active] >= max_iterations)
         code[active[out]] = 1
         keep = ~(done | out)
-        active, ta, qa = active[keep], ta[keep], qa[keep]
+        if not keep.all():
+            active, ta, qa = active[keep], ta[:, keep], qa[:, keep]
+            u, r, d, e = u[:, :, keep], r[:, :, keep], d[:, keep], e[:, keep]
         if not active.size:
             break
-        u, r, d, e = u[keep], r[keep], d[keep], e[keep]
-        norm = np.einsum('ni,ni->n', e, e)
-        unit = u / d[:, :, None]
-        a = np.empty((6, 7, active.size))
-        a[:, :3] = unit.transpose(1, 2, 0)
-        a[:, 3:6] = np.cross(r, unit).transpose(1, 2, 0)
-        a[:, 6] = e.T
-        step, det = solve_batch(a)
+        norm = np.einsum('in,in->n', e, e)
+        step, det = solve_batch(_rows(u, r, d, e))
+        step = step.T                                    # (6, m)
         ok = np.isfinite(det) & (det != 0.0)
         accept = ok & ((det > 0.0) == positive[active]) & (
-            norm < base_norm[active]) & np.all(np.isfinite(step), axis=1)
+            norm < base_norm[active]) & np.all(np.isfinite(step), axis=0)
         # Accepted: the new base of the iteration, the step capped.
         idx = active[accept]
-        s = step[accept]
-        move = np.sqrt(np.einsum('ni,ni->n', s[:, :3], s[:, :3]))
-        turn = np.sqrt(np.einsum('ni,ni->n', s[:, 3:], s[:, 3:]))
+        s = step[:, accept]
+        move = np.sqrt(s[0] * s[0] + s[1] * s[1] + s[2] * s[2])
+        turn = np.sqrt(s[3] * s[3] + s[4] * s[4] + s[5] * s[5])
         with np.errstate(divide='ignore'):
             lam[idx] = np.minimum(1.0, np.minimum(
                 MAX_TRANSLATION * scale / move, MAX_ROTATION / turn))
-        base_t[idx] = ta[accept]
-        base_q[idx] = qa[accept]
-        base_step[idx] = s
+        base_t[:, idx] = ta[:, accept]
+        base_q[:, idx] = qa[:, accept]
+        base_step[:, idx] = s
         base_norm[idx] = norm[accept]
         has_base[idx] = True
         halvings[idx] = 0
@@ -870,10 +903,12 @@ def _newton_batch(mech, geo, t, q, positive, target, tol, max_iterations):
         active = active[code[active] < 0]
         if not active.size:
             break
-        t[active], q[active] = _apply_batch(
-            base_t[active], base_q[active], base_step[active], lam[active])
+        t[:, active], q[:, active] = _apply_batch(
+            base_t[:, active], base_q[:, active], base_step[:, active],
+            lam[active])
         iterations[active] += 1
-    return t, q, iterations, code
+    return np.ascontiguousarray(t.T), np.ascontiguousarray(q.T), \
+        iterations, code
 
 
 #: Poses per call of a polynomial evaluation (its monomial tables stay
@@ -881,33 +916,32 @@ def _newton_batch(mech, geo, t, q, positive, target, tol, max_iterations):
 POLYNOMIAL_CHUNK = 2048
 
 
-def _chunked(polynomial, t, x):
-    """Evaluate ``polynomial(t, x)``, :data:`POLYNOMIAL_CHUNK` rows a call."""
-    out = np.empty(len(t))
-    for lo in range(0, len(t), POLYNOMIAL_CHUNK):
-        hi = lo + POLYNOMIAL_CHUNK
-        out[lo:hi] = polynomial(t[lo:hi], x[lo:hi])
-    return out
-
-
 def _terms_batch(mech, geo, t, q):
     """``x``, ``N``, its rounding bound, ``d`` and ``det_n`` per pose.
 
     ``x`` is NaN (and ``N`` with it) at the representation singularity.
+    The bound's monomials are those of ``N`` in absolute value (products
+    only: the same bits as the monomials of ``|t|``, ``|x|``).
     """
-    rel = quaternion_multiply(quaternion_conjugate(mech.home_orientation), q)
-    w = rel[:, 3]
-    sign = np.where(w < 0.0, -1.0, 1.0)
-    w = w * sign
-    valid = w >= REPRESENTATION_TOLERANCE
-    x = rel[:, :3] * (sign / np.where(valid, w, 1.0))[:, None]
-    x[~valid] = np.nan
-    value = _chunked(mech.polynomial, t, x)
-    bound = _chunked(geo.bound, np.abs(t), np.abs(x)) * (1.0 + 1e-12)
-    _, _, d = _legs_batch(mech, t, q)
+    x = rodrigues_from_quaternion(q, mech.home_orientation, errors='nan')
+    n = len(t)
+    value = np.empty(n)
+    bound = np.empty(n)
+    d = np.empty((n, 6))
+    monomials = mech.polynomial._batch_monomials
+    coefficients = mech.polynomial.coefficients
+    for lo in range(0, n, POLYNOMIAL_CHUNK):
+        hi = lo + POLYNOMIAL_CHUNK
+        mt, mx = monomials(t[lo:hi], x[lo:hi])
+        value[lo:hi] = np.einsum('in,in->n', mt, coefficients @ mx)
+        np.abs(mt, out=mt)
+        np.abs(mx, out=mx)
+        bound[lo:hi] = np.einsum('in,in->n', mt, geo.bound.coefficients @ mx)
+        d[lo:hi] = _legs_batch(geo, np.ascontiguousarray(t[lo:hi].T),
+                               np.ascontiguousarray(q[lo:hi].T))[2].T
+    bound *= 1.0 + 1e-12
     s = 1.0 + np.einsum('ni,ni->n', x, x)
-    det_n = value / (s * s * s * np.prod(d, axis=1)
-                     * mech.characteristic_length ** 3)
+    det_n = det_normalized(value / (s * s * s), d, mech.characteristic_length)
     return x, value, bound, d, det_n
 
 
@@ -968,18 +1002,24 @@ def _batch_input(geo, lengths, limits):
     if arr.ndim != 2 or arr.shape[1] != 6:
         raise ValueError('lengths: expected shape (n, 6), got '
                          f'{arr.shape}')
-    bad = np.flatnonzero(~np.all(np.isfinite(arr), axis=1)
-                         | ~np.all(arr > geo.short, axis=1)
-                         | ~np.all(arr <= geo.limit, axis=1))
-    if limits is not None:
-        lo, hi = np.array(limits[0]), np.array(limits[1])
-        bad = np.union1d(bad, np.flatnonzero(
-            ~np.all((arr >= lo) & (arr <= hi), axis=1)))
-    for i, j, total, gap in geo.pairs:
-        li, lj = arr[:, i], arr[:, j]
-        slack = REACH_SLACK * (total + li + lj)
-        bad = np.union1d(bad, np.flatnonzero(
-            (np.abs(li - lj) > total + slack) | (li + lj < gap - slack)))
+    with np.errstate(invalid='ignore'):
+        wrong = ~np.all(np.isfinite(arr), axis=1) \
+            | ~np.all(arr > geo.short, axis=1) \
+            | ~np.all(arr <= geo.limit, axis=1)
+        if limits is not None:
+            lo, hi = np.array(limits[0]), np.array(limits[1])
+            wrong |= ~np.all((arr >= lo) & (arr <= hi), axis=1)
+        # The quick test of _check for most rows, every pair for the rest.
+        low, high = arr.min(axis=1), arr.max(axis=1)
+        rest = np.flatnonzero(~((high - low <= geo.least_total)
+                                & (low + low >= geo.largest_gap)))
+        sub = arr[rest]
+        for i, j, total, gap in geo.pairs:
+            li, lj = sub[:, i], sub[:, j]
+            slack = REACH_SLACK * (total + li + lj)
+            wrong[rest] |= (np.abs(li - lj) > total + slack) \
+                | (li + lj < gap - slack)
+    bad = np.flatnonzero(wrong)
     if bad.size:
         row = int(bad[0])
         try:
@@ -1095,11 +1135,12 @@ def _store(out, where, t, q, iterations, residual, det_n, code):
     out.iterations[idx] = iterations
     out.residual[idx] = residual
     out.det_normalized[idx] = det_n
-    for i, c in zip(idx, code):
-        out.reason[i] = None if c == 0 else _REASONS.get(int(c), 'failed')
+    # Each row is stored once, and _pack's reasons are None.
+    for k in np.flatnonzero(code != 0).tolist():
+        out.reason[idx[k]] = _REASONS.get(int(code[k]), 'failed')
 
 
-def _predict(mech, seed_t, seed_q, target, tol):
+def _predict(mech, geo, seed_t, seed_q, target, tol):
     """Pass 1 of a recording: every pose of a chunk from the chunk's seed.
 
     Chord iterations: the Newton matrix of the seed, inverted once, for
@@ -1108,32 +1149,33 @@ def _predict(mech, seed_t, seed_q, target, tol):
     chunk of a smooth recording, and cheap, no factorization per pose).
     Only a predictor: its answers are pass 2's starting points, compared
     with pass 2's answers, never reported.  Returns ``(t, q, code)``,
-    ``code`` 0 where the residual reached ``tol``, else 1.
+    ``code`` 0 where the residual reached :data:`PREDICTOR_SLACK` times
+    ``tol``, else 1.
     """
     m = len(target)
-    t = np.repeat(seed_t[None], m, 0)
-    q = np.repeat(seed_q[None], m, 0)
+    target = np.ascontiguousarray(target.T)
+    t = np.repeat(np.asarray(seed_t, dtype=float)[:, None], m, 1)
+    q = np.repeat(np.asarray(seed_q, dtype=float)[:, None], m, 1)
     code = np.ones(m, dtype=np.int64)
-    u, r, d = _legs_batch(mech, t[:1], q[:1])
-    unit = u[0] / d[0][:, None]
+    u, r, d = _legs_batch(geo, t[:, :1], q[:, :1])
+    a = _rows(u, r, d, np.zeros((6, 1)))[:, :6, 0]
     try:
-        inverse = np.linalg.inv(np.concatenate([unit, np.cross(r[0], unit)],
-                                               axis=1))
+        inverse = np.linalg.inv(a)
     except np.linalg.LinAlgError:
-        return t, q, code
+        return t.T, q.T, code
     if not np.all(np.isfinite(inverse)):
-        return t, q, code
+        return t.T, q.T, code
     with np.errstate(all='ignore'):
         for i in range(PREDICTOR_ITERATIONS + 1):
-            _, _, d = _legs_batch(mech, t, q)
+            _, _, d = _legs_batch(geo, t, q)
             e = target - d
-            done = np.max(np.abs(e), axis=1) <= PREDICTOR_SLACK * tol
+            done = np.max(np.abs(e), axis=0) <= PREDICTOR_SLACK * tol
             if i == PREDICTOR_ITERATIONS or np.all(done):
                 break
-            t, q = _apply_batch(t, q, np.einsum('ij,nj->ni', inverse, e),
+            t, q = _apply_batch(t, q, np.einsum('ij,jn->in', inverse, e),
                                 np.where(done, 0.0, 1.0))
     code[done] = 0
-    return t, q, code
+    return t.T, q.T, code
 
 
 def _chain(mech, geo, target, seed_t, seed_q, positive0, tol,
@@ -1156,7 +1198,7 @@ def _chain(mech, geo, target, seed_t, seed_q, positive0, tol,
         m = hi - lo
         tgt = target[lo:hi]
         positive = np.full(m, positive0)
-        t1, q1, c1 = _predict(mech, seed_t, seed_q, tgt, tol)
+        t1, q1, c1 = _predict(mech, geo, seed_t, seed_q, tgt, tol)
         # Pass 2: pose j from pass 1's answer j - 1 (a failed one: the
         # pose counts as a break below).
         st = np.concatenate([seed_t[None], t1[:-1]])
