@@ -544,3 +544,20 @@ def test_batched_elimination_is_det_floats_bit_for_bit():
         if bad[k]:
             continue
         assert np.float64(ref).tobytes() == det[k].tobytes(), k
+
+
+def test_segment_clear_many_implies_the_poses_at_its_ends():
+    # trajectory and Replay ask Limits.clear_many once per step: a step
+    # proved inside proves its two poses (the pose test with less slack)
+    mech = _limited()
+    limits = mech.limits
+    t, q = _hostile(6000, seed=9, every=200, first=50)
+    ev = batch.evaluate(mech, t, q)
+    v = batch.ends(ev)
+    pose = limits.clear_many(ev.t, ev.x)
+    seg = limits.clear_many(v[:-1, :3], v[:-1, 3:], v[1:, :3], v[1:, 3:])
+    assert 0.5 < seg.mean() < 0.98 and 0.5 < pose.mean() < 0.99
+    assert not np.any(seg & ~pose[:-1]) and not np.any(seg & ~pose[1:])
+    # each proved pose inside by the per-pose test too
+    for i in np.flatnonzero(pose)[::97].tolist():
+        assert limits.violations(tuple(ev.t[i]), tuple(ev.x[i])) == []

@@ -82,9 +82,9 @@ def cmd_trajectory(args, out):
         clear = joined.certified(b - 1, b, slopes)
         inside = np.ones(len(b), dtype=bool)
         if limits is not None:
-            outside += _outside(limits, ev)
             inside = limits.clear_many(v0[:, :3], v0[:, 3:], v1[:, :3],
                                        v1[:, 3:])
+            outside += _outside(limits, ev, b, inside)
         for k in np.flatnonzero(~clear | ~inside).tolist():
             j = int(b[k])
             start = prev[3] if j == 0 else ev.pose_evaluation(j - 1)
@@ -147,10 +147,24 @@ def cmd_trajectory(args, out):
     return 1 if crossing or singular or leaving or outside else 0
 
 
-def _outside(limits, ev):
-    """Count the poses of a chunk that are not proved inside the limits."""
+def _outside(limits, ev, b, inside):
+    """Count the poses of a chunk that are not proved inside the limits.
+
+    ``inside[k]``: the segment ending at row ``b[k]`` (from row
+    ``b[k] - 1``, -1 the previous chunk's last) is proved inside by
+    :meth:`Limits.clear_many`; its test is the pose's at both ends with
+    more slack, so both ends are proved too.  The other poses are asked
+    by :meth:`Limits.clear_many` at the pose, then by
+    :meth:`Limits.violations`.
+    """
     import numpy as np
-    clear = limits.clear_many(ev.t, ev.x)
+    clear = np.zeros(len(ev), dtype=bool)
+    clear[b[inside]] = True
+    starts = b[inside] - 1
+    clear[starts[starts >= 0]] = True
+    rest = np.flatnonzero(~clear)
+    if rest.size:
+        clear[rest] = limits.clear_many(ev.t[rest], ev.x[rest])
     return sum(bool(limits.violations(tuple(ev.t[i].tolist()),
                                       tuple(ev.x[i].tolist())))
                for i in np.flatnonzero(~clear).tolist())

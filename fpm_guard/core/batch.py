@@ -536,7 +536,9 @@ def _limits_clear(limits, v0, v1, segment):
 
     The guard asks :meth:`Limits.violations` at the command (with the
     step from the last forwarded pose ``v0``) and, when ``segment``,
-    :meth:`Limits.check_segment` along the step.  Without step limits
+    :meth:`Limits.check_segment` along the step.  The segment's bulk test
+    is the pose's at both ends with more slack (the step's half-length and
+    turn added), so where it holds the pose's holds too: one call.  Without step limits
     both answer "admissible" wherever :meth:`Limits._clear` holds (at the
     command, and along the step), and :meth:`Limits.clear_many` is True
     only where that holds.  With step limits the guard's exact step
@@ -544,10 +546,11 @@ def _limits_clear(limits, v0, v1, segment):
     """
     if limits.has_step:
         return np.zeros(len(v1), dtype=bool)
-    ok = limits.clear_many(v1[:, :3], v1[:, 3:])
     if segment:
-        ok &= limits.clear_many(v0[:, :3], v0[:, 3:], v1[:, :3], v1[:, 3:])
-    return ok
+        # a segment's test holds at its ends with more slack: it implies
+        # the pose's (test_cli_batch checks the implication)
+        return limits.clear_many(v0[:, :3], v0[:, 3:], v1[:, :3], v1[:, 3:])
+    return limits.clear_many(v1[:, :3], v1[:, 3:])
 
 
 @dataclass
