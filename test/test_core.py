@@ -101,6 +101,33 @@ def test_det_floats_against_lapack():
     assert abs(det_floats(rank5.tolist())) < 1e-12
 
 
+def test_columns_det_is_columns_then_det_bit_for_bit():
+    # Mechanism.evaluate takes det J and the lengths from the fused,
+    # generated columns_det: the same bits as columns_floats then the
+    # elimination loop, on random geometries (negative zeros included).
+    from fpm_guard.core.jacobian import columns_det
+    from fpm_guard.core.jacobian import det_floats_loop
+    from fpm_guard.core.rotations import pose_floats
+    rng = np.random.default_rng(21)
+    geometries = [Mechanism.from_file()] + [random_mechanism(rng)
+                                            for _ in range(8)]
+    legs = [tuple((tuple(a), tuple(b)) for a, b in g._legs)
+            for g in geometries]
+    legs.append(tuple(((-0.0, 0.1 * i, 0.0), (0.2, -0.0, -0.0))
+                      for i in range(6)))            # zeros, a zero det
+    for pairs in legs:
+        fused = columns_det(pairs)
+        for _ in range(100):
+            t = rng.normal(scale=0.2, size=3).tolist()
+            _, _, r = pose_floats(random_quaternion(rng).tolist())
+            columns, lengths = columns_floats(t, r, pairs)
+            det, got = fused(t, r)
+            want = det_floats_loop([c[:] for c in columns])
+            assert got == lengths
+            assert det == want and math.copysign(1.0, det) == \
+                math.copysign(1.0, want), (det, want)
+
+
 def test_det_floats_unrolled_is_the_loop_bit_for_bit():
     # det_floats runs a 6x6 through the generated elimination; it must make
     # the loop's choices and roundings exactly (the rounding bound of

@@ -191,6 +191,55 @@ def columns_floats(position, rotation, legs):
     return columns, lengths
 
 
+def columns_det_source(legs):
+    """Source of ``columns_det(t, r)`` for fixed joint centres ``legs``.
+
+    :func:`columns_floats` then :func:`det_floats` of its columns, fused
+    and unrolled with the joint centres as literals (``repr`` of a float
+    reads back exactly): the same operations in the same order, so the
+    same bits, without building lists.  ``columns_det(t, r)`` returns
+    ``(det, lengths)``: ``det J`` (0.0 at a zero pivot column) and the leg
+    lengths as a list.
+
+    Parameters
+    ----------
+    legs : sequence of 6 pairs of 3 floats
+        ``(a_i, B_i)`` as for :func:`columns_floats`.
+    """
+    lines = ['def columns_det(t, r):']
+
+    def add(line):
+        lines.append('    ' + line)
+    add('t1, t2, t3 = t')
+    add('(r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r')
+    for i, ((ax, ay, az), (bx, by, bz)) in enumerate(legs):
+        ax, ay, az, bx, by, bz = (repr(float(v))
+                                  for v in (ax, ay, az, bx, by, bz))
+        add(f'px = r00 * {ax} + r01 * {ay} + r02 * {az}')
+        add(f'py = r10 * {ax} + r11 * {ay} + r12 * {az}')
+        add(f'pz = r20 * {ax} + r21 * {ay} + r22 * {az}')
+        add(f'ux = t1 + px - {bx}')
+        add(f'uy = t2 + py - {by}')
+        add(f'uz = t3 + pz - {bz}')
+        add(f'a{i}0 = ux')
+        add(f'a{i}1 = uy')
+        add(f'a{i}2 = uz')
+        add(f'a{i}3 = py * uz - pz * uy')
+        add(f'a{i}4 = pz * ux - px * uz')
+        add(f'a{i}5 = px * uy - py * ux')
+        add(f'd{i} = sqrt(ux * ux + uy * uy + uz * uz)')
+    add('lengths = [' + ', '.join(f'd{i}' for i in range(6)) + ']')
+    elimination_lines(add, 'return 0.0, lengths', width=6)
+    add('return det, lengths')
+    return '\n'.join(lines) + '\n'
+
+
+def columns_det(legs):
+    """Compile :func:`columns_det_source` for ``legs``; return the function."""
+    return compile_source(columns_det_source(legs), 'columns_det',
+                          {'sqrt': math.sqrt})
+
+
 def det_normalized(det, leg_lengths, characteristic_length):
     r"""Return the normalized determinant ``det J / (prod_i d_i L^3)``.
 

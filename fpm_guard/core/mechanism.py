@@ -16,8 +16,7 @@ from fpm_guard.core.classify import classify as _classify_pose
 from fpm_guard.core.classify import DEFAULT_TOLERANCE
 from fpm_guard.core.evaluation import PoseEvaluation
 from fpm_guard.core.evaluation import SegmentCheck
-from fpm_guard.core.jacobian import columns_floats as _columns_floats
-from fpm_guard.core.jacobian import det_floats as _det_floats
+from fpm_guard.core.jacobian import columns_det as _columns_det
 from fpm_guard.core.jacobian import det_laplace
 from fpm_guard.core.jacobian import det_laplace_first_leg
 from fpm_guard.core.jacobian import det_normalized as _det_normalized
@@ -250,6 +249,7 @@ class Mechanism:
         self._legs = tuple(zip(map(tuple, self.platform_points.tolist()),
                                map(tuple, self.base_points.tolist())))
         self._length_cubed = length ** 3
+        self._columns_det = None        # compiled for _legs on first use
         self.size = float(size)
         self.position_limit = POSITION_RANGE * max(size, length)
         self._short_leg = tol
@@ -416,7 +416,10 @@ class Mechanism:
         # pivoted elimination in plain floats: the polynomial's own value to
         # round-off (tested), at a fraction of numpy's per-call cost.  The
         # polynomial gives the gradient, on demand.
-        columns, lengths = _columns_floats(t, r, self._legs)
+        fused = self._columns_det
+        if fused is None:
+            fused = self._columns_det = _columns_det(self._legs)
+        det, lengths = fused(t, r)      # columns_floats, det_floats: fused
         short = min(lengths)
         if not short > self._short_leg:
             leg = lengths.index(short) + 1
@@ -424,7 +427,6 @@ class Mechanism:
                 'zero_leg', f'leg {leg} has zero length at the commanded '
                 f'pose (|P_{leg} - B_{leg}| = {short:.3g} m): the leg forces '
                 'are undefined there')
-        det = _det_floats(columns)
         s = 1.0 + x[0] * x[0] + x[1] * x[1] + x[2] * x[2]
         s3 = s * s * s
         prod = math.prod(lengths)
