@@ -43,6 +43,7 @@ from dataclasses import dataclass
 from dataclasses import field
 from functools import cached_property
 import math
+from operator import sub
 import weakref
 
 from fpm_guard.core.batch import step_slopes
@@ -596,7 +597,7 @@ def _forward(mech, geo, target, start, tol, max_iterations):
             end = _evaluate(mech, t, q)
             if isinstance(end, str):
                 return _failure(mech, it, end, worst, math.nan, (t, q))
-            residual = max(abs(d - li) for d, li in zip(end.lengths, target))
+            residual = max(map(abs, map(sub, end.lengths, target)))
             if residual <= tol:
                 break
             # Not within tol after all: the step is needed.
@@ -624,8 +625,7 @@ def _forward(mech, geo, target, start, tol, max_iterations):
                 if isinstance(end, str):
                     return _failure(mech, it, end, math.nan, math.nan,
                                     (t, q))
-                residual = max(abs(d - li)
-                               for d, li in zip(end.lengths, target))
+                residual = max(map(abs, map(sub, end.lengths, target)))
                 if residual <= tol:
                     break
                 norm, worst, step, det = kernel(t, q, target, tol)
