@@ -418,7 +418,7 @@ class Guard:
         (:data:`CLAMP_TRIES` steps) keeps the farthest accepted one.  So
         a clamp never forwards what the unclamped check would reject.
         """
-        from fpm_guard.core.rotations import quaternion_multiply
+        from fpm_guard.core.rotations import quaternion_from_rodrigues
         last, e = self.last, verdict.evaluation
         f = 1.0
         if verdict.executable_fraction is not None:
@@ -430,12 +430,12 @@ class Guard:
 
         def judge(s):
             t, x = interpolate(last.t, last.x, e.t, e.x, s)
-            # q_home (x, 1) has norm sqrt(1 + x.x): normalized, so that a
-            # reader who takes the quaternion as a rotation (the usual
-            # matrix formula, Eigen's toRotationMatrix) gets the pose that
-            # was judged, not a scaled and sheared one.
-            q = quaternion_multiply(home, [x[0], x[1], x[2], 1.0])
-            q = q / math.sqrt(float(q @ q))
+            # A unit quaternion (not q_home (x, 1), of norm sqrt(1 + x.x)),
+            # so that a reader who takes it as a rotation (the usual matrix
+            # formula, Eigen's toRotationMatrix) gets the pose that was
+            # judged, not a scaled and sheared one; the verdict is of the
+            # quaternion that goes out.
+            q = quaternion_from_rodrigues(x, home)
             pose = tuple(map(float, t)), tuple(map(float, q))
             return pose, self.assess(*pose)
 
