@@ -13,19 +13,25 @@ medians of ``repeat // 2`` runs, with a batched baseline in the same run:
 plain vectorized Newton (``np.linalg.solve`` on the stacked (n, 6, 6)
 systems per step, no branch check, no proofs) from the same independent
 starts.  The load average at the start and ``OPENBLAS_NUM_THREADS`` are
-printed too: the figures depend on both.
+printed too: the figures depend on both.  Like ``fpm-guard``, the
+benchmark runs one BLAS thread unless ``OPENBLAS_NUM_THREADS`` is set
+(``OPENBLAS_NUM_THREADS=2 python bench/fk.py`` for numpy's default on this
+machine).
 """
 
-import argparse
-import json
 import os
-import statistics
-import time
 
-from fpm_guard.core import Mechanism
-from fpm_guard.core.forward import forward
-from fpm_guard.core.forward import forward_batch
-import numpy as np
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')   # before numpy, as the CLI
+
+import argparse  # noqa: E402, I100
+import json  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+
+from fpm_guard.core import Mechanism  # noqa: E402
+from fpm_guard.core.forward import forward  # noqa: E402
+from fpm_guard.core.forward import forward_batch  # noqa: E402
+import numpy as np  # noqa: E402
 
 
 def _per_call(fn, repeat, target=0.02):
