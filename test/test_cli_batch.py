@@ -561,3 +561,38 @@ def test_segment_clear_many_implies_the_poses_at_its_ends():
     # each proved pose inside by the per-pose test too
     for i in np.flatnonzero(pose)[::97].tolist():
         assert limits.violations(tuple(ev.t[i]), tuple(ev.x[i])) == []
+
+
+def _jn_numpy(mech, t, q):
+    """Return J_n from numpy: unit leg vectors and their moments over L."""
+    x, y, z, w = np.asarray(q) / np.linalg.norm(q)
+    r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w),
+                   2 * (x * z + y * w)],
+                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z),
+                   2 * (y * z - x * w)],
+                  [2 * (x * z - y * w), 2 * (y * z + x * w),
+                   1 - 2 * (x * x + y * y)]])
+    p = np.asarray(t) + mech.platform_points @ r.T
+    u = p - mech.base_points
+    n = u / np.linalg.norm(u, axis=1)[:, None]
+    return np.c_[n, np.cross(p - t, n) / mech.characteristic_length]
+
+
+def test_classify_screen_near_the_singularity(mech):
+    # a sweep across the twist singularity, 1e-7 deg steps near it
+    h = np.radians(np.r_[np.linspace(60.0, 120.0, 1500),
+                         90.0 + np.linspace(-1e-4, 1e-4, 1500)]) / 2.0
+    q = np.c_[np.zeros((len(h), 2)), np.sin(h), np.cos(h)]
+    t = np.tile([0.0, 0.0, 0.3], (len(h), 1))
+    ev = batch.evaluate(mech, t, q)
+    rows = np.flatnonzero(ev.ok)
+    plain, sigma = batch.classify_screen(ev, rows)
+    assert 0 < (~plain).sum() < len(rows) and plain.sum() > 1000
+    for k, i in enumerate(rows.tolist()):
+        ref = np.linalg.svd(_jn_numpy(mech, t[i], q[i]), compute_uv=False)
+        assert sigma[k] == pytest.approx(ref[-1], rel=1e-9, abs=1e-13), i
+        if plain[k]:
+            assert ref[-1] > 1e-6 * ref[0], i
+            if k % 10 == 0:
+                d = ev.pose_evaluation(i).as_dict()
+                assert d['rank'] == 6 and d['conditions'] == [], i

@@ -397,12 +397,6 @@ class StepChecker:
 
 # -- classification of many poses -------------------------------------------
 
-def _det3(g):
-    return (g[:, 0, 0] * (g[:, 1, 1] * g[:, 2, 2] - g[:, 1, 2] * g[:, 2, 1])
-            - g[:, 0, 1] * (g[:, 1, 0] * g[:, 2, 2] - g[:, 1, 2] * g[:, 2, 0])
-            + g[:, 0, 2] * (g[:, 1, 0] * g[:, 2, 1] - g[:, 1, 1] * g[:, 2, 0]))
-
-
 def _triples():
     from itertools import combinations
     return list(combinations(range(6), 3))
@@ -414,67 +408,121 @@ def classify_screen(ev, rows, tolerance=DEFAULT_TOLERANCE):
     For rows ``rows`` of ``ev``: True where :func:`classify` surely finds
     rank 6 and no condition, each test's quantity at least 4 times (16 for
     squared ones) past its tolerance, and the smallest singular value of
-    ``J_n`` (batched SVD; the per-pose figure to rounding).  The rows left
-    are for :func:`classify` itself.  See docs/cli.md for the bounds.
+    ``J_n`` (the per-pose figure to rounding: from the eigenvalues of
+    ``J_n J_n^T`` where ``sigma_1 / sigma_6 < 100``, which loses at most
+    ``1e4`` ulps; else a batched SVD).  The rows left are for
+    :func:`classify` itself.  See docs/cli.md for the bounds.  Computed
+    pose last (one array per coordinate).
 
     Returns
     -------
     (ndarray of bool, ndarray of float)
     """
+    from itertools import combinations
     mech = ev.mechanism
     length = mech.characteristic_length
-    t = ev.t[rows]
-    r = ev.rotation[rows]
     k = len(rows)
     if not k:
         return np.zeros(0, dtype=bool), np.zeros(0)
+    t = ev.t[rows].T
+    r = ev.rotation[rows].reshape(k, 9).T
+    legs = list(zip(mech.platform_points.tolist(), mech.base_points.tolist()))
     with np.errstate(all='ignore'):
-        p = t[:, None, :] + np.matmul(r, mech.platform_points.T).transpose(
-            0, 2, 1)
-        u = p - mech.base_points
-        d = np.sqrt(np.einsum('nij,nij->ni', u, u))
-        unit = u / d[:, :, None]
-        moment = np.cross(p - t[:, None, :], unit) / length
-        jn = np.concatenate([unit, moment], axis=2)
-        good = np.all(np.isfinite(jn.reshape(k, -1)), axis=1)
-        jn[~good] = np.eye(6)
-        sigma = np.linalg.svd(jn, compute_uv=False)
-        plain = good & (d.min(axis=1) > 2.0 * tolerance * length)
+        pts, units, moments = [], [], []
+        shortest = None
+        for (ax, ay, az), (bx, by, bz) in legs:
+            q = [r[3 * c] * ax + r[3 * c + 1] * ay + r[3 * c + 2] * az
+                 for c in range(3)]
+            p = [t[c] + q[c] for c in range(3)]
+            u = [p[0] - bx, p[1] - by, p[2] - bz]
+            d = np.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+            shortest = d if shortest is None else np.minimum(shortest, d)
+            n = [u[0] / d, u[1] / d, u[2] / d]
+            pts.append(p)
+            units.append(n)
+            moments.append([(q[1] * n[2] - q[2] * n[1]) / length,
+                            (q[2] * n[0] - q[0] * n[2]) / length,
+                            (q[0] * n[1] - q[1] * n[0]) / length])
+        rows6 = [n + m for n, m in zip(units, moments)]
+        gram = np.empty((k, 6, 6))
+        for i in range(6):
+            for j in range(i, 6):
+                a, b = rows6[i], rows6[j]
+                v = (a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+                     + a[4] * b[4] + a[5] * b[5])
+                gram[:, i, j] = v
+                gram[:, j, i] = v
+        good = np.all(np.isfinite(gram.reshape(k, -1)), axis=1)
+        gram[~good] = np.eye(6)
+        lam = np.linalg.eigvalsh(gram)
+        low, high = lam[:, 0], lam[:, -1]
+        sigma = np.sqrt(np.maximum(lam, 0.0))[:, ::-1]
+        hard = ~(low * 1e4 > high)
+        hard &= good
+        if hard.any():
+            jn = np.empty((int(hard.sum()), 6, 6))
+            for i in range(6):
+                for j in range(6):
+                    jn[:, i, j] = rows6[i][j][hard]
+            sigma[hard] = np.linalg.svd(jn, compute_uv=False)
+        plain = good & (shortest > 2.0 * tolerance * length)
         plain &= sigma[:, -1] > 2.0 * tolerance * sigma[:, 0]
         # parallel_to_plane: sigma_3(unit)^2 >= det G / 9 (trace G = 6)
-        g = np.matmul(unit.transpose(0, 2, 1), unit)
-        plain &= _det3(g) / 9.0 > 16.0 * tolerance * tolerance
+        g = {}
+        for c1 in range(3):
+            for c2 in range(c1, 3):
+                g[c1, c2] = sum(n[c1] * n[c2] for n in units)
+        plain &= _det3s(g) / 9.0 > 16.0 * tolerance * tolerance
         # through_point: |det J_n| <= 20 (sqrt(6) tolerance)^3 there
         plain &= np.abs(ev.det_normalized[rows]) > 1e3 * 20.0 * (
             math.sqrt(6.0) * tolerance) ** 3
         plain &= np.abs(ev.polynomial[rows]) > 2.0 * ev.polynomial_error[rows]
         # perpendicular_to_normals: some leg's triple products all small
-        triples = _triples()
-        tp = np.empty((k, len(triples)))
-        ux, uy, uz = unit[:, :, 0], unit[:, :, 1], unit[:, :, 2]
-        for c, (i, j, m) in enumerate(triples):
-            tp[:, c] = np.abs(ux[:, i] * (uy[:, j] * uz[:, m]
-                                          - uz[:, j] * uy[:, m])
-                              + uy[:, i] * (uz[:, j] * ux[:, m]
-                                            - ux[:, j] * uz[:, m])
-                              + uz[:, i] * (ux[:, j] * uy[:, m]
-                                            - uy[:, j] * ux[:, m]))
+        cross = {}
+        for j, m in combinations(range(6), 2):
+            a, b = units[j], units[m]
+            cross[j, m] = (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                           a[0] * b[1] - a[1] * b[0])
+        best = [None] * 6
+        for i, j, m in _triples():
+            c, n = cross[j, m], units[i]
+            tp = np.abs(n[0] * c[0] + n[1] * c[1] + n[2] * c[2])
+            for leg in (i, j, m):
+                best[leg] = tp if best[leg] is None else np.maximum(
+                    best[leg], tp)
         for leg in range(6):
-            cols = [c for c, s in enumerate(triples) if leg in s]
-            plain &= tp[:, cols].max(axis=1) > 4.0 * tolerance
-        # four_coplanar: lambda_min(S) >= 4 det S / trace(S)^2
-        from itertools import combinations
+            plain &= best[leg] > 4.0 * tolerance
+        # four_coplanar: lambda_min(S) >= 4 det S / trace(S)^2; S from
+        # sums of products about a point inside the cloud (the pose's
+        # centre and the base's, halfway), the 15 sets as all six legs
+        # less two
         base = mech.base_points
-        for four in combinations(range(6), 4):
-            pts = np.concatenate([p[:, list(four)],
-                                  np.broadcast_to(base[list(four)],
-                                                  (k, 4, 3))], axis=1)
-            c = pts - pts.mean(axis=1, keepdims=True)
-            s = np.matmul(c.transpose(0, 2, 1), c)
-            tr = s[:, 0, 0] + s[:, 1, 1] + s[:, 2, 2]
-            plain &= 4.0 * _det3(s) / (tr * tr) > 8.0 * 16.0 * (
-                tolerance * length) ** 2
+        centre = [0.5 * (t[c] + float(base[:, c].mean())) for c in range(3)]
+        xs = [[p[c] - centre[c] for c in range(3)] for p in pts] + [
+            [float(b[c]) - centre[c] for c in range(3)] for b in base]
+        pairs = [(c1, c2) for c1 in range(3) for c2 in range(c1, 3)]
+        first = [[xs[i][c] + xs[6 + i][c] for c in range(3)] for i in range(6)]
+        second = [{(c1, c2): xs[i][c1] * xs[i][c2]
+                   + xs[6 + i][c1] * xs[6 + i][c2] for c1, c2 in pairs}
+                  for i in range(6)]
+        total1 = [sum(f[c] for f in first) for c in range(3)]
+        total2 = {key: sum(s2[key] for s2 in second) for key in pairs}
+        limit = 8.0 * 16.0 * (tolerance * length) ** 2
+        for i, j in combinations(range(6), 2):
+            m1 = [total1[c] - first[i][c] - first[j][c] for c in range(3)]
+            sc = {(c1, c2): total2[c1, c2] - second[i][c1, c2]
+                  - second[j][c1, c2] - m1[c1] * m1[c2] / 8.0
+                  for c1, c2 in pairs}
+            tr = sc[0, 0] + sc[1, 1] + sc[2, 2]
+            plain &= 4.0 * _det3s(sc) / (tr * tr) > limit
     return plain, sigma[:, -1]
+
+
+def _det3s(g):
+    """Return det of symmetric 3 x 3 matrices given as ``g[i, j]``, i <= j."""
+    return (g[0, 0] * (g[1, 1] * g[2, 2] - g[1, 2] * g[1, 2])
+            - g[0, 1] * (g[0, 1] * g[2, 2] - g[1, 2] * g[0, 2])
+            + g[0, 2] * (g[0, 1] * g[1, 2] - g[1, 1] * g[0, 2]))
 
 
 def rank_six(ev, rows, tolerance=DEFAULT_TOLERANCE):
