@@ -540,13 +540,70 @@ def test_solve_batch_against_numpy_and_solve6():
         assert ds == pytest.approx(det[i], rel=1e-12)
 
 
+def test_tracking_with_the_kept_factorization_is_newton():
+    """``near=result`` reuses the result's factorization (chord steps).
+
+    Chained along a recording, along the twist towards the Fichter
+    singularity and on a creeping platform, the answers equal those from
+    ``near=(position, orientation)`` (Newton steps only) to the condition
+    number times the tolerance, within one iteration, with the same
+    failures.
+    """
+    from fpm_guard.core import forward as module
+    mech = Mechanism.from_file(GEOMETRIES[0])
+    t, q, lengths = _recording(mech, 300)
+    tt, qa, qb = _twist_path(mech)
+    s0 = _singular_point(mech, (tt, qa), (tt, qb))
+    s = np.linspace(s0 - 0.05, s0 + 0.02, 120)
+    qs = qa + s[:, None] * (qb - qa)
+    qs /= np.linalg.norm(qs, axis=1, keepdims=True)
+    twist = np.array([ik(mech, tt, v) for v in qs])
+    geo = module._geometry(mech)
+    chord = geo.chord
+    calls = []
+
+    def counted(*args):
+        calls.append(args[4])
+        return chord(*args)
+    geo.chord = counted
+    slow = t[:1] + np.linspace(0.0, 1e-5, 40)[:, None]   # 0.25 um steps
+    creep = np.array([ik(mech, v, q[0]) for v in slow])
+    try:
+        for legs, start in ((lengths, (t[0], q[0])), (twist, (tt, qs[0])),
+                            (creep, (slow[0], q[0]))):
+            kept = plain = forward(mech, legs[0], near=start)
+            reused = 0
+            del calls[:]
+            for row in legs[1:]:
+                a = forward(mech, row, near=kept)
+                b = forward(mech, row,
+                            near=(plain.position, plain.orientation))
+                assert a.converged == b.converged, (a.reason, b.reason)
+                if not a.converged:
+                    break
+                assert a.factors is not None
+                reused += a.factors is kept.factors
+                # two answers within the residual tolerance differ by up
+                # to the condition number times it
+                gap = 1e-12 + 4.0 * a.condition * module.TOLERANCE
+                assert np.all(np.abs(np.subtract(a.position, b.position))
+                              <= gap)
+                assert rotation_gap(a.orientation, b.orientation) <= gap
+                assert abs(a.iterations - b.iterations) <= 1
+                kept, plain = a, b
+            assert len(calls) > 20          # chord steps were taken
+        assert reused > 30          # a creeping platform keeps one matrix
+    finally:
+        geo.chord = chord
+
+
 def test_newton_step_against_the_definition():
     """One Newton step of the plain-float path, against numpy's solve."""
     from fpm_guard.core.forward import _geometry
     rng = np.random.default_rng(13)
     for path in GEOMETRIES:
         mech = Mechanism.from_file(path)
-        step = _geometry(mech).step
+        step, chord = _geometry(mech).step, _geometry(mech).chord
         for _ in range(20):
             t = mech.home_position + rng.normal(scale=0.02, size=3)
             q = random_quaternion(rng, 0.5)
@@ -558,17 +615,38 @@ def test_newton_step_against_the_definition():
             n = u / d[:, None]
             m = np.hstack([n, np.cross(p - t, n)])
             e = target - d
-            norm, worst, s, det = step(tuple(map(float, t)),
-                                       tuple(q.tolist()), target.tolist(),
-                                       -1.0)
+            pose = tuple(map(float, t)), tuple(q.tolist())
+            norm, worst, s, det, factors = step(*pose, target.tolist(), -1.0)
             assert worst == pytest.approx(np.max(np.abs(e)), rel=1e-9)
             assert norm == pytest.approx(e @ e, rel=1e-9)
             assert np.allclose(s, np.linalg.solve(m, e), rtol=1e-7,
                                atol=1e-12)
             assert det == pytest.approx(np.linalg.det(m), rel=1e-7)
             # Within tol: not solved.
-            assert step(tuple(map(float, t)), tuple(q.tolist()),
-                        target.tolist(), 1.0)[2:] == (None, None)
+            assert step(*pose, target.tolist(), 1.0)[2:] == (None, None,
+                                                             None)
+            # The chord step with this pose's own factorization is the
+            # Newton step, bit for bit; with a neighbour's (1e-5 m, 1e-5
+            # rad away) it solves the neighbour's matrix against this
+            # pose's residual.
+            assert chord(*pose, target.tolist(), -1.0, factors) == (
+                norm, worst, s, det)
+            t2 = np.asarray(t) + 1e-5
+            q2 = np.asarray(q) + 5e-6 * np.array([1.0, -1.0, 0.5, 0.0])
+            q2 /= np.linalg.norm(q2)
+            other = step(tuple(t2.tolist()), tuple(q2.tolist()),
+                         target.tolist(), -1.0)[4]
+            p2 = t2 + mech.platform_points @ rot(q2).T
+            u2 = p2 - mech.base_points
+            n2 = u2 / np.linalg.norm(u2, axis=1)[:, None]
+            m2 = np.hstack([n2, np.cross(p2 - t2, n2)])
+            n_, w_, s2, d2 = chord(*pose, target.tolist(), -1.0, other)
+            assert (n_, w_) == (norm, worst)
+            assert np.allclose(s2, np.linalg.solve(m2, e), rtol=1e-7,
+                               atol=1e-12)
+            assert d2 == pytest.approx(np.linalg.det(m2), rel=1e-7)
+            assert chord(*pose, target.tolist(), 1.0, other)[2:] == (None,
+                                                                     None)
 
 
 # -- input ------------------------------------------------------------------------

@@ -52,6 +52,8 @@ from fpm_guard.core.classify import normalized_jacobian
 from fpm_guard.core.jacobian import compile_source
 from fpm_guard.core.jacobian import det_normalized
 from fpm_guard.core.jacobian import elimination_lines
+from fpm_guard.core.jacobian import FACTORS
+from fpm_guard.core.jacobian import resolve_lines
 from fpm_guard.core.polynomial import SingularityPolynomial
 from fpm_guard.core.rotations import matrix_from_quaternion
 from fpm_guard.core.rotations import normalize_quaternions
@@ -73,6 +75,12 @@ MAX_ROTATION = 0.5
 
 #: Halvings of one step before the iteration gives up.
 MAX_HALVINGS = 30
+
+#: Distance (mechanism sizes, position plus size times rotation angle)
+#: within which a step is solved with a neighbouring iterate's Newton
+#: matrix (a chord step); the step's relative error is about the
+#: condition number times this over the legs' length.
+CHORD_LIMIT = 1e-4
 
 #: Relative slack of the reachability tests (rounding of lengths computed
 #: from a valid pose).
@@ -145,6 +153,8 @@ class _Geometry:
         self.absolute = SingularityPolynomial(np.abs(c) + e)
         #: The Newton step of one pose, compiled for these joint centres.
         self.step = _compile(_step_source(self.legs), 'step')
+        #: A chord step (an earlier step's factorization).
+        self.chord = _compile(_chord_source(self.legs), 'chord')
         #: ``a_i``'s components as three (6, 1) columns.
         self.platform_columns = tuple(
             np.ascontiguousarray(plat[:, j])[:, None] for j in range(3))
@@ -315,6 +325,9 @@ class ForwardResult:
     evaluation: object = field(default=None, repr=False)
     #: ``(position, orientation)`` of the last iterate, for diagnosis.
     last: tuple = field(default=None, repr=False)
+    #: The last Newton matrix's factorization and its pose (converged
+    #: only): the next call's first step reuses it while near.
+    factors: tuple = field(default=None, repr=False)
 
     @cached_property
     def _svd(self):
@@ -426,8 +439,50 @@ def _step_source(legs):
     add('norm = ' + ' + '.join(f'a{i}6 * a{i}6' for i in range(6)))
     add('worst = max(' + ', '.join(f'abs(a{i}6)' for i in range(6)) + ')')
     add('if worst <= tol:')
+    add('    return norm, worst, None, None, None')
+    elimination_lines(add, 'return norm, worst, None, 0.0, None',
+                      record=True)
+    add('return norm, worst, (x0, x1, x2, x3, x4, x5), det, ('
+        + ', '.join(FACTORS) + ')')
+    return '\n'.join(lines) + '\n'
+
+
+def _chord_source(legs):
+    """Source of ``chord(t, q, target, tol, factors)``: a chord step.
+
+    The residual of the pose as :func:`_step_source` computes it (the same
+    bits), then, when ``worst > tol``, the step solved with a factorization
+    recorded by an earlier step (``factors``, :data:`FACTORS`) instead of
+    a new one: ``(norm, worst, step, det)``, ``det`` the factorization's.
+    """
+    lines = ['def chord(t, q, target, tol, factors):']
+
+    def add(line):
+        lines.append('    ' + line)
+    add('t1, t2, t3 = t')
+    add('x, y, z, w = q')
+    add('r00 = 1 - 2 * (y * y + z * z)')
+    add('r01 = 2 * (x * y - z * w)')
+    add('r02 = 2 * (x * z + y * w)')
+    add('r10 = 2 * (x * y + z * w)')
+    add('r11 = 1 - 2 * (x * x + z * z)')
+    add('r12 = 2 * (y * z - x * w)')
+    add('r20 = 2 * (x * z - y * w)')
+    add('r21 = 2 * (y * z + x * w)')
+    add('r22 = 1 - 2 * (x * x + y * y)')
+    add('l0, l1, l2, l3, l4, l5 = target')
+    for i, ((ax, ay, az), (bx, by, bz)) in enumerate(legs):
+        ax, ay, az, bx, by, bz = map(repr, (ax, ay, az, bx, by, bz))
+        add(f'ux = t1 + (r00 * {ax} + r01 * {ay} + r02 * {az}) - {bx}')
+        add(f'uy = t2 + (r10 * {ax} + r11 * {ay} + r12 * {az}) - {by}')
+        add(f'uz = t3 + (r20 * {ax} + r21 * {ay} + r22 * {az}) - {bz}')
+        add(f'b{i} = l{i} - sqrt(ux * ux + uy * uy + uz * uz)')
+    add('norm = ' + ' + '.join(f'b{i} * b{i}' for i in range(6)))
+    add('worst = max(' + ', '.join(f'abs(b{i})' for i in range(6)) + ')')
+    add('if worst <= tol:')
     add('    return norm, worst, None, None')
-    elimination_lines(add, 'return norm, worst, None, 0.0')
+    add('(' + ', '.join(FACTORS) + ',) = factors')
+    resolve_lines(add)
     add('return norm, worst, (x0, x1, x2, x3, x4, x5), det')
     return '\n'.join(lines) + '\n'
 
@@ -561,7 +616,10 @@ def forward(mechanism, lengths, near=None, tolerance=None,
     target = _check(geo, lengths, _limits(limits))
     tol = _tolerance(geo, tolerance)
     start = _start(mechanism, near)
-    return _forward(mechanism, geo, target, start, tol, int(max_iterations))
+    factors = near.factors if isinstance(near, ForwardResult) and \
+        near.mechanism is mechanism else None
+    return _forward(mechanism, geo, target, start, tol, int(max_iterations),
+                    factors)
 
 
 def _tolerance(geo, tolerance):
@@ -574,19 +632,42 @@ def _tolerance(geo, tolerance):
     return tol
 
 
-def _forward(mech, geo, target, start, tol, max_iterations):
+def _forward(mech, geo, target, start, tol, max_iterations, factors=None):
     if not start.certain:
         return _failure(mech, 0, 'the start pose cannot be told from '
                         'det J = 0: its branch is unknown')
     positive = start.polynomial > 0.0
-    kernel = geo.step
+    kernel, chord = geo.step, geo.chord
     # A step this small (squared, position plus L times rotation) leaves a
     # residual far below tol (the legs' curvature is about 1 / d): its end
     # is evaluated at once, and its residual checked there.
     small = 0.01 * tol * geo.shortest
     scale2 = geo.scale * geo.scale
+    near2 = CHORD_LIMIT * CHORD_LIMIT * scale2
+    # The last factorization: (factors, t, q).  At an iterate within
+    # CHORD_LIMIT sizes of its pose, the step is solved with it (a chord
+    # step: the residual is the iterate's own, only the matrix is a
+    # neighbour's); a chord step that is not accepted is solved again
+    # with the iterate's own factorization (a Newton step).
+    lu = factors
+
+    def solve(t, q, bound):
+        nonlocal lu
+        if lu is not None:
+            (x, y, z), (a, b, c, d) = lu[1], lu[2]
+            dx, dy, dz = t[0] - x, t[1] - y, t[2] - z
+            dot = abs(q[0] * a + q[1] * b + q[2] * c + q[3] * d)
+            # 8 (1 - |cos(angle / 2)|) ~ angle^2
+            if dx * dx + dy * dy + dz * dz + 8.0 * scale2 * (
+                    1.0 - min(dot, 1.0)) <= near2:
+                return chord(t, q, target, bound, lu[0]) + (True,)
+        norm, worst, step, det, f = kernel(t, q, target, bound)
+        if f is not None:
+            lu = (f, t, q)
+        return norm, worst, step, det, False
+
     t, q = start.t, start.q
-    norm, worst, step, det = kernel(t, q, target, tol)
+    norm, worst, step, det, chorded = solve(t, q, tol)
     base = None             # last accepted iterate: (t, q, step, norm)
     lam = 1.0
     halvings = 0
@@ -601,13 +682,21 @@ def _forward(mech, geo, target, start, tol, max_iterations):
             if residual <= tol:
                 break
             # Not within tol after all: the step is needed.
-            norm, worst, step, det = kernel(t, q, target, -1.0)
+            norm, worst, step, det, chorded = solve(t, q, -1.0)
         if it >= max_iterations:
             return _failure(mech, it, f'no convergence in {it} iterations '
                             f'(residual {worst:.3g} m)', worst, math.nan,
                             (t, q))
-        if step is not None and (det > 0.0) == positive and (
-                base is None or norm < base[3]):
+        ok = step is not None and (det > 0.0) == positive and (
+            base is None or norm < base[3])
+        if not ok and chorded:
+            norm, worst, step, det, f = kernel(t, q, target, -1.0)
+            if f is not None:
+                lu = (f, t, q)
+            chorded = False
+            ok = step is not None and (det > 0.0) == positive and (
+                base is None or norm < base[3])
+        if ok:
             # Cap the step (a trust region): translation and rotation.
             move = step[0] * step[0] + step[1] * step[1] + step[2] * step[2]
             turn = step[3] * step[3] + step[4] * step[4] + step[5] * step[5]
@@ -628,7 +717,7 @@ def _forward(mech, geo, target, start, tol, max_iterations):
                 residual = max(map(abs, map(sub, end.lengths, target)))
                 if residual <= tol:
                     break
-                norm, worst, step, det = kernel(t, q, target, tol)
+                norm, worst, step, det, chorded = solve(t, q, tol)
                 continue
         else:
             if base is None:
@@ -646,7 +735,7 @@ def _forward(mech, geo, target, start, tol, max_iterations):
                     math.nan, (base[0], base[1]))
         t, q = _apply(base[0], base[1], base[2], lam)
         it += 1
-        norm, worst, step, det = kernel(t, q, target, tol)
+        norm, worst, step, det, chorded = solve(t, q, tol)
     if not end.certain:
         return _failure(mech, it, 'the solution cannot be told from '
                         'det J = 0', residual, end.det_normalized, (t, q))
@@ -660,8 +749,12 @@ def _forward(mech, geo, target, start, tol, max_iterations):
                         f'solution is not proved clear of det J = 0 '
                         f'({check.status})', residual, end.det_normalized,
                         (t, q))
+    if lu is None:          # for the next call's first step (tracking)
+        f = kernel(end.t, end.q, target, -1.0)[4]
+        if f is not None:
+            lu = (f, end.t, end.q)
     return ForwardResult(mech, end.t, end.q, True, it, residual,
-                         end.det_normalized, None, end, (t, q))
+                         end.det_normalized, None, end, (t, q), lu)
 
 
 # -- many poses, vectorized ---------------------------------------------------

@@ -294,7 +294,7 @@ def det_normalized_floats(det, leg_product, length_cubed):
     return det / (leg_product * length_cubed)
 
 
-def elimination_lines(add, fail, width=7):
+def elimination_lines(add, fail, width=7, record=False):
     """Emit the pivoted elimination of locals ``a{i}{j}`` (6 rows), unrolled.
 
     The one definition of the plain-float elimination that code generators
@@ -315,38 +315,76 @@ def elimination_lines(add, fail, width=7):
         The statement run on a zero pivot column.
     width : int
         6 (the determinant alone) or 7 (an augmented system, solved).
+    record : bool
+        Keep each column's pivot row in ``p0 .. p4`` and the multipliers
+        in ``f{i}{k}`` (the factorization, for :func:`resolve_lines`).
     """
     add('det = 1.0')
     for k in range(6):
-        add(f'p = {k}')
+        p = f'p{k}' if record else 'p'
+        add(f'{p} = {k}')
         add(f's = abs(a{k}{k})')
         for i in range(k + 1, 6):
             add(f'v = abs(a{i}{k})')
             add('if v > s:')
-            add(f'    p = {i}')
+            add(f'    {p} = {i}')
             add('    s = v')
         add('if s == 0.0:')
         add(f'    {fail}')
         if k < 5:
-            add(f'if p != {k}:')
+            add(f'if {p} != {k}:')
             add('    det = -det')
             for n, i in enumerate(range(k + 1, 6)):
-                add(f'    {"if" if n == 0 else "elif"} p == {i}:')
+                add(f'    {"if" if n == 0 else "elif"} {p} == {i}:')
                 mine = ', '.join(f'a{k}{j}' for j in range(k, width))
                 other = ', '.join(f'a{i}{j}' for j in range(k, width))
                 add(f'        {mine}, {other} = {other}, {mine}')
         add(f'det *= a{k}{k}')
         for i in range(k + 1, 6):
-            add(f'f = a{i}{k} / a{k}{k}')
-            add('if f != 0.0:')
+            f = f'f{i}{k}' if record else 'f'
+            add(f'{f} = a{i}{k} / a{k}{k}')
+            add(f'if {f} != 0.0:')
             for j in range(k + 1, width):
-                add(f'    a{i}{j} -= f * a{k}{j}')
+                add(f'    a{i}{j} -= {f} * a{k}{j}')
     if width == 7:
         for k in range(5, -1, -1):
             add(f's = a{k}6')
             for j in range(k + 1, 6):
                 add(f's -= a{k}{j} * x{j}')
             add(f'x{k} = s / a{k}{k}')
+
+
+#: The names of a recorded factorization (``elimination_lines(...,
+#: record=True)``) in the order of its tuple: pivot rows, multipliers,
+#: the upper triangle, then ``det``.
+FACTORS = tuple(
+    [f'p{k}' for k in range(5)]
+    + [f'f{i}{k}' for k in range(6) for i in range(k + 1, 6)]
+    + [f'a{k}{j}' for k in range(6) for j in range(k, 6)] + ['det'])
+
+
+def resolve_lines(add):
+    """Emit the solution of ``A x = b`` from a recorded factorization of A.
+
+    Expects the locals of :data:`FACTORS` and ``b0 .. b5``; replays on
+    ``b`` the row swaps and eliminations that
+    ``elimination_lines(..., record=True)`` made on the right-hand side
+    column, in its order, then back substitution; leaves ``x0 .. x5``.
+    For the same ``b`` the same bits as the augmented elimination.
+    """
+    for k in range(5):
+        add(f'if p{k} != {k}:')
+        for n, i in enumerate(range(k + 1, 6)):
+            add(f'    {"if" if n == 0 else "elif"} p{k} == {i}:')
+            add(f'        b{k}, b{i} = b{i}, b{k}')
+        for i in range(k + 1, 6):
+            add(f'if f{i}{k} != 0.0:')
+            add(f'    b{i} -= f{i}{k} * b{k}')
+    for k in range(5, -1, -1):
+        add(f's = b{k}')
+        for j in range(k + 1, 6):
+            add(f's -= a{k}{j} * x{j}')
+        add(f'x{k} = s / a{k}{k}')
 
 
 def compile_source(source, name, namespace=None):
