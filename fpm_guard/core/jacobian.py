@@ -323,9 +323,11 @@ def elimination_lines(add, fail, width=7, record=False):
     for k in range(6):
         p = f'p{k}' if record else 'p'
         add(f'{p} = {k}')
-        add(f's = abs(a{k}{k})')
+        # |a| as a conditional expression (the same value as abs(a), NaN
+        # aside, whose sign no comparison sees; no call)
+        add(f's = a{k}{k} if a{k}{k} > 0.0 else -a{k}{k}')
         for i in range(k + 1, 6):
-            add(f'v = abs(a{i}{k})')
+            add(f'v = a{i}{k} if a{i}{k} > 0.0 else -a{i}{k}')
             add('if v > s:')
             add(f'    {p} = {i}')
             add('    s = v')
