@@ -596,3 +596,46 @@ def test_classify_screen_near_the_singularity(mech):
             if k % 10 == 0:
                 d = ev.pose_evaluation(i).as_dict()
                 assert d['rank'] == 6 and d['conditions'] == [], i
+
+
+@pytest.mark.parametrize('fields', [None, 'line,det_j,certain,limits',
+                                    'position,rank,twist,gradient'])
+def test_check_json_fast_rows_are_the_dict_rows(tmp_path, capsys,
+                                                monkeypatch, fields):
+    # the preformatted path (plain rows from columns, orjson per run) and
+    # one dict per row give the same bytes, rows with limits found and
+    # singular rows (the per-pose classification) included
+    pytest.importorskip('orjson')
+    from fpm_guard.cli import check
+    from fpm_guard.core import geometry_dir
+    text = (geometry_dir() / 'demo_hexapod.yaml').read_text()
+    text = text.partition('\nlimits:')[0] + '\n'       # the demo's own off
+    geometry = tmp_path / 'g.yaml'
+    geometry.write_text(text + f'limits: {json.dumps(LIMITS)}\n')
+    t, q = _hostile(3000, seed=4, every=300, first=100)
+    keep = np.ones(len(t), dtype=bool)
+    keep[[100, 200, 300]] = False              # check refuses them
+    t, q = t[keep], q[keep]
+    h = math.sin(math.radians(45))
+    t[7], q[7] = [0.0, 0.0, 0.3], [0.0, 0.0, h, h]        # singular
+    path = tmp_path / 'p.csv'
+    _write_csv(path, t, q)
+    argv = ['check', '--poses', str(path), '--geometry', str(geometry),
+            '--json', '--quiet'] + (['--fields', fields] if fields else [])
+    out = {}
+    for fast in (True, False):
+        monkeypatch.setattr(check, 'FAST_JSON', fast)
+        code = main(argv)
+        got = capsys.readouterr()
+        out[fast] = got.out
+        assert code == 0, got.err
+    assert out[True] == out[False]
+    rows = [json.loads(ln) for ln in out[True].splitlines()]
+    assert len(rows) == len(t)
+    if fields is None or 'limits' in fields:
+        assert 50 < sum(bool(r['limits']) for r in rows) < len(t) - 1000
+    if fields is None or 'rank' in fields:
+        assert rows[7]['rank'] == 5 and rows[7]['twist'] is not None
+    if fields:
+        assert all(list(r) == [f for f in check.FIELDS
+                               if f in fields.split(',')] for r in rows)

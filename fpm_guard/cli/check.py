@@ -101,42 +101,83 @@ def _limit_rows(limits, ev):
     return out
 
 
-def _rows(mech, ev, lines, path, limits=None):
+#: Write the plain rows of ``--json`` from preformatted columns
+#: (:func:`_json_lines`); False: every row as a dict.
+FAST_JSON = True
+
+#: Fields that need the classification (:func:`batch.classify_screen`).
+_CLASSIFIED = ('mechanism_type', 'rank', 'min_singular_value', 'conditions',
+               'twist')
+
+
+class _Figures:
+    """The batched figures of a chunk, each computed only when asked.
+
+    ``plain`` (rows whose classification is the plain one: rank 6, no
+    condition, no twist) and ``sigma`` when a classified field is asked
+    (else every row counts as plain: those fields are not printed);
+    ``gradient`` and ``distance`` when either is asked; ``found`` (the
+    violations of each row) with ``limits``.
+    """
+
+    def __init__(self, mech, ev, fields, limits):
+        import numpy as np
+
+        from fpm_guard.core import batch
+        n = len(ev)
+        self.found = _limit_rows(limits, ev) if limits is not None else None
+        if any(f in fields for f in _CLASSIFIED):
+            self.plain, self.sigma = batch.classify_screen(ev, np.arange(n))
+        else:
+            self.plain = np.ones(n, dtype=bool)
+            self.sigma = np.full(n, np.nan)
+        if 'gradient' in fields or 'distance' in fields:
+            _, grad = mech.polynomial.value_and_gradient(ev.t, ev.x)
+            length = mech.characteristic_length
+            with np.errstate(all='ignore'):
+                gt, gx = grad[:, :3], grad[:, 3:]
+                norm = np.sqrt(np.einsum('ni,ni->n', gt, gt)
+                               + np.einsum('ni,ni->n', gx, gx)
+                               / (length * length))
+                self.distance = np.where(
+                    norm > 0.0, np.abs(ev.polynomial) / norm,
+                    np.where(ev.polynomial == 0.0, 0.0, np.inf))
+            self.gradient = grad
+        else:
+            self.gradient = np.full((n, 6), np.nan)
+            self.distance = np.full(n, np.nan)
+
+
+def _rows(mech, ev, lines, path, limits=None, fields=FIELDS, rows=None):
     """Yield the field dicts of a chunk's poses, in order.
 
     With ``limits`` (a :class:`Limits`), each dict gets ``limits``: the
-    :class:`Violation` tuples at the pose.
+    :class:`Violation` tuples at the pose.  The figures are those that
+    ``fields`` needs (the others are NaN); ``rows``: ``(indices,
+    figures)``, only those rows, with the chunk's :class:`_Figures`.
     """
-    import numpy as np
-
-    from fpm_guard.core import batch
-    n = len(ev)
-    found = _limit_rows(limits, ev) if limits is not None else None
-    plain, sigma = batch.classify_screen(ev, np.arange(n))
-    value, grad = mech.polynomial.value_and_gradient(ev.t, ev.x)
-    length = mech.characteristic_length
-    with np.errstate(all='ignore'):
-        gt, gx = grad[:, :3], grad[:, 3:]
-        norm = np.sqrt(np.einsum('ni,ni->n', gt, gt)
-                       + np.einsum('ni,ni->n', gx, gx) / (length * length))
-        distance = np.where(norm > 0.0, np.abs(ev.polynomial) / norm,
-                            np.where(ev.polynomial == 0.0, 0.0, np.inf))
+    if rows is None:
+        fig = _Figures(mech, ev, fields, limits)
+        which = range(len(ev))
+    else:
+        which, fig = rows
     kind = mech.mechanism_type
-    cols = zip(ev.raw_t.tolist(), ev.q.tolist(), ev.det_j.tolist(),
-               ev.det_normalized.tolist(), distance.tolist(),
-               ev.polynomial.tolist(), ev.polynomial_error.tolist(),
-               ev.certain.tolist(), grad.tolist(), ev.x.tolist(),
-               ev.lengths.tolist(), sigma.tolist(), plain.tolist())
-    for i, (t, q, dj, dn, di, po, pe, ce, gr, x, le, sv, pl) in \
-            enumerate(cols):
-        if pl:
-            row = {'position': t, 'orientation': q, 'det_j': dj,
-                   'det_normalized': dn, 'distance': di, 'polynomial': po,
-                   'polynomial_error': pe, 'certain': ce, 'gradient': gr,
-                   'rodrigues': x, 'leg_lengths': le,
+    for i in which:
+        if fig.plain[i]:
+            row = {'position': ev.raw_t[i].tolist(),
+                   'orientation': ev.q[i].tolist(),
+                   'det_j': float(ev.det_j[i]),
+                   'det_normalized': float(ev.det_normalized[i]),
+                   'distance': float(fig.distance[i]),
+                   'polynomial': float(ev.polynomial[i]),
+                   'polynomial_error': float(ev.polynomial_error[i]),
+                   'certain': bool(ev.certain[i]),
+                   'gradient': fig.gradient[i].tolist(),
+                   'rodrigues': ev.x[i].tolist(),
+                   'leg_lengths': ev.lengths[i].tolist(),
                    'mechanism_type': kind, 'rank': 6,
-                   'min_singular_value': sv, 'conditions': [],
-                   'twist': None}
+                   'min_singular_value': float(fig.sigma[i]),
+                   'conditions': [], 'twist': None}
         else:
             e = ev.pose_evaluation(i)
             try:
@@ -148,9 +189,62 @@ def _rows(mech, ev, lines, path, limits=None):
             row['certain'] = e.certain
         if lines is not None:
             row['line'] = lines[i]
-        if found is not None:
-            row['limits'] = found[i]
+        if fig.found is not None:
+            row['limits'] = fig.found[i]
         yield row
+
+
+def _json_lines(mech, ev, lines, path, limits, fields, dumps):
+    """Return the JSON lines of a chunk, every pose in order (one str).
+
+    The rows whose figures are all batched (plain classification, no
+    limit found) are built from the chunk's columns (``tolist`` once)
+    and written by one orjson call per run of such rows, ``},{`` between
+    rows turned into a newline (no such bytes inside those rows: their
+    lists hold numbers only).  Every other row is the dict of
+    :func:`_rows`, written alone.  The same bytes as one ``dumps`` per
+    row (``test_cli_batch`` compares).
+    """
+    import numpy as np
+    import orjson
+    n = len(ev)
+    if not n:
+        return ''
+    fig = _Figures(mech, ev, fields, limits)
+    regular = fig.plain.copy()
+    if fig.found is not None:
+        regular &= np.array([not f for f in fig.found], dtype=bool)
+    kind = mech.mechanism_type
+    line = lines if lines is not None else [None] * n
+    odd = dict(zip(np.flatnonzero(~regular).tolist(), _rows(
+        mech, ev, lines, path, limits, fields,
+        (np.flatnonzero(~regular).tolist(), fig))))
+    every = list(fields) == list(FIELDS)
+    option = orjson.OPT_APPEND_NEWLINE
+    out = []
+    for i, (ln, t, q, dj, dn, di, po, pe, ce, gr, x, le, sv) in enumerate(
+            zip(line, ev.raw_t.tolist(), ev.q.tolist(), ev.det_j.tolist(),
+                ev.det_normalized.tolist(), fig.distance.tolist(),
+                ev.polynomial.tolist(), ev.polynomial_error.tolist(),
+                ev.certain.tolist(), fig.gradient.tolist(), ev.x.tolist(),
+                ev.lengths.tolist(), fig.sigma.tolist())):
+        row = odd.get(i)
+        if row is None:
+            row = {'line': ln, 'position': t, 'orientation': q,
+                   'det_j': dj, 'det_normalized': dn, 'distance': di,
+                   'polynomial': po, 'polynomial_error': pe, 'certain': ce,
+                   'gradient': gr, 'rodrigues': x, 'leg_lengths': le,
+                   'limits': [], 'mechanism_type': kind, 'rank': 6,
+                   'min_singular_value': sv, 'conditions': [],
+                   'twist': None}
+            if not every:
+                row = {f: row[f] for f in fields}
+        else:
+            if limits is not None:
+                row['limits'] = common.violation_dicts(row['limits'])
+            row = {f: row[f] for f in fields}
+        out.append(orjson.dumps(row, option=option))
+    return b''.join(out).decode()
 
 
 def _text(where, result):
@@ -211,8 +305,6 @@ def _csv_row(row, fields):
 def cmd_check(args, out):
     """Evaluate one pose or a file of poses."""
     import numpy as np
-
-    from fpm_guard.core import batch
     mech = common.load_mechanism(args)
     if args.pose is not None:
         p, q = common.pose(args.pose)
@@ -230,10 +322,24 @@ def cmd_check(args, out):
     elif limits is None:                 # asked for, and there are none
         from fpm_guard.core.limits import Limits
         limits = Limits(mech.base_points, mech.platform_points)
-    dumps = _dumps()
     if args.csv:
         out.write(_csv_header(fields))
     bar = progress.Bar(args)
+    with common.no_cycle_collection():
+        count = _write_chunks(args, out, mech, chunks, limits, fields, bar)
+    bar.close()
+    if not count:
+        raise InputError(f'{args.poses}: no poses')
+    return 0
+
+
+def _write_chunks(args, out, mech, chunks, limits, fields, bar):
+    """Write every chunk's output; return the number of poses."""
+    from fpm_guard.core import batch
+    dumps = _dumps()
+    # preformatted rows where orjson is installed (FAST_JSON off: every
+    # row as a dict, the reference of the tests)
+    fast_json = FAST_JSON and dumps is not common.json_line
     count = 0
     for chunk in chunks:
         ev = batch.evaluate(mech, chunk.positions, chunk.orientations)
@@ -246,7 +352,12 @@ def cmd_check(args, out):
             ev = batch.evaluate(mech, chunk.positions[:stop],
                                 chunk.orientations[:stop])
         text = []
-        for row in _rows(mech, ev, lines, args.poses, limits):
+        if args.json and not args.csv and fast_json:
+            text.append(_json_lines(mech, ev, lines, args.poses, limits,
+                                    fields, dumps))
+        asked = fields if args.json or args.csv else FIELDS
+        for row in ([] if text else
+                    _rows(mech, ev, lines, args.poses, limits, asked)):
             if args.csv:
                 text.append(_csv_row(row, fields))
             elif args.json:
@@ -261,7 +372,4 @@ def cmd_check(args, out):
         if error is not None:
             raise InputError(error)
         bar.update(len(ev))
-    bar.close()
-    if not count:
-        raise InputError(f'{args.poses}: no poses')
-    return 0
+    return count

@@ -1,6 +1,8 @@
 """What every ``fpm-guard`` command shares: errors, numbers, JSON, loading."""
 
 import argparse
+import contextlib
+import gc
 import json
 import math
 
@@ -120,3 +122,21 @@ def evaluate(mech, position, orientation, where, fields=False):
         return e.as_dict() if fields else e
     except (ValueError, ArithmeticError) as e:
         raise InputError(f'{where}: {e}') from None
+
+
+@contextlib.contextmanager
+def no_cycle_collection():
+    """Pause Python's cyclic garbage collector (the batch loops).
+
+    The commands build and drop many small lists and dicts per chunk
+    (none in reference cycles); the collector's passes over them cost
+    as much as building them.  Memory is still freed by reference
+    counting; the collector is restored after.
+    """
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
