@@ -165,6 +165,70 @@ def _quaternion(mech, x):
     return quaternion_multiply(mech.home_orientation, rel)
 
 
+def test_step_certificate_is_its_written_out_loops():
+    """The written-out arithmetic of StepCertificate makes the loops' decisions.
+
+    The reference below is the certificate as loops over the six
+    coordinates (corner, reuse test, slope as a left-to-right sum); on a
+    random walk with jumps, NaN and negative zeros both give the same
+    answers and keep the same boxes.
+    """
+    import math
+    from fpm_guard.core import certificate as cert
+
+    class Loops:
+        def __init__(self, polynomial, length):
+            self.polynomial = polynomial
+            self.pad = [cert.PAD * length] * 3 + [cert.PAD] * 3
+            self.box = None
+
+        def __call__(self, ta, xa, tb, xb, anchor):
+            a, b = [*ta, *xa], [*tb, *xb]
+            corner = [max(abs(u), abs(v)) for u, v in zip(a, b)]
+            box = self.box
+            if box is None or any(
+                    c > o or o > cert.REUSE_FACTOR * c + cert.PAD_REUSE * p
+                    for c, o, p in zip(corner, box[0], self.pad)):
+                outer = [cert.GROWTH * c + p
+                         for c, p in zip(corner, self.pad)]
+                value, partials = self.polynomial.box_bounds(outer[:3],
+                                                             outer[3:])
+                partials = partials.tolist()
+                if not all(map(math.isfinite, partials)):
+                    return False
+                box = self.box = (outer, value, partials)
+            slope = sum(abs(v - u) * g for u, v, g in zip(a, b, box[2]))
+            return anchor > cert.SLOPE_MARGIN * slope
+
+    m = Mechanism.from_file()
+    new = cert.StepCertificate(m.polynomial, m.characteristic_length)
+    ref = Loops(m.polynomial, m.characteristic_length)
+    rng = np.random.default_rng(1)
+    t, x = np.array([0.0, 0.0, 0.3]), np.zeros(3)
+    certified = 0
+    for i in range(4000):
+        if rng.random() < 0.01:
+            t = rng.normal(scale=0.05, size=3) + [0.0, 0.0, 0.3]
+            x = rng.normal(scale=0.2, size=3)
+        dt = rng.normal(scale=10 ** rng.uniform(-7, -2), size=3)
+        dx = rng.normal(scale=10 ** rng.uniform(-7, -2), size=3)
+        if rng.random() < 0.02:
+            dt[rng.integers(3)] = np.nan
+        if rng.random() < 0.02:
+            x[rng.integers(3)] = -0.0
+        args = t.tolist(), x.tolist(), (t + dt).tolist(), (x + dx).tolist()
+        anchor = 10 ** rng.uniform(-9, -3)
+        got = new(*args, anchor)
+        assert got == ref(*args, anchor), i
+        assert (new._box is None) == (ref.box is None), i
+        if new._box is not None:
+            assert new._box[0] == ref.box[0] and new._box[2] == ref.box[2]
+        certified += got
+        if np.all(np.isfinite(dt)):
+            t, x = t + dt, x + dx
+    assert 1000 < certified < 3900
+
+
 def test_coefficient_bounds_hold_against_extended_precision():
     """The bounds of the polynomial's coefficients cover their rounding."""
     from fpm_guard.core.polynomial import _factors, _tables

@@ -68,21 +68,40 @@ class StepCertificate:
         bool
             True only when no zero is possible; False says nothing.
         """
-        # Six numbers: plain floats are faster here than numpy calls.
-        a = [*ta, *xa]
-        b = [*tb, *xb]
-        corner = [max(abs(u), abs(v)) for u, v in zip(a, b)]
+        # Six numbers: plain floats are faster here than numpy calls, and
+        # written out faster than loops (the same operations in order).
+        a0, a1, a2 = ta
+        a3, a4, a5 = xa
+        b0, b1, b2 = tb
+        b3, b4, b5 = xb
+        c0, c1, c2 = max(abs(a0), abs(b0)), max(abs(a1), abs(b1)), \
+            max(abs(a2), abs(b2))
+        c3, c4, c5 = max(abs(a3), abs(b3)), max(abs(a4), abs(b4)), \
+            max(abs(a5), abs(b5))
         box = self._box
-        pad = self._pad
-        if box is None or any(c > o or o > REUSE_FACTOR * c + PAD_REUSE * p
-                              for c, o, p in zip(corner, box[0], pad)):
-            outer = [GROWTH * c + p for c, p in zip(corner, pad)]
+        # Reused while it holds the step's corner and is not too loose
+        # (positions padded by p, orientations by q).
+        if box is not None:
+            o0, o1, o2, o3, o4, o5 = box[0]
+            p, q = self._pad[0], self._pad[3]
+            rf, pr = REUSE_FACTOR, PAD_REUSE
+            if c0 > o0 or o0 > rf * c0 + pr * p or \
+                    c1 > o1 or o1 > rf * c1 + pr * p or \
+                    c2 > o2 or o2 > rf * c2 + pr * p or \
+                    c3 > o3 or o3 > rf * c3 + pr * q or \
+                    c4 > o4 or o4 > rf * c4 + pr * q or \
+                    c5 > o5 or o5 > rf * c5 + pr * q:
+                box = None
+        if box is None:
+            corner = [c0, c1, c2, c3, c4, c5]
+            outer = [GROWTH * c + p for c, p in zip(corner, self._pad)]
             value, partials = self.polynomial.box_bounds(outer[:3],
                                                          outer[3:])
             partials = partials.tolist()
             if not all(map(math.isfinite, partials)):
                 return False        # never cache a useless box
             box = self._box = (outer, value, partials)
-        partials = box[2]
-        slope = sum(abs(v - u) * g for u, v, g in zip(a, b, partials))
+        g0, g1, g2, g3, g4, g5 = box[2]
+        slope = (abs(b0 - a0) * g0 + abs(b1 - a1) * g1 + abs(b2 - a2) * g2
+                 + abs(b3 - a3) * g3 + abs(b4 - a4) * g4 + abs(b5 - a5) * g5)
         return anchor > SLOPE_MARGIN * slope
