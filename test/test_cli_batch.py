@@ -639,3 +639,79 @@ def test_check_json_fast_rows_are_the_dict_rows(tmp_path, capsys,
     if fields:
         assert all(list(r) == [f for f in check.FIELDS
                                if f in fields.split(',')] for r in rows)
+
+
+def _write_mixed_bag(path, t, q, stamps, compress=False):
+    """Write PoseStamped on /pose_cmd, Pose on /pose, PoseStamped on /other."""
+    from fpm_guard.ros.client import pose_msg
+    from rclpy.serialization import serialize_message
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+    from rosbags.typesys import get_typestore, Stores
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    w = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    if compress:
+        w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    with w:
+        cmd = w.add_connection('/pose_cmd', 'geometry_msgs/msg/PoseStamped',
+                               typestore=typestore)
+        bare = w.add_connection('/pose', 'geometry_msgs/msg/Pose',
+                                typestore=typestore)
+        other = w.add_connection('/other', 'geometry_msgs/msg/PoseStamped',
+                                 typestore=typestore)
+        for k, (a, b) in enumerate(zip(t.tolist(), q.tolist())):
+            msg = pose_msg(a, b, 'base' if k % 5 else 'b' * (k % 13),
+                           stamps[k])
+            w.write(cmd, stamps[k], serialize_message(msg))
+            if k % 3 == 0:
+                w.write(bare, stamps[k], serialize_message(msg.pose))
+            if k % 4 == 0:
+                w.write(other, stamps[k] + 1, serialize_message(msg))
+
+
+@pytest.mark.parametrize('compress,order,n', [(False, 'sorted', 30000),
+                                              (True, 'sorted', 30000),
+                                              (False, 'local', 3000),
+                                              (False, 'shuffled', 30000)])
+def test_mcap_reader_is_rosbags(tmp_path, monkeypatch, compress, order, n):
+    # the direct MCAP reader gives rosbags' messages in rosbags' order:
+    # several topics and frames, zstd chunks, equal stamps, stamps out of
+    # order within a chunk (local: 3,000 messages, one chunk); shuffled:
+    # the chunks overlap in time, and rosbags reads the bag
+    pytest.importorskip('rosbags')
+    from fpm_guard.cli import bag
+    monkeypatch.setattr(bag, 'CHUNK', 1000)
+    rng = np.random.default_rng(3)
+    t, q = _random(n, seed=12)
+    stamps = np.arange(n) // 3 * 1000 + 10**9          # ties
+    if order == 'local':
+        stamps = stamps + rng.integers(-600, 600, n)
+    elif order == 'shuffled':
+        stamps = rng.permutation(stamps)
+    path = tmp_path / 'run'
+    _write_mixed_bag(path, t, q, stamps.tolist(), compress)
+    taken = []
+    real = bag._read_mcap
+
+    def spy(*args):
+        for item in real(*args):
+            taken.append(len(item[0]))
+            yield item
+    monkeypatch.setattr(bag, '_read_mcap', spy)
+    for topic in ('/pose_cmd', '/pose'):
+        got, want = ([np.concatenate([np.asarray(
+            c[k] if c[k] is not None else [None] * len(c[0]),
+            dtype=object if k == 1 else None) for c in chunks])
+            for k in range(4)]
+            for chunks in (list(bag._read_bag(path, topic)),
+                           list(bag._read_bag(path, topic, fast=False))))
+        assert len(got[0]) == (n if topic == '/pose_cmd' else (n + 2) // 3)
+        for a, b in zip(got, want):
+            assert np.array_equal(a, b)
+        if topic == '/pose_cmd':
+            assert 'base' in set(got[1]) and '' in set(got[1])
+    assert (sum(taken) == n + (n + 2) // 3) == (order != 'shuffled')
+    if order == 'local':
+        assert np.any(np.diff(stamps) < 0)
+    with pytest.raises(bag.InputError, match='no topic /nothing'):
+        list(bag._read_bag(path, '/nothing'))

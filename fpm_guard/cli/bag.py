@@ -74,7 +74,16 @@ def decode_poses(raws, stamped):
     sizes = np.fromiter(map(len, raws), dtype=np.int64, count=len(raws))
     buf = np.frombuffer(b''.join(raws), dtype=np.uint8)
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    if np.any(sizes < 60) or np.any(buf[starts + 1] != 1):
+    return decode_buffer(buf, starts, sizes, stamped)
+
+
+def decode_buffer(buf, starts, sizes, stamped):
+    """:func:`decode_poses` of messages at ``buf[starts[k]:][:sizes[k]]``."""
+    import numpy as np
+    if not len(starts):
+        return [], np.zeros((0, 3)), np.zeros((0, 4))
+    if np.any(sizes < 60) or np.any(starts + sizes > len(buf)) or \
+            np.any(buf[starts + 1] != 1):
         return None                       # not little-endian CDR
     frames = None
     if stamped:
@@ -87,8 +96,7 @@ def decode_poses(raws, stamped):
         if np.any(buf[starts + 16 + flen - 1] != 0):
             return None                   # the frame id's NUL
         data = starts + 4 + offset
-        frames = [bytes(buf[s + 16:s + 15 + n])
-                  for s, n in zip(starts.tolist(), flen.tolist())]
+        frames = _frames(buf, starts, flen)
     else:
         if np.any(sizes != 60):
             return None
@@ -96,6 +104,296 @@ def decode_poses(raws, stamped):
     values = buf[data[:, None] + np.arange(56)].copy().view('<f8')
     values = values.reshape(-1, 7)
     return frames, values[:, :3], values[:, 3:]
+
+
+def _frames(buf, starts, flen):
+    """Frame ids (bytes, NUL dropped): one object when all are the same."""
+    import numpy as np
+    first = bytes(buf[starts[0] + 16:starts[0] + 15 + flen[0]])
+    if np.all(flen == flen[0]):
+        if flen[0] == 1:
+            return [first] * len(starts)
+        text = buf[starts[:, None] + 16 + np.arange(flen[0] - 1)]
+        if np.all(text == text[0]):
+            return [first] * len(starts)
+    return [bytes(buf[s + 16:s + 15 + n])
+            for s, n in zip(starts.tolist(), flen.tolist())]
+
+
+# -- MCAP, read directly ------------------------------------------------------
+
+_MAGIC = b'\x89MCAP0\r\n'
+
+
+class _NotFast(Exception):
+    """The bag is not one this reader takes: rosbags reads it."""
+
+
+def _mcap_file(path):
+    """Return the one MCAP file of a rosbag2 folder, or None."""
+    from pathlib import Path
+    folder = Path(path)
+    meta = folder / 'metadata.yaml'
+    if not folder.is_dir() or not meta.is_file():
+        return None
+    import yaml
+    try:
+        info = yaml.safe_load(meta.read_text())['rosbag2_bagfile_information']
+        files = info['relative_file_paths']
+        storage = info.get('storage_identifier')
+        compression = info.get('compression_mode') or ''
+    except Exception:  # noqa: BLE001 - rosbags says what is wrong
+        return None
+    if storage != 'mcap' or compression or len(files) != 1 or \
+            not str(files[0]).endswith('.mcap'):
+        return None
+    file = folder / files[0]
+    return file if file.is_file() else None
+
+
+def _string(data, at):
+    import struct
+    n, = struct.unpack_from('<I', data, at)
+    return bytes(data[at + 4:at + 4 + n]).decode('utf-8'), at + 4 + n
+
+
+class _Mcap:
+    """Messages of one topic of an MCAP file, in rosbags' order.
+
+    Reads the records itself: the chunks (uncompressed, zstd or lz4, CRC
+    checked as rosbags does), the schemas and channels, and the message
+    records of the topic's channel, located in bulk where consecutive
+    records have one size.  rosbags yields the messages of each chunk
+    sorted by log time (stably) and merges the chunks by time; here the
+    chunks must be in file order and not overlap in time (else
+    :class:`_NotFast`), and each chunk is sorted stably.
+    """
+
+    def __init__(self, file, topic):
+        import mmap
+        with open(file, 'rb') as f:
+            self.data = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        self.topic = topic
+        self.schemas = {}
+        self.channels = {}
+        self.chunks = []
+        self._scan()
+
+    def _scan(self):
+        """Walk the top-level records: chunks, schemas, channels."""
+        import struct
+        data = self.data
+        if len(data) < 2 * len(_MAGIC) + 9 or data[:8] != _MAGIC or \
+                data[-8:] != _MAGIC:
+            raise _NotFast
+        at, end = 8, len(data) - 8
+        while at < end:
+            op, size = struct.unpack_from('<BQ', data, at)
+            body = at + 9
+            if body + size > end:
+                raise _NotFast
+            if op == 0x06:
+                start, stop, raw_size, crc = struct.unpack_from(
+                    '<QQQI', data, body)
+                compression, c = _string(data, body + 28)
+                length, = struct.unpack_from('<Q', data, c)
+                self.chunks.append((start, stop, raw_size, crc,
+                                    compression, c + 8, length))
+            elif op == 0x05:
+                raise _NotFast            # a message outside the chunks
+            else:
+                self._record(op, data, body, size)
+            at = body + size
+        for (_, a, *_), (b, *_) in zip(self.chunks, self.chunks[1:]):
+            if b < a:
+                raise _NotFast            # chunks overlap in time
+
+    def _record(self, op, data, body, size):
+        """Keep a schema or channel record (others are skipped)."""
+        import struct
+        if op == 0x03:
+            sid, = struct.unpack_from('<H', data, body)
+            name, _ = _string(data, body + 2)
+            self.schemas[sid] = name
+        elif op == 0x04:
+            cid, sid = struct.unpack_from('<HH', data, body)
+            topic, at = _string(data, body + 4)
+            encoding, _ = _string(data, at)
+            self.channels[cid] = (topic, sid, encoding)
+
+    def connections(self):
+        """Return ``(channel ids of the topic, their types, all topics)``."""
+        ids = sorted(c for c, (t, _, _) in self.channels.items()
+                     if t == self.topic)
+        types = [self.schemas.get(self.channels[c][1]) for c in ids]
+        every = sorted({(t, self.schemas.get(s))
+                        for t, s, _ in self.channels.values()})
+        return ids, types, every
+
+    def _chunk(self, info):
+        """Return the uncompressed records of a chunk, as bytes."""
+        import zlib
+        start, stop, raw_size, crc, compression, at, length = info
+        raw = self.data[at:at + length]
+        if compression == 'zstd':             # as rosbags decompresses
+            try:
+                from compression import zstd
+            except ImportError:
+                from backports import zstd
+            raw = zstd.decompress(raw)
+        elif compression == 'lz4':
+            import lz4.frame
+            raw = lz4.frame.decompress(raw)
+        elif compression:
+            raise ValueError(f'Unsupported chunk compression '
+                             f'{compression!r}.')
+        if len(raw) != raw_size:
+            raise ValueError(f'Chunk size mismatch: expected {raw_size} '
+                             f'bytes, got {len(raw)}.')
+        if crc and zlib.crc32(raw) != crc:
+            raise ValueError('Chunk checksum mismatch.')
+        return raw
+
+    def messages(self, channel):
+        """Yield ``(stamps, buf, starts, sizes)`` per chunk, in order."""
+        import struct
+
+        import numpy as np
+        for info in self.chunks:
+            raw = self._chunk(info)
+            buf = np.frombuffer(raw, dtype=np.uint8)
+            # the little-endian uint64 at every byte offset
+            head = np.ndarray((max(len(raw) - 7, 0),), dtype='<u8',
+                              buffer=raw, strides=(1,))
+            found = []                    # (offsets of records) per run
+            at, end = 0, len(raw)
+            while at < end:
+                if at + 9 > end:
+                    raise ValueError('truncated record in a chunk')
+                op, size = struct.unpack_from('<BQ', raw, at)
+                if at + 9 + size > end:
+                    raise ValueError('truncated record in a chunk')
+                if op != 0x05:
+                    self._record(op, raw, at + 9, size)
+                    at += 9 + size
+                    continue
+                # a run of message records of this size, found in bulk
+                step = 9 + size
+                count = min((end - at) // step, 4096)
+                offs = at + step * np.arange(count)
+                same = (buf[offs] == 5) & (head[offs + 1] == size)
+                run = count if same.all() else int(np.argmin(same))
+                found.append(offs[:run])
+                at += step * run
+            if not found:
+                continue
+            offs = np.concatenate(found)
+            sizes = head[offs + 1].astype(np.int64) - 22
+            ids = buf[offs + 9].astype(np.int64) | (
+                buf[offs + 10].astype(np.int64) << 8)
+            stamps = head[offs + 15]
+            start, stop = info[0], info[1]
+            if np.any(sizes < 0) or np.any(stamps < start) or \
+                    np.any(stamps > stop):
+                raise ValueError("message outside its chunk's time range")
+            keep = ids == channel
+            offs, sizes, stamps = offs[keep], sizes[keep], stamps[keep]
+            order = np.argsort(stamps, kind='stable')
+            yield (stamps[order], buf, offs[order] + 31, sizes[order])
+
+
+def _read_mcap(path, topic, file):
+    """Yield the chunks of :func:`_read_bag` from an MCAP file directly.
+
+    Raises :class:`_NotFast` (before yielding anything) for a file this
+    reader does not take (several channels on the topic, a message
+    outside the chunks, chunks that overlap in time).
+    """
+    try:
+        mcap = _Mcap(file, topic)
+    except (_NotFast, OSError, ValueError):
+        raise _NotFast from None
+    try:
+        yield from _mcap_chunks(path, topic, mcap)
+    finally:
+        mcap.data.close()
+
+
+def _mcap_chunks(path, topic, mcap):
+    """Yield the chunks of :func:`_read_mcap` (see there)."""
+    ids, types, every = mcap.connections()
+    if not ids:
+        have = ', '.join(f'{t} ({m})' for t, m in every) or 'none'
+        raise InputError(f'{path}: no topic {topic} (topics: {have})')
+    if len(ids) > 1:
+        raise _NotFast
+    kind = types[0]
+    if kind not in _TYPES:
+        raise InputError(f'{path}: {topic} is {kind}, expected '
+                         + ' or '.join(_TYPES))
+    if mcap.channels[ids[0]][2] != 'cdr':
+        raise _NotFast
+    stamped = kind == _TYPES[0]
+    store = None
+    pending = []
+    held = 0
+    for stamps, buf, starts, sizes in mcap.messages(ids[0]):
+        got = decode_buffer(buf, starts, sizes, stamped)
+        if got is None:
+            if store is None:
+                from rosbags.typesys import get_typestore, Stores
+                store = get_typestore(Stores.ROS2_JAZZY)
+            raws = [bytes(buf[a:a + n]) for a, n in
+                    zip(starts.tolist(), sizes.tolist())]
+            got = _deserialized(store, raws, kind)
+        frames, t, q = got
+        if frames is None:
+            frames = [None] * len(t)
+        pending.append((stamps, frames, t, q))
+        held += len(t)
+        while held >= CHUNK:
+            out, pending, held = _split(pending, CHUNK)
+            yield out
+    if held:
+        yield _split(pending, held)[0]
+
+
+def _split(pending, size):
+    """Return the first ``size`` pending messages, and the rest."""
+    import numpy as np
+    stamps = np.concatenate([p[0] for p in pending])
+    frames = [f for p in pending for f in p[1]]
+    t = np.concatenate([p[2] for p in pending])
+    q = np.concatenate([p[3] for p in pending])
+    first = (stamps[:size].tolist(), _text_frames(frames[:size]),
+             t[:size], q[:size])
+    rest = [(stamps[size:], frames[size:], t[size:], q[size:])]
+    return first, rest if len(t) > size else [], len(t) - size
+
+
+def _text_frames(frames):
+    """Frames as str (None for a bare Pose), decoding each id once."""
+    seen = {}
+    return [None if f is None else (f if isinstance(f, str) else (
+        seen[f] if f in seen else seen.setdefault(f, f.decode('utf-8'))))
+        for f in frames]
+
+
+def _deserialized(store, raws, kind):
+    """``(frames, t, q)`` of messages by rosbags' deserializer."""
+    import numpy as np
+    frames, t, q = [], [], []
+    for raw in raws:
+        msg = store.deserialize_cdr(raw, kind)
+        frame = None
+        if kind == _TYPES[0]:
+            frame, msg = msg.header.frame_id, msg.pose
+        p, o = msg.position, msg.orientation
+        frames.append(frame)
+        t.append((p.x, p.y, p.z))
+        q.append((o.x, o.y, o.z, o.w))
+    return frames, np.array(t, dtype=float).reshape(-1, 3), \
+        np.array(q, dtype=float).reshape(-1, 4)
 
 
 def _read_bag(path, topic, fast=True):
@@ -111,6 +409,17 @@ def _read_bag(path, topic, fast=True):
     from pathlib import Path
 
     import numpy as np
+    file = _mcap_file(path) if fast else None
+    if file is not None:
+        try:
+            yield from _read_mcap(path, topic, file)
+            return
+        except _NotFast:
+            pass                          # nothing yielded: rosbags reads
+        except InputError:
+            raise
+        except Exception as e:  # noqa: BLE001 - any reader error: one line
+            raise InputError(f'{path}: cannot read the bag: {e}') from None
     try:
         from rosbags.highlevel import AnyReader
         from rosbags.typesys import get_typestore, Stores
@@ -178,6 +487,12 @@ def cmd_bag(args, out):
     rejected a command (in either mode), 0 when it would have accepted
     them all, 2 for bad input.
     """
+    with common.no_cycle_collection():     # many small lists per chunk
+        return _bag(args, out)
+
+
+def _bag(args, out):
+    """Do :func:`cmd_bag` (the cyclic GC paused)."""
     import numpy as np
 
     from fpm_guard.core import batch

@@ -34,6 +34,12 @@ def cmd_trajectory(args, out):
     Exit status 1 when a segment crosses or touches the locus (or a pose is
     singular), 0 when the whole trajectory is clear, 2 for bad input.
     """
+    with common.no_cycle_collection():     # many small lists per chunk
+        return _trajectory(args, out)
+
+
+def _trajectory(args, out):
+    """Do :func:`cmd_trajectory` (the cyclic GC paused)."""
     import numpy as np
 
     from fpm_guard.core import batch
