@@ -170,39 +170,56 @@ class _Mcap:
     """
 
     def __init__(self, file, topic):
-        import mmap
-        with open(file, 'rb') as f:
-            self.data = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        self.file = open(file, 'rb')
         self.topic = topic
         self.schemas = {}
         self.channels = {}
         self.chunks = []
-        self._scan()
+        try:
+            self._scan()
+        except BaseException:
+            self.file.close()
+            raise
+
+    def close(self):
+        """Close the file."""
+        self.file.close()
+
+    def _read(self, at, size):
+        self.file.seek(at)
+        data = self.file.read(size)
+        if len(data) != size:
+            raise _NotFast
+        return data
 
     def _scan(self):
         """Walk the top-level records: chunks, schemas, channels."""
+        import os
         import struct
-        data = self.data
-        if len(data) < 2 * len(_MAGIC) + 9 or data[:8] != _MAGIC or \
-                data[-8:] != _MAGIC:
+        total = os.fstat(self.file.fileno()).st_size
+        if total < 2 * len(_MAGIC) + 9 or self._read(0, 8) != _MAGIC or \
+                self._read(total - 8, 8) != _MAGIC:
             raise _NotFast
-        at, end = 8, len(data) - 8
+        at, end = 8, total - 8
         while at < end:
-            op, size = struct.unpack_from('<BQ', data, at)
+            op, size = struct.unpack('<BQ', self._read(at, 9))
             body = at + 9
             if body + size > end:
                 raise _NotFast
             if op == 0x06:
+                head = self._read(body, min(size, 1 << 12))
                 start, stop, raw_size, crc = struct.unpack_from(
-                    '<QQQI', data, body)
-                compression, c = _string(data, body + 28)
-                length, = struct.unpack_from('<Q', data, c)
+                    '<QQQI', head, 0)
+                compression, c = _string(head, 28)
+                length, = struct.unpack_from('<Q', head, c)
+                if c + 8 + length > size:
+                    raise _NotFast
                 self.chunks.append((start, stop, raw_size, crc,
-                                    compression, c + 8, length))
+                                    compression, body + c + 8, length))
             elif op == 0x05:
                 raise _NotFast            # a message outside the chunks
-            else:
-                self._record(op, data, body, size)
+            elif op in (0x03, 0x04):
+                self._record(op, self._read(body, size), 0, size)
             at = body + size
         for (_, a, *_), (b, *_) in zip(self.chunks, self.chunks[1:]):
             if b < a:
@@ -234,7 +251,10 @@ class _Mcap:
         """Return the uncompressed records of a chunk, as bytes."""
         import zlib
         start, stop, raw_size, crc, compression, at, length = info
-        raw = self.data[at:at + length]
+        self.file.seek(at)
+        raw = self.file.read(length)
+        if len(raw) != length:
+            raise ValueError('truncated chunk')
         if compression == 'zstd':             # as rosbags decompresses
             try:
                 from compression import zstd
@@ -309,14 +329,15 @@ def _read_mcap(path, topic, file):
     reader does not take (several channels on the topic, a message
     outside the chunks, chunks that overlap in time).
     """
+    import struct
     try:
         mcap = _Mcap(file, topic)
-    except (_NotFast, OSError, ValueError):
-        raise _NotFast from None
+    except (_NotFast, OSError, ValueError, struct.error):
+        raise _NotFast from None              # rosbags reads it, or says
     try:
         yield from _mcap_chunks(path, topic, mcap)
     finally:
-        mcap.data.close()
+        mcap.close()
 
 
 def _mcap_chunks(path, topic, mcap):
