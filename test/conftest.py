@@ -2,15 +2,25 @@
 
 Tests that start rclpy keep DDS traffic on loopback and in a domain of their
 own: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, a ``ROS_DOMAIN_ID`` in
-1..101 derived from the pid (under pytest-xdist, from the run and the
-worker's number), and ``ROS_LOG_DIR`` in a temporary folder.
-These are set here, before any test module imports rclpy.
+1..101 that no other test process on this machine holds (:func:`_domain`),
+and ``ROS_LOG_DIR`` in a temporary folder.  Fast DDS participants announce
+themselves 30 times in their first 3 s instead of 5 in 0.5 s
+(:data:`FASTDDS_PROFILE`, unless ``FASTRTPS_DEFAULT_PROFILES_FILE`` is
+set): a client made just before its node starts would otherwise finish its
+first announcements before the node listens, and the two would only meet
+at the next periodic announcement, 3 s later (measured: every other node
+start).  These are set here, before any test module imports rclpy, and
+the nodes the tests start inherit them.
 
 The tests that share one node are put in one ``xdist_group``
 (:func:`pytest_collection_modifyitems`), as the hostile stream is: with
 ``--dist loadgroup`` (``make test``) each group runs on one worker.
+
+A shared ``ros`` fixture (module scope) initializes rclpy for the tests
+that talk to a node.
 """
 
+import fcntl
 import os
 from pathlib import Path
 import sys
@@ -18,20 +28,81 @@ import tempfile
 
 import pytest
 
+#: A Fast DDS profile (XML) for the tests: more initial announcements.
+FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="fpm_guard_tests" is_default_profile="true">
+    <rtps>
+      <builtin>
+        <discovery_config>
+          <initialAnnouncements>
+            <count>30</count>
+            <period><nanosec>100000000</nanosec></period>
+          </initialAnnouncements>
+        </discovery_config>
+      </builtin>
+    </rtps>
+  </participant>
+</profiles>
+"""
+
+#: The open lock file of this process's domain (held until it exits).
+_held = []
+
+
+def _domain(first):
+    """Return a ROS domain id in 1..101 that no other test process holds.
+
+    Several test runs on one machine (xdist workers of other runs, other
+    checkouts) would otherwise meet in one domain now and then, and their
+    nodes of the same name answer each other's clients.  Tries ``first``
+    and the ids after it for an exclusive lock on a file in the temporary
+    folder; the lock goes with the process.  All held: ``first``.
+    """
+    folder = Path(tempfile.gettempdir())
+    for k in range(101):
+        domain = 1 + (first - 1 + k) % 101
+        f = open(folder / f'fpm_guard_ros_domain_{domain}.lock', 'a')
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            continue
+        _held.append(f)
+        return domain
+    return first
+
+
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_LOCALHOST_ONLY', None)
-# Under pytest-xdist each worker gets a domain of its own: the run's pid
-# plus the worker's number (distinct for up to 101 workers).
+# Under pytest-xdist each worker starts its search at the run's pid plus
+# the worker's number (distinct for up to 101 workers).
 _worker = os.environ.get('PYTEST_XDIST_WORKER', '')
 if _worker.startswith('gw'):
     _base = int(os.environ.get('FPM_GUARD_TEST_BASE', os.getppid()))
-    os.environ['ROS_DOMAIN_ID'] = str(1 + (_base + int(_worker[2:])) % 101)
+    _first = 1 + (_base + int(_worker[2:])) % 101
 else:
-    os.environ['ROS_DOMAIN_ID'] = str(1 + os.getpid() % 101)
+    _first = 1 + os.getpid() % 101
+os.environ['ROS_DOMAIN_ID'] = str(_domain(_first))
 os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='fpm_guard_log_'))
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+if 'FASTRTPS_DEFAULT_PROFILES_FILE' not in os.environ:
+    _profile = Path(tempfile.mkdtemp(prefix='fpm_guard_dds_')) / 'dds.xml'
+    _profile.write_text(FASTDDS_PROFILE)
+    os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(_profile)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+@pytest.fixture(scope='module')
+def ros():
+    """Initialize rclpy in this process for the module's tests."""
+    from fpm_guard.ros.client import ros_environment
+    import rclpy
+    ros_environment()
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
 
 
 def pytest_collection_modifyitems(config, items):
