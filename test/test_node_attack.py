@@ -37,7 +37,6 @@ import time
 
 from fpm_guard.ros.client import GuardClient
 from fpm_guard.ros.client import pose_msg
-from fpm_guard.ros.client import ros_environment
 from fpm_guard.ros.client import start_node
 from fpm_guard.ros.client import status_values
 from fpm_guard.ros.client import stop_node
@@ -47,7 +46,6 @@ from helpers import quaternion_product
 from helpers import twist
 import numpy as np
 import pytest
-import rclpy
 from rclpy.qos import HistoryPolicy
 from rclpy.qos import qos_profile_sensor_data
 from rclpy.qos import QoSProfile
@@ -84,6 +82,9 @@ TOL = 1e-12
 #: Samples of each step for the sign of det J and the limits.
 SAMPLES = 160
 STAMP0 = 10_000
+#: The farthest (m, deg) the platform moves between two measurements in
+#: :meth:`Session.move`: within the node's jump bounds (0.05 m, 10 deg).
+MOVE_STEP = (0.04, 8.0)
 ENCODINGS = ('rclpy', b'\x00\x00', b'\x00\x01', b'\x00\x06', b'\x00\x07')
 
 
@@ -240,14 +241,6 @@ def decoded(msg):
 
 
 # -- the node ------------------------------------------------------------
-@pytest.fixture(scope='module')
-def ros():
-    ros_environment()
-    rclpy.init()
-    yield
-    rclpy.try_shutdown()
-
-
 class Session:
     """One real node and what it sent, with the settings it ran under."""
 
@@ -282,16 +275,10 @@ class Session:
         self.lengths_pub = node.create_publisher(
             JointState, 'leg_lengths_measured', qos_profile_sensor_data)
         self.reset_client = node.create_client(Trigger, '/fpm_guard/reset')
-        self.client.wait_matched(proc=self.proc)
-        deadline = time.monotonic() + 30.0
-        while not (all(s.get_publisher_count() for s in self.subs)
-                   and self.lengths_pub.get_subscription_count()
-                   and self.reset_client.service_is_ready()):
-            assert time.monotonic() < deadline, 'outputs did not match'
-            time.sleep(0.02)
-        self.client.wait_serving(proc=self.proc)
         self.k = 0
         self.sentinels = set()
+        self.client.wait_ready(proc=self.proc)
+        self._ready()
         self.checked = 0            # records judged by earlier checks
         self.raw_checked = 0        # pose_safe messages judged by them
         #: One record per command, in the order sent.
@@ -317,6 +304,38 @@ class Session:
                 store.append(msg)
         return callback
 
+    def _ready(self, timeout=30.0, period=0.25):
+        """Probe until this session's own readers have answers.
+
+        :meth:`GuardClient.wait_ready` proves the client's legs; these
+        readers and the JointState writer are proved the same way, with no
+        settle time: the home pose is commanded and measured every
+        ``period`` (stamps kept as sentinels, not commands) until one
+        probe's ``pose_safe``, ``~/leg_lengths`` and ``~/pose_measured``
+        have all come back.  :meth:`reset` makes the node forget them.
+        """
+        deadline = time.monotonic() + timeout
+        while True:
+            self.k += 1
+            sec = STAMP0 + self.k
+            self.sentinels.add((sec, 0))
+            self.client.pub.publish(encode(HOME[0] + HOME[1], sec, 0, 'base',
+                                           'rclpy'))
+            self.lengths_pub.publish(self.joint_state(sec, pose=HOME))
+            until = min(deadline, time.monotonic() + period)
+            while time.monotonic() < until:
+                with self.lock:
+                    done = any(
+                        deserialize_message(b, PoseStamped).header.stamp.sec
+                        == sec for b in self.raw[-3:]) and all(
+                        any(m.header.stamp.sec == sec for m in store[-3:])
+                        for store in (self.legs, self.measured))
+                if done:
+                    return
+                time.sleep(0.005)
+            assert time.monotonic() < deadline, 'the node did not answer'
+            assert self.proc.poll() is None, 'the node exited'
+
     def close(self):
         self.client.close()
         rc, _, err = stop_node(self.proc)
@@ -335,6 +354,7 @@ class Session:
                          '~/reset')
         assert res.success
         self.epoch += 1
+        self.anchor = None          # the node forgets its measured pose
 
     def configure(self, **values):
         """Set parameters (all must succeed) and remember them."""
@@ -398,6 +418,43 @@ class Session:
                         f'lengths ({self.lengths(*pose)})')
                 return True
         return False
+
+    def move(self, pose):
+        """Move the platform to ``pose``, measured on the way; True once echoed.
+
+        The node refuses a measured pose farther than its jump bounds
+        (``measured_max_translation`` and ``measured_max_rotation``, 0.05 m
+        and 10 deg) from the last one: a platform does not jump.  So from
+        the last solved pose (:attr:`anchor`) the platform goes along the
+        straight step in ``(t, x)`` to ``pose``, measured every
+        :data:`MOVE_STEP` at most, each measurement echoed before the next
+        (an echo is the node's answer; a refusal would only show as an echo
+        that does not come).  Without a solved pose (after ~/reset) it is
+        measured at ``pose`` alone, solved from home.
+        """
+        if self.anchor is None:
+            return self.measure(pose)
+        t0, q0 = (np.array(a, dtype=float) for a in self.anchor)
+        t1, q1 = (np.array(a, dtype=float) for a in pose)
+        x0, x1 = rodrigues(q0), rodrigues(q1)
+        for n in 2 ** np.arange(12):
+            s = np.arange(1, n + 1)[:, None] / n
+            t = t0 + s * (t1 - t0)
+            x = x0 + s * (x1 - x0)
+            q = np.concatenate([x, np.ones((n, 1))], axis=1)
+            q /= np.linalg.norm(q, axis=1, keepdims=True)
+            prev = np.vstack([q0 / np.linalg.norm(q0), q[:-1]])
+            turn = np.degrees(2 * np.arccos(np.minimum(
+                1.0, np.abs(np.sum(prev * q, axis=1)))))
+            moved = np.linalg.norm(np.diff(np.vstack([t0, t]), axis=0),
+                                   axis=1)
+            if turn.max() <= MOVE_STEP[1] and moved.max() <= MOVE_STEP[0]:
+                break
+        for k in range(n - 1):
+            if not self.measure((tuple(map(float, t[k])),
+                                 tuple(map(float, q[k]))), tries=1):
+                return False
+        return self.measure(pose)
 
     # -- commands ----------------------------------------------------------
     def send(self, commands):
@@ -944,18 +1001,20 @@ class TestWide:
                 near = HOME[0] + HOME[1] if last is None else decoded(
                     deserialize_message(last, PoseStamped))
                 pose = _fresh_pose(wide.judge, rng, near)
-                anchor = wide.anchor
-                if pose is not None and anchor is not None and any(
-                        'det J' in p for p in wide.judge.segment(
-                            anchor[0], rodrigues(anchor[1]), pose[0],
-                            rodrigues(pose[1]))):
+                # where the node's forward kinematics starts: the last
+                # solved pose, or home (after ~/reset)
+                start = wide.anchor or HOME
+                if pose is not None and wide.judge.segment(
+                        start[0], rodrigues(start[1]), pose[0],
+                        rodrigues(pose[1])):
                     # the platform cannot get there without crossing the
                     # locus (test_measurement_across_the_locus does that)
+                    # or leaving the limits on the way; across the locus
+                    # the leg lengths are those of a pose on this side too
                     pose = None
                 if pose is None:
-                    pose = _fresh_pose(wide.judge, rng, anchor[0] + anchor[1]
-                                       if anchor else HOME[0] + HOME[1])
-                wide.measure(pose)
+                    pose = _fresh_pose(wide.judge, rng, start[0] + start[1])
+                wide.move(pose)
             if rng.random() < 0.3:
                 around = float(rng.choice([-100.0, -60.0, 60.0, 100.0]))
             wide.send(wide_commands(rng, 15, around))
@@ -963,6 +1022,10 @@ class TestWide:
         _report(problems, counts)
         measured = [r for r in wide.records if r['reference'] == 'measured']
         assert len(measured) > 150
+        # each with a fresh measured pose to step from (Session.move)
+        fresh = [r for r in measured
+                 if wide.verdict(r).get('codes') != 'invalid:no_measured']
+        assert len(fresh) > 150, (len(fresh), len(measured))
         assert counts.get('clamp', 0) > 30, counts
         # the locus is met: rejected, or clamped short of it
         assert counts.get('reject_crossing', 0) + counts.get(
