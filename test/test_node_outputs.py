@@ -14,7 +14,6 @@ import threading
 import time
 
 from fpm_guard.ros.client import GuardClient
-from fpm_guard.ros.client import ros_environment
 from fpm_guard.ros.client import start_node
 from fpm_guard.ros.client import status_values
 from fpm_guard.ros.client import stop_node
@@ -22,7 +21,6 @@ from geometry_msgs.msg import PoseStamped
 from helpers import twist
 import numpy as np
 import pytest
-import rclpy
 from rclpy.qos import qos_profile_sensor_data
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
@@ -107,14 +105,6 @@ def _stamped(msg, sec, nanosec):
     return msg.header.stamp.sec == sec and msg.header.stamp.nanosec == nanosec
 
 
-@pytest.fixture(scope='module')
-def ros():
-    ros_environment()
-    rclpy.init()
-    yield
-    rclpy.try_shutdown()
-
-
 def _reset(client):
     cl = client.node.create_client(Trigger, '/fpm_guard/reset')
     assert cl.wait_for_service(timeout_sec=10.0)
@@ -142,12 +132,11 @@ def _start(tmp_path_factory, data, *params):
         ('/fpm_guard/margin_measured', Float64, QoSProfile(depth=100))])
     lengths_pub = client.node.create_publisher(
         JointState, 'leg_lengths_measured', qos_profile_sensor_data)
-    client.wait_matched(proc=proc)
+    client.wait_ready(proc=proc)
     deadline = time.monotonic() + 20.0
     while not (listen.matched() and lengths_pub.get_subscription_count()):
         assert time.monotonic() < deadline, 'outputs did not match'
-        time.sleep(0.05)
-    client.wait_serving(proc=proc)
+        time.sleep(0.01)
     # the node publishes markers and leg lengths only once it sees a
     # subscriber, which can be later than the subscriber sees the node:
     # probe until both come back
@@ -159,8 +148,11 @@ def _start(tmp_path_factory, data, *params):
         k += 1
         client.send(*HOME, stamp_ns=k - 2_000_000_000)
         time.sleep(0.1)
+    # a sentinel marks the end of the probes' answers (no settle time);
+    # ~/reset forgets the probes and the sentinel
     _reset(client)
-    time.sleep(0.1)
+    client.sync()
+    _reset(client)
     client.clear()
     listen.clear()
     return proc, client, listen, lengths_pub
@@ -191,9 +183,17 @@ def free(ros, tmp_path_factory):
     assert rc == 0, err
 
 
-def _exchange(client, pose, sec, nanosec=0):
-    """Send one command; return its ~/status values and what went out."""
-    client.clear()
+def _exchange(client, pose, sec, nanosec=0, clear=True):
+    """Send one command; return its ~/status values.
+
+    The client's queues are emptied first unless ``clear`` is false (then
+    only the statuses are).
+    """
+    if clear:
+        client.clear()
+    else:
+        with client.lock:
+            client.status.clear()
     client.send(*pose, stamp_ns=sec * 1_000_000_000 + nanosec)
     status = client.wait_status(1)
     assert len(status) == 1, [(m.header.stamp.sec, m.status[0].message) for m in status]
@@ -201,6 +201,7 @@ def _exchange(client, pose, sec, nanosec=0):
     return status_values(status[0])
 
 
+@pytest.mark.xdist_group('test_node_outputs_limited')
 class TestLimited:
     """A node with limits, on_reject: clamp."""
 
@@ -322,6 +323,7 @@ def _joint_state(data, pose, sec, order=range(6), extra=True):
     return msg
 
 
+@pytest.mark.xdist_group('test_node_outputs_measured')
 class TestMeasured:
     """A node without limits: the measured pose."""
 
@@ -347,15 +349,9 @@ class TestMeasured:
                     where=lambda m: m.header.stamp.sec == 51)
         bad = JointState(position=[0.3] * 5)
         lengths_pub.publish(bad)
-        deadline = time.monotonic() + 10.0
-        while True:
-            client.clear()
-            time.sleep(1.1)
-            diags = [status_values(m) for _, m in client.diagnostics]
-            if diags and int(diags[-1]['fk_failures']) >= 1:
-                break
-            assert time.monotonic() < deadline, diags
-        assert 'measured_margin' in diags[-1]
+        _, diags = client.wait_diagnostics(
+            lambda d: int(d['fk_failures']) >= 1)
+        assert 'measured_margin' in diags
         assert _exchange(client, HOME, 52)['verdict'] == 'pass'   # still serving
 
     def test_reference_measured(self, free):
@@ -364,10 +360,9 @@ class TestMeasured:
         assert client.set_parameters(reference='measured',
                                      measured_timeout=60.0) == [(True, '')] * 2
         try:
-            # the last measurement failed (the bad count above, or none yet):
-            # fail closed
+            # the last measurement failed (a bad count), or none since the
+            # reset (whichever the node reads first): fail closed
             lengths_pub.publish(JointState(position=[0.3] * 4))
-            time.sleep(0.3)
             values = _exchange(client, HOME, 60)
             assert values['verdict'] == 'reject_invalid', values
             assert 'no fresh measured pose' in values['reason']
@@ -386,8 +381,14 @@ class TestMeasured:
                         where=lambda m: m.header.stamp.sec == 68)
             listen.clear()
             lengths_pub.publish(_joint_state(data, twist(60.0), 67))
-            time.sleep(0.5)
-            assert not listen.got['/fpm_guard/pose_measured']
+            # 7 deg again is solved: once it is back, so would 60 deg be
+            # (one writer, one reader, in order)
+            lengths_pub.publish(_joint_state(data, twist(7.0), 70))
+            got = listen.wait('/fpm_guard/pose_measured',
+                              where=lambda m: m.header.stamp.sec == 70)
+            assert [m.header.stamp.sec for m in got] == [70]
+            assert [m.header.stamp.sec for m in listen.got[
+                '/fpm_guard/pose_measured']] == [70]
             _reset(client)
             lengths_pub.publish(_joint_state(data, twist(60.0), 62))
             listen.wait('/fpm_guard/pose_measured',
@@ -401,15 +402,20 @@ class TestMeasured:
             # hold would send the last forwarded pose (110 deg) again: the
             # step to it from the measured pose crosses too, so nothing
             assert client.set_parameters(on_reject='hold') == [(True, '')]
-            values = _exchange(client, twist(120.0), 66)
+            values = _exchange(client, twist(120.0), 66, clear=False)
             assert values['verdict'] == 'reject_crossing', values
             assert 'not held' in values['reason']
-            time.sleep(0.2)
-            assert not [m for _, m in client.safe]
             assert client.set_parameters(on_reject='drop') == [(True, '')]
-            # from the last command (110 deg) the same step is clear
+            # from the last command (110 deg) the same step is clear; once
+            # its pose_safe is here, those of 63 and 66 would be (one writer)
             assert client.set_parameters(reference='commanded') == [(True, '')]
-            assert _exchange(client, twist(120.0), 64)['verdict'] == 'pass'
+            assert _exchange(client, twist(120.0), 64,
+                             clear=False)['verdict'] == 'pass'
+            wait_safe = time.monotonic() + 10.0
+            while not any(_stamped(m, 64, 0) for _, m in client.safe):
+                assert time.monotonic() < wait_safe, 'no pose_safe for 64'
+                time.sleep(0.005)
+            assert [m.header.stamp.sec for _, m in client.safe] == [64]
             # a stale measurement: a short timeout
             assert client.set_parameters(reference='measured',
                                          measured_timeout=0.2) == [(True, '')] * 2
