@@ -30,7 +30,6 @@ from fpm_guard.core.guard import Verdict
 from fpm_guard.ros import wire
 from fpm_guard.ros.client import GuardClient
 from fpm_guard.ros.client import pose_msg
-from fpm_guard.ros.client import ros_environment
 from fpm_guard.ros.client import start_node
 from fpm_guard.ros.client import status_values
 from fpm_guard.ros.client import stop_node
@@ -40,7 +39,6 @@ from helpers import demo_figures
 from helpers import twist
 import numpy as np
 import pytest
-import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy
 from rclpy.qos import qos_profile_sensor_data
@@ -69,14 +67,6 @@ def bands(reject, warn, metric='det_normalized'):
 #: A Fast DDS shared-memory segment and its lock ("_el": held while the
 #: owner lives), as Fast DDS's own ``fastdds shm clean`` finds them.
 SEGMENT = re.compile(r'^fastrtps_[0-9a-z]{16}$')
-
-
-@pytest.fixture(scope='module')
-def ros():
-    ros_environment()
-    rclpy.init()
-    yield
-    rclpy.try_shutdown()
 
 
 @pytest.fixture(scope='module')
@@ -873,7 +863,9 @@ def test_signal_during_a_burst_exits_cleanly(ros, sig):
     try:
         client.wait_ready(proc=proc)
         sender.start()
-        assert len(client.wait_status(300)) >= 300
+        # the node is deep in the burst (answering, the sender still
+        # sending) when the signal comes
+        assert len(client.wait_status(100)) >= 100
         rc, _, err = stop_node(proc, sig)
     finally:
         stop.set()

@@ -28,14 +28,12 @@ import time
 
 from fpm_guard.ros import wire
 from fpm_guard.ros.client import GuardClient
-from fpm_guard.ros.client import ros_environment
 from fpm_guard.ros.client import start_node
 from fpm_guard.ros.client import status_values
 from fpm_guard.ros.client import stop_node
 from geometry_msgs.msg import PoseStamped
 from helpers import twist
 import pytest
-import rclpy
 from rclpy.qos import HistoryPolicy
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
@@ -329,10 +327,7 @@ def collect(client, count, timeout=20.0):
 
 
 @pytest.fixture(scope='module')
-def run():
-    ros_environment()
-    if not rclpy.ok():
-        rclpy.init()
+def run(ros):
     proc = start_node(['-p', 'qos_depth:=1000'])
     client = GuardClient()
     result = Run()
@@ -347,7 +342,6 @@ def run():
     finally:
         client.close()
         result.rc, _, result.stderr = stop_node(proc)
-        rclpy.try_shutdown()
     return result
 
 
