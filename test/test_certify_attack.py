@@ -18,6 +18,7 @@ huge rotation ranges, far from home, the 6-4 geometry, the irregular one,
 random geometries, and a geometry in millimetres.
 """
 
+import functools
 from pathlib import Path
 
 from fpm_guard.core import Mechanism
@@ -30,6 +31,15 @@ ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / 'config' / 'geometry' / 'demo_hexapod.yaml'
 SIX_FOUR = ROOT / 'config' / 'geometry' / 'hexapod_6_4.yaml'
 IRREGULAR = ROOT / 'test' / 'data' / 'irregular_hexapod.yaml'
+
+
+@functools.lru_cache(maxsize=None)
+def mechanism(path):
+    """Return the mechanism of a geometry file, loaded once (~0.1 s each).
+
+    Nothing here changes a mechanism: the tests share one per file.
+    """
+    return Mechanism.from_file(path)
 
 
 # -- the judge --------------------------------------------------------------
@@ -209,7 +219,7 @@ def random_mechanism(rng, scale=1.0):
 
 # -- the judge's own checks -------------------------------------------------
 def test_judge_agrees_with_the_core_at_one_generic_pose():
-    mech = Mechanism.from_file(IRREGULAR)
+    mech = mechanism(IRREGULAR)
     t = mech.home_position + np.array([0.011, -0.007, 0.013])
     x = np.array([0.03, -0.05, 0.08])
     rel = np.concatenate([x, [1.0]]) / np.sqrt(1.0 + x @ x)
@@ -224,7 +234,7 @@ def test_judge_agrees_with_the_core_at_one_generic_pose():
 
 
 def test_judge_sees_the_fichter_twist_and_a_sign_change():
-    mech = Mechanism.from_file(DEMO)
+    mech = mechanism(DEMO)
     assert abs(det_tx(mech, [0, 0, 0.3, 0, 0, 1.0])[0]) < 1e-12
     a, b = det_tx(mech, [[0, 0, 0.3, 0, 0, 0.9], [0, 0, 0.3, 0, 0, 1.1]])
     assert a * b < 0
@@ -241,7 +251,7 @@ def test_judge_sees_the_fichter_twist_and_a_sign_change():
 @pytest.mark.parametrize('deg', [90.0, 90.0000001, 120.0, 179.0, 179.999])
 @pytest.mark.parametrize('slab', [(0.0, 0.0), (0.0, 1e-9), (-0.02, 0.02)])
 def test_regions_holding_the_fichter_twist_are_never_certified(deg, slab):
-    mech = Mechanism.from_file(DEMO)
+    mech = mechanism(DEMO)
     lo = [-1e-3, 1e-3 * 0, 0.3 + slab[0]]
     hi = [1e-3, 1e-3 * 0, 0.3 + slab[1]]
     result = certify(mech, lo, hi, deg, max_boxes=3000, refine=0)
@@ -251,7 +261,7 @@ def test_regions_holding_the_fichter_twist_are_never_certified(deg, slab):
 
 @pytest.mark.parametrize('deg', [89.0, 89.99, 89.9999])
 def test_rotation_just_short_of_the_twist(deg):
-    mech = Mechanism.from_file(DEMO)
+    mech = mechanism(DEMO)
     lo, hi = [0.0, 0.0, 0.3], [0.0, 0.0, 0.3]
     result = certify(mech, lo, hi, deg, max_boxes=4000, refine=50)
     judge(mech, result, lo, hi, deg, n=4000)
@@ -271,7 +281,7 @@ def _constructed(mech, rng, spread):
 
 @pytest.mark.parametrize('path', [DEMO, SIX_FOUR, IRREGULAR])
 def test_constructed_locus_poses_on_a_face_or_corner(path):
-    mech = Mechanism.from_file(path)
+    mech = mechanism(path)
     rng = np.random.default_rng(7)
     spread = np.array([0.15, 0.15, 0.1, 0.7, 0.7, 0.7])
     for _ in range(3):
@@ -288,7 +298,7 @@ def test_constructed_locus_poses_on_a_face_or_corner(path):
 
 
 def test_a_position_of_the_locus_at_home_orientation_in_a_point_region():
-    mech = Mechanism.from_file(DEMO)
+    mech = mechanism(DEMO)
     # At home orientation, along z: the locus of the cubic (z = 0 is the
     # planar case (a): every leg horizontal).
     for z in (0.0,):
@@ -309,7 +319,7 @@ def test_a_position_of_the_locus_at_home_orientation_in_a_point_region():
 
 
 def test_a_region_holding_a_leg_of_zero_length_is_not_certified():
-    mech = Mechanism.from_file(DEMO)
+    mech = mechanism(DEMO)
     t = mech.base_points[0] - mech.platform_points[0] + [0, 0, 0.01]
     lo, hi = t - [0.01, 0.01, 0.02], t + [0.01, 0.01, 0.0]
     result = certify(mech, lo, hi, 2.0, max_boxes=3000, refine=0)
@@ -320,7 +330,7 @@ def test_a_region_holding_a_leg_of_zero_length_is_not_certified():
 # -- certified regions, sampled ------------------------------------------------
 @pytest.mark.parametrize('path', [DEMO, SIX_FOUR, IRREGULAR])
 def test_hostile_regions_of_the_bundled_geometries(path):
-    mech = Mechanism.from_file(path)
+    mech = mechanism(path)
     h = mech.home_position
     regions = [
         (h, h, 1e-9),                                    # a point, tiny
@@ -358,7 +368,7 @@ def test_random_geometries_and_regions():
 
 
 def test_refinement_with_a_large_budget_stays_below_the_sampled_minimum():
-    mech = Mechanism.from_file(IRREGULAR)
+    mech = mechanism(IRREGULAR)
     lo, hi = mech.home_position - 0.06, mech.home_position + 0.06
     result = certify(mech, lo, hi, 20.0, refine=1500)
     dets = judge(mech, result, lo, hi, 20.0, n=6000)
@@ -394,7 +404,7 @@ def test_millimetre_geometry_gives_the_same_answers():
     data = yaml.safe_load('\n'.join(lines))
     data.pop('limits', None)
     mm = Mechanism.from_dict(data)
-    m = Mechanism.from_file(DEMO)
+    m = mechanism(DEMO)
     assert mm.base_points == pytest.approx(m.base_points, abs=1e-12)
     assert mm.characteristic_length == pytest.approx(0.15)
     h = m.home_position
@@ -414,7 +424,7 @@ def test_millimetre_geometry_gives_the_same_answers():
 @pytest.mark.parametrize('path, deg', [(DEMO, 10.0), (SIX_FOUR, 20.0),
                                        (IRREGULAR, 5.0), (DEMO, 89.0)])
 def test_workspace_cube_is_singularity_free_by_the_judge(path, deg):
-    mech = Mechanism.from_file(path)
+    mech = mechanism(path)
     result = workspace(mech, deg, tolerance=1e-2, refine=50)
     a = result.half_width
     c = np.asarray(result.center)
@@ -429,7 +439,7 @@ def test_workspace_cube_is_singularity_free_by_the_judge(path, deg):
 
 
 def test_workspace_off_home_centre():
-    mech = Mechanism.from_file(DEMO)
+    mech = mechanism(DEMO)
     c = np.array([0.08, -0.05, 0.35])
     result = workspace(mech, 15.0, center=c, tolerance=1e-2, refine=0)
     a = result.half_width
@@ -446,7 +456,7 @@ def test_a_home_orientation_that_maps_the_cube_to_itself(q):
     # Platform points pre-rotated by a home rotation that permutes the
     # Rodrigues cube (180 deg about x; 120 deg about the diagonal): the
     # same physical region, so the same answers.
-    demo = Mechanism.from_file(DEMO)
+    demo = mechanism(DEMO)
     turned = Mechanism(demo.base_points,
                        demo.platform_points @ quaternion_matrix(q)[0],
                        home_position=demo.home_position, home_orientation=q,
@@ -504,7 +514,7 @@ def _exact_det_n(mech, v):
 def test_far_from_home_at_the_position_range_exact_judge():
     # Near the mechanism's position range (|det J_n| ~ 1e-17): the judge's
     # float det is checked against exact rationals at corners and inside.
-    mech = Mechanism.from_file(DEMO)
+    mech = mechanism(DEMO)
     far = 0.9 * mech.position_limit
     lo, hi = [0.0, 0.0, far], [0.0, 0.0, 1.05 * far]
     result = certify(mech, lo, hi, 5.0, max_boxes=2000, refine=50)
@@ -559,7 +569,7 @@ def test_point_regions_next_to_the_locus_exact_judge():
 
 
 def test_workspace_near_the_position_range_does_not_raise():
-    mech = Mechanism.from_file(DEMO)
+    mech = mechanism(DEMO)
     # A valid centre (inside the position range), found by a search for a
     # centre where |c_k| + 3 (room / 3) rounds past the range.
     c = np.array([81334.86503982986, 107164.40622646728, 27686.02102958267])

@@ -20,8 +20,9 @@ def run(guard, angles):
     return out
 
 
-@pytest.fixture
+@pytest.fixture(scope='module')
 def mech():
+    """Return the demo mechanism (nothing here changes it: one per module)."""
     return Mechanism.from_file()
 
 
@@ -171,9 +172,8 @@ def test_default_bands_give_home_the_same_verdict_with_every_metric(
     assert seen == {'pass'}
 
 
-def test_verdicts_carry_codes():
-    m = Mechanism.from_file()
-    g = Guard(m)
+def test_verdicts_carry_codes(mech):
+    g = Guard(mech)
     assert g.step((math.nan, 0, 0.3), (0, 0, 0, 1)).codes == (
         'invalid:non_finite',)
     assert g.step((0, 0, 0.3), (0, 0, 0, 0)).codes == (
@@ -184,9 +184,8 @@ def test_verdicts_carry_codes():
     assert v.verdict == 'reject_crossing' and v.codes == ('crossing:crossing',)
 
 
-def test_two_guards_on_one_mechanism_keep_their_own_certificates():
-    m = Mechanism.from_file()
-    near, far = Guard(m), Guard(m)
+def test_two_guards_on_one_mechanism_keep_their_own_certificates(mech):
+    near, far = Guard(mech), Guard(mech)
     assert near.certificate is not far.certificate
     lone = Guard(Mechanism.from_file())          # the same stream, alone
 
@@ -269,17 +268,13 @@ def test_clamp_slides_to_the_limit_and_stops():
         assert sent[-1].held and sent[-1].executable_fraction == 0.0
 
 
-def test_clamp_on_a_band_rejection_forwards_only_accepted_poses():
-    from fpm_guard.core.guard import GuardConfig
-    mech = Mechanism.from_file()
+def test_clamp_on_a_band_rejection_forwards_only_accepted_poses(mech):
     guard = Guard(mech, GuardConfig(on_reject='clamp', reject_band=0.3,
                                     warn_band=0.4))
     start = ((0.0, 0.0, 0.30), (0.0, 0.0, 0.0, 1.0))
     assert guard.step(*start).accepted
     # Towards the Fichter twist about z: the band rejects the end.
-    angle = np.radians(80)
-    end = ((0.0, 0.0, 0.30), (0.0, 0.0, np.sin(angle / 2),
-                              np.cos(angle / 2)))
+    end = twist(80)
     v = guard.step(*end)
     assert v.verdict == 'clamp', v.reason
     assert abs(mech.evaluate(*v.forwarded).det_normalized) > 0.3
