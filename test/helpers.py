@@ -8,11 +8,23 @@ on ``sys.path``.  The node client, and the demo's own ``z_twist``, are in
 """
 
 import math
+import os
 from pathlib import Path
 
 from fpm_guard.core import Mechanism
 import numpy as np
 import yaml
+
+
+def soak(default, long):
+    """Return the size of a long walk: ``default``, or ``long`` for a soak.
+
+    The default run walks every code path with thousands of judged steps
+    in seconds; ``FPM_GUARD_SOAK=1`` runs the long walks (``long``), and
+    ``FPM_GUARD_SOAK=<factor>`` ``factor`` times as long.
+    """
+    factor = float(os.environ.get('FPM_GUARD_SOAK') or 0.0)
+    return max(1, int(long * factor)) if factor > 0.0 else default
 
 
 def random_mechanism(rng, home_orientation=None):

@@ -42,8 +42,9 @@ The "previous forwarded pose" is tracked here: the last forwarded command
 The walks are hostile seeded streams (big jumps, single and double
 crossings between safe ends, grazing segments, near-locus starts, band
 edges, near half turns, ``q`` and ``-q``, non-unit quaternions, invalid
-commands, settings changed mid-stream); at least 10,000 commands for each
-of three geometries.  Failures are reported with counts and reproducers.
+commands, settings changed mid-stream); at least 3,000 commands for each
+of three geometries (10,000 with ``FPM_GUARD_SOAK=1``).  Failures are
+reported with counts and reproducers.
 """
 
 from collections import defaultdict
@@ -54,6 +55,7 @@ from fpm_guard.core import Guard
 from fpm_guard.core import GuardConfig
 from fpm_guard.core import Mechanism
 from fpm_guard.core.loading import read_geometry
+from helpers import soak
 from helpers import twist
 from hypothesis import assume
 from hypothesis import given
@@ -79,7 +81,9 @@ from soundness_common import same_pose
 from soundness_common import validity
 from soundness_common import Violations
 
-COMMANDS_PER_GEOMETRY = 10000
+#: Commands per geometry: 3,000 (some 1,600 judged steps each), 10,000
+#: with ``FPM_GUARD_SOAK=1`` (helpers.soak).
+COMMANDS_PER_GEOMETRY = soak(3000, 10000)
 
 
 @functools.lru_cache(maxsize=None)
@@ -620,14 +624,15 @@ def judge_walk(name, mech, walk):
 
 @pytest.mark.parametrize('name', list(GEOMETRIES))
 def test_walks_never_forward_a_crossing(name):
-    """Drive 10,000+ hostile commands; judge every forwarded step."""
+    """Drive thousands of hostile commands; judge every forwarded step."""
     mech, judge = geometry(name)
     seed = {'demo': 20240611, '6-4': 7, 'irregular': 99}[name]
     walk = Walk(name, judge, seed, COMMANDS_PER_GEOMETRY)
     assert len(walk.p) >= COMMANDS_PER_GEOMETRY
     violations, stats = judge_walk(name, mech, walk)
     summary = ', '.join(f'{k}={v}' for k, v in sorted(stats.items()))
-    assert stats['judged'] > 1000, f'too few judged steps: {summary}'
+    assert stats['judged'] > 0.3 * COMMANDS_PER_GEOMETRY, (
+        f'too few judged steps: {summary}')
     assert not violations, violations.report() + '\nstats: ' + summary
 
 
@@ -636,7 +641,7 @@ coord = st.floats(-1.0, 1.0, allow_nan=False, allow_subnormal=False)
 
 # No shrinking (it takes half a minute here): the first failing example is
 # reported as found, with its poses in full.
-@settings(max_examples=60, deadline=None, derandomize=True, database=None,
+@settings(max_examples=soak(30, 60), deadline=None, derandomize=True, database=None,
           phases=(Phase.explicit, Phase.generate),
           suppress_health_check=[HealthCheck.filter_too_much,
                                  HealthCheck.too_slow])

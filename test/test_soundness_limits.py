@@ -56,6 +56,7 @@ from fpm_guard.core import Guard
 from fpm_guard.core import GuardConfig
 from fpm_guard.core import Mechanism
 from fpm_guard.core.loading import mechanism_from_dict
+from helpers import soak
 import numpy as np
 import pytest
 from soundness_common import BAND_ABS
@@ -82,11 +83,11 @@ LIMIT_TOL = 1e-12
 FALSE_REJECTION_FLOOR = 1e-3
 #: Tolerance of the clamped pose against the interpolation at ``s``.
 ON_STEP_TOL = 1e-11
-#: Commands per stream (two streams per geometry).  The guard's own time
-#: dominates (hostile commands take its exact path, ~5-30 ms each here);
-#: FPM_GUARD_SOAK=<factor> multiplies it for a longer soak, and
+#: Commands per stream (two streams per geometry): 800, or 1000 times
+#: ``FPM_GUARD_SOAK`` for a longer soak (helpers.soak).  The guard's own
+#: time dominates (hostile commands take its exact path);
 #: FPM_GUARD_SEED=<n> draws other streams.
-COMMANDS = int(1000 * float(os.environ.get('FPM_GUARD_SOAK', '1')))
+COMMANDS = soak(800, 1000)
 
 VERDICTS = ('pass', 'flag', 'escape', 'reject_band', 'reject_crossing',
             'reject_invalid', 'reject_limits', 'clamp')
