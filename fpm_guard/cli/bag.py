@@ -394,6 +394,10 @@ def _split(pending, size):
 
 def _text_frames(frames):
     """Frames as str (None for a bare Pose), decoding each id once."""
+    if frames and frames.count(frames[0]) == len(frames):
+        f = frames[0]                     # one frame (the common case)
+        return [f if f is None or isinstance(f, str)
+                else f.decode('utf-8')] * len(frames)
     seen = {}
     return [None if f is None else (f if isinstance(f, str) else (
         seen[f] if f in seen else seen.setdefault(f, f.decode('utf-8'))))
