@@ -2,6 +2,7 @@
 
 import csv
 import json
+import math
 
 from fpm_guard.cli import common
 from fpm_guard.cli.common import InputError
@@ -59,6 +60,32 @@ def _write(out, args, where, result):
                   + '\n')
 
 
+def _text(batch, where):
+    """The text of :func:`_write` for every pose of a batch, one string."""
+    fmt = common.fmt
+    condition = batch.condition.tolist()
+    parts = []
+    for i, (ok, it, res, det, cond, reason) in enumerate(zip(
+            batch.converged.tolist(), batch.iterations.tolist(),
+            batch.residual.tolist(), batch.det_normalized.tolist(),
+            condition, batch.reason)):
+        if ok:
+            x, y, z = batch.position[i].tolist()
+            a, b, c, d = batch.orientation[i].tolist()
+            parts.append(f'{where[i]}: converged in {it} iterations\n'
+                         f'  position        {fmt(x)} {fmt(y)} {fmt(z)}\n'
+                         f'  orientation     {fmt(a)} {fmt(b)} {fmt(c)} '
+                         f'{fmt(d)}\n')
+        else:
+            parts.append(f'{where[i]}: not converged after {it} '
+                         f'iterations: {reason}\n')
+        for key, v in (('residual', res), ('det_normalized', det),
+                       ('condition', cond)):
+            parts.append(f'  {key:<16}'
+                         + (fmt(v) if math.isfinite(v) else 'n/a') + '\n')
+    return ''.join(parts)
+
+
 def _numbers(values, where):
     try:
         out = [float(v) for v in values]
@@ -93,10 +120,13 @@ def _from_json(text, where):
 
 
 def _from_csv(text, where, header_allowed):
-    try:
-        row = next(csv.reader([text]))
-    except csv.Error as e:
-        raise InputError(f'{where}: invalid CSV: {e}') from None
+    if '"' in text:
+        try:
+            row = next(csv.reader([text]))
+        except csv.Error as e:
+            raise InputError(f'{where}: invalid CSV: {e}') from None
+    else:                           # what csv.reader gives without quotes
+        row = text.split(',')
     cells = [c.strip() for c in row]
     if not any(cells):
         return None
@@ -197,21 +227,25 @@ def run(args, out):
                 break
         if not chunk:
             break
-        for number, values in chunk:
-            try:
-                check_lengths(mech, values)
-            except ValueError as e:
-                raise InputError(f'{args.lengths_file}:{number}: {e}') \
-                    from None
         try:
             batch = forward_batch(mech, [v for _, v in chunk], near=near)
         except (ValueError, ArithmeticError) as e:
+            # name the line: the first that check_lengths refuses
+            for number, values in chunk:
+                try:
+                    check_lengths(mech, values)
+                except ValueError as bad:
+                    raise InputError(f'{args.lengths_file}:{number}: '
+                                     f'{bad}') from None
             raise InputError(f'{args.lengths_file}: {e}') from None
-        for i, (number, _) in enumerate(chunk):
-            fields = batch.as_dict(i)
-            _write(out, args, f'{args.lengths_file}:{number}', fields)
-            if not fields['converged']:
-                status = 1
+        where = [f'{args.lengths_file}:{number}' for number, _ in chunk]
+        if args.json:
+            out.write(''.join(common.json_line(batch.as_dict(i))
+                              for i in range(len(batch))))
+        else:
+            out.write(_text(batch, where))
+        if not batch.converged.all():
+            status = 1
         good = [i for i in range(len(batch)) if batch.converged[i]]
         if good:
             near = (batch.position[good[-1]].tolist(),
