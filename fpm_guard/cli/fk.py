@@ -61,7 +61,7 @@ def _write(out, args, where, result):
 
 
 def _text(batch, where):
-    """The text of :func:`_write` for every pose of a batch, one string."""
+    """Return the text of :func:`_write` for every pose of a batch."""
     fmt = common.fmt
     condition = batch.condition.tolist()
     parts = []
