@@ -25,13 +25,16 @@ demo: $(STAMP)
 
 # The whole suite, on 3 workers (each with a ROS domain of its own); the
 # tests that share one node (xdist_group, see test/conftest.py) stay on one.
+# FPM_GUARD_SOAK=1 make test: the long soundness walks too (test/helpers.py).
 test: $(STAMP)
 	$(PY) -m pytest -n 3 --dist loadgroup
 
-# The edit loop: everything but the real-node and colcon tests.
+# The edit loop: everything but the real-node, launch and colcon tests.
 quick: $(STAMP)
-	$(PY) -m pytest -n 3 --ignore=test/test_node.py \
-	  --ignore=test/test_node_hostile.py --ignore=test/test_colcon.py
+	$(PY) -m pytest -n 3 --dist loadgroup --ignore=test/test_node.py \
+	  --ignore=test/test_node_hostile.py --ignore=test/test_node_attack.py \
+	  --ignore=test/test_node_outputs.py --ignore=test/test_launch.py \
+	  --ignore=test/test_colcon.py
 
 bench: $(STAMP)
 	$(PY) bench/core.py
