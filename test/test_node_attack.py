@@ -452,7 +452,7 @@ class Session:
                 break
         for k in range(n - 1):
             if not self.measure((tuple(map(float, t[k])),
-                                 tuple(map(float, q[k]))), tries=1):
+                                 tuple(map(float, q[k])))):
                 return False
         return self.measure(pose)
 

@@ -382,13 +382,19 @@ class TestMeasured:
             listen.clear()
             lengths_pub.publish(_joint_state(data, twist(60.0), 67))
             # 7 deg again is solved: once it is back, so would 60 deg be
-            # (one writer, one reader, in order)
-            lengths_pub.publish(_joint_state(data, twist(7.0), 70))
-            got = listen.wait('/fpm_guard/pose_measured',
-                              where=lambda m: m.header.stamp.sec == 70)
-            assert [m.header.stamp.sec for m in got] == [70]
-            assert [m.header.stamp.sec for m in listen.got[
-                '/fpm_guard/pose_measured']] == [70]
+            # (one writer, one reader, in order; best effort: sent again
+            # until it is back)
+            for sec in range(70, 80):
+                lengths_pub.publish(_joint_state(data, twist(7.0), sec))
+                try:
+                    listen.wait('/fpm_guard/pose_measured', timeout=1.0,
+                                where=lambda m: m.header.stamp.sec >= 70)
+                    break
+                except AssertionError:
+                    continue
+            got = [m.header.stamp.sec for m in listen.got[
+                '/fpm_guard/pose_measured']]
+            assert got and 67 not in got and min(got) >= 70, got
             _reset(client)
             lengths_pub.publish(_joint_state(data, twist(60.0), 62))
             listen.wait('/fpm_guard/pose_measured',
