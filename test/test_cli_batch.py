@@ -715,3 +715,60 @@ def test_mcap_reader_is_rosbags(tmp_path, monkeypatch, compress, order, n):
         assert np.any(np.diff(stamps) < 0)
     with pytest.raises(bag.InputError, match='no topic /nothing'):
         list(bag._read_bag(path, '/nothing'))
+
+
+def _plain_fields(rng, n):
+    """Decimal fields in many spellings, each with its ``float``."""
+    v = rng.normal(size=n) * 10.0 ** rng.integers(-30, 30, n)
+    out = []
+    for k, x in enumerate(v.tolist()):
+        style = k % 9
+        if style == 0:
+            s = repr(x)
+        elif style == 1:
+            s = f'{x:.{k % 20}e}'
+        elif style == 2:
+            s = f'{x:.{k % 25}f}'
+        elif style == 3:
+            s = f'{x:.{1 + k % 25}g}'.upper()
+        elif style == 4:                # integers and long digit strings
+            s = str(rng.integers(0, 10 ** 18)) + '0' * (k % 8)
+        elif style == 5:                # leading zeros, signs, bare points
+            s = ('+' if k % 2 else '-') + '000' + f'{abs(x):.9f}'
+            s = s.rstrip('0') if k % 4 == 1 else s
+        elif style == 6:
+            s = '.' + str(rng.integers(0, 10 ** 17)).rjust(17, '0')
+        elif style == 7:                # exponents at the fast paths' edges
+            s = f'{rng.integers(1, 10 ** 16)}e{rng.integers(-30, 31):+d}'
+        else:                           # 'E', exponents with a zero
+            m, e = f'{x:.3e}'.split('e')
+            s = m + ('e' if k % 2 else 'E') + e[0] + '0' + e[1:]
+        out.append(s)
+    # halfway cases and their neighbours, zeros, the range's edges
+    out += ['9007199254740993', '9007199254740992.5', '9007199254740995',
+            '2.2250738585072014e-308', '1e-310', '1.7976931348623157e308',
+            '0', '-0', '-0.0', '0.0e5', '5.', '.5', '1e22', '1e23',
+            '123456789012345678901234', '0.1000000000000000055511151231257827',
+            '4.35679719185166e-05', '1e0000', '1E-0004', '+7']
+    out += [f'{m}e{e}' for m in ('9007199254740993', '18014398509481985')
+            for e in (-27, -26, -23, -22, 0, 5, 22, 27, 28)]
+    return out
+
+
+def test_plain_csv_parser_is_float():
+    rng = np.random.default_rng(13)
+    fields = _plain_fields(rng, 20000)
+    fields += fields[:(-len(fields)) % 7]
+    lines = [','.join(fields[i:i + 7]) for i in range(0, len(fields), 7)]
+    block = ('\n'.join(lines) + '\n').encode()
+    if not pose_files._tables()[3]:
+        pytest.skip('no x87 long double here: numpy.loadtxt parses')
+    got = pose_files._plain_csv(block, len(lines))
+    want = np.array([float(f) for f in fields]).reshape(-1, 7)
+    assert got.tobytes() == want.tobytes()
+    for bad in ('1.2.3', '1e5e5', '--1', '1-', '+', '.', 'e5', '1e', '1e+',
+                '1e12345', '1.e', '1+1', '', '0x10'):
+        line = ','.join(['1.0'] * 6 + [bad]) + '\n'
+        assert pose_files._plain_csv(line.encode() * 3, 3) is None, bad
+    six = ('1,2,3,4,5,6\n1,2,3,4,5,6,7,8\n').encode()
+    assert pose_files._plain_csv(six, 2) is None

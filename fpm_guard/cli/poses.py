@@ -170,6 +170,191 @@ class _LineReader:
         return pose
 
 
+#: Bytes of plain decimal CSV (:func:`_plain_csv`).
+_PLAIN = b'0123456789.eE+-,\n'
+_ONES = 0x0101010101010101
+
+
+def _tables():
+    """Return the constants of :func:`_plain_csv` (numpy imported lazily)."""
+    global _TABLES
+    if _TABLES is None:
+        import numpy as np
+        low = np.array([(1 << (8 * c)) - 1 if c < 8 else (1 << 64) - 1
+                        for c in range(9)], dtype=np.uint64)
+        p10l = [np.longdouble(1)]
+        for _ in range(27):
+            p10l.append(p10l[-1] * 10)       # exact: 5^27 < 2^64
+        _TABLES = (low, np.array(p10l, dtype=np.longdouble),
+                   np.array([10.0 ** k for k in range(23)]),
+                   np.finfo(np.longdouble).nmant == 63
+                   and np.dtype(np.longdouble).itemsize == 16,
+                   np.uint64(0x30 * _ONES))
+    return _TABLES
+
+
+_TABLES = None
+
+
+def _digits8(w):
+    """Return the values of 8 ASCII digits per uint64 (first: low byte)."""
+    import numpy as np
+    u = np.uint64
+    v = w - _tables()[4]
+    v = (v * u(10) + (v >> u(8))) & u(0x00FF00FF00FF00FF)
+    v = (v * u(100) + (v >> u(16))) & u(0x0000FFFF0000FFFF)
+    return (v * u(10000) + (v >> u(32))) & u(0xFFFFFFFF)
+
+
+def _masked(w, low):
+    """Return ``w`` with its ``low`` lowest bytes replaced by ASCII '0'."""
+    table, _, _, _, zeros = _tables()
+    m = table[low]
+    return (w & ~m) | (zeros & m)
+
+
+def _plain_csv(block, count):
+    """Parse ``count`` lines of 7 plain decimal numbers, or return None.
+
+    Each field ``[+-]digits[.digits][(e|E)[+-]digits]`` (at most 4
+    exponent digits), commas between, a newline after each line;
+    anything else returns None (:func:`_fast_csv` then asks
+    ``numpy.loadtxt``).  The values are Python's ``float`` of each field,
+    bit for bit: the mantissa's digits (points removed) are read 8 at a
+    time from uint64 words; where the mantissa is below 2^53 and the
+    power of ten at most 22 (both exact) one IEEE operation rounds once
+    (Clinger's fast path); else the x87 64-bit product or quotient of the
+    exact mantissa (at most 19 significant digits) and the exact power of
+    ten (at most 27), rounded to 53 bits, is the correctly rounded value
+    unless it lies on a midpoint of two doubles; such fields, and longer
+    or larger ones, are ``float`` itself.  Only on x87 ``long double``
+    (else None).
+    """
+    import numpy as np
+    _, p10l, p10, x87, _ = _tables()
+    u64 = np.uint64
+    if not x87 or block.translate(None, _PLAIN):
+        return None
+    buf = np.frombuffer(block, dtype=np.uint8)
+    # every byte that is not a digit: separators, points, signs, exponents
+    at = np.flatnonzero((buf < 48) | (buf > 57))
+    c = buf[at]
+    sep = (c == 44) | (c == 10)
+    nf = 7 * count
+    pos = at[sep]
+    if len(pos) != nf:
+        return None
+    kinds = c[sep].reshape(count, 7)
+    if not ((kinds[:, :6] == 44).all() and (kinds[:, 6] == 10).all()):
+        return None
+    field = np.cumsum(sep) - sep        # the field of each special byte
+    start = np.empty(nf, dtype=np.int64)
+    start[0] = 0
+    start[1:] = pos[:-1] + 1
+    end = pos
+    other = ~sep
+    at, c, field = at[other], c[other], field[other]
+    is_e = c > 57
+    fe = field[is_e]
+    if np.any(np.diff(fe) == 0):
+        return None                     # two exponents in a field
+    e_at = end.copy()
+    e_at[fe] = at[is_e]
+    has_e = np.zeros(nf, dtype=bool)
+    has_e[fe] = True
+    is_dot = c == 46
+    fd = field[is_dot]
+    dp = at[is_dot]
+    if np.any(np.diff(fd) == 0) or np.any(dp > e_at[fd]):
+        return None                     # two points, or one in the exponent
+    has_dot = np.zeros(nf, dtype=bool)
+    has_dot[fd] = True
+    dot_at = np.zeros(nf, dtype=np.int64)
+    dot_at[fd] = dp
+    is_sign = ~is_e & ~is_dot
+    fs = field[is_sign]
+    sp = at[is_sign]
+    lead = sp == start[fs]
+    after = has_e[fs] & (sp == e_at[fs] + 1)
+    if not np.all(lead | after):
+        return None                     # a sign elsewhere
+    minus = c[is_sign] == 45
+    s0 = np.zeros(nf, dtype=np.int64)
+    s0[fs[lead]] = 1
+    neg = np.zeros(nf, dtype=bool)
+    neg[fs[lead]] = minus[lead]
+    es = np.zeros(nf, dtype=np.int64)
+    es[fs[after]] = 1
+    eneg = np.zeros(nf, dtype=bool)
+    eneg[fs[after]] = minus[after]
+    nd = e_at - start - s0 - has_dot
+    if np.any(nd < 1):
+        return None
+    # the same block without points: each mantissa's digits contiguous
+    dots_before = np.cumsum(has_dot) - has_dot
+    packed = b''.join([b'0' * 24, block.replace(b'.', b''), b'0' * 8])
+    u = np.ndarray((len(packed) - 7,), dtype='<u8', buffer=packed,
+                   strides=(1,))                # the uint64 at every byte
+    shift = 24 - dots_before - has_dot
+    me = e_at + shift                           # mantissa end, in packed
+    skip = np.maximum(24 - nd, 0)               # window bytes before it
+    mant = _digits8(_masked(u[me - 8], np.clip(skip - 16, 0, 8)))
+    long = np.flatnonzero(nd > 8)
+    if long.size:
+        mid = _digits8(_masked(u[me[long] - 16],
+                               np.clip(skip[long] - 8, 0, 8)))
+        mant[long] += mid * u64(10 ** 8)
+        longer = long[nd[long] > 16]
+        if longer.size:
+            top = _digits8(_masked(u[me[longer] - 24], skip[longer]))
+            mant[longer] += top * u64(10 ** 16)
+            bad = longer[(nd[longer] > 24) | (top >= u64(1000))]
+        else:
+            bad = longer
+    else:
+        bad = long
+    frac = np.where(has_dot, e_at - dot_at - 1, 0)
+    e10 = -frac
+    fe = np.flatnonzero(has_e)
+    if fe.size:
+        nexp = end[fe] - e_at[fe] - 1 - es[fe]
+        if np.any(nexp < 1) or np.any(nexp > 4):
+            return None
+        ex = _digits8(_masked(u[end[fe] + shift[fe] - 8],
+                              8 - nexp)).astype(np.int64)
+        e10[fe] += np.where(eneg[fe], -ex, ex)
+    # Clinger's fast path: an exact integer and an exact power of ten,
+    # one rounding (mantissas below 2^53, |exponent| <= 22)
+    v = np.empty(nf)
+    easy = (mant < u64(1 << 53)) & (np.abs(e10) <= 22)
+    ez = np.flatnonzero(easy)
+    m = mant[ez].astype(np.float64)
+    k = e10[ez]
+    p = p10[np.abs(k)]
+    v[ez] = np.where(k >= 0, m * p, m / p)
+    # else: the x87 64-bit quotient, rounded to 53 bits unless it lies on
+    # a midpoint (then the two roundings may differ: float() decides)
+    hard = np.flatnonzero(~easy)
+    slow = bad
+    if hard.size:
+        k = e10[hard]
+        ok = np.abs(k) <= 27
+        ml = mant[hard].astype(np.longdouble)
+        pl = p10l[np.minimum(np.abs(k), 27)]
+        with np.errstate(all='ignore'):
+            r = np.where(k >= 0, ml * pl, ml / pl)
+        w = r.astype(np.float64)
+        sig = r.view(np.uint64)[::2]
+        ok &= (sig & u64(0x7FF)) != u64(0x400)
+        ok &= np.abs(w) >= 2.2250738585072014e-308
+        v[hard] = w
+        slow = np.union1d(slow, hard[~ok])
+    v = np.where(neg, -v, v)
+    for i in slow.tolist():
+        v[i] = float(block[start[i]:end[i]])
+    return v.reshape(count, 7)
+
+
 def _fast_csv(block, count):
     """Parse ``count`` complete lines of plain numeric CSV, or None."""
     import io
@@ -181,6 +366,9 @@ def _fast_csv(block, count):
             return None
     if block.translate(None, _NUMERIC):
         return None
+    values = _plain_csv(block, count)
+    if values is not None:
+        return values
     try:
         values = np.loadtxt(io.BytesIO(block), delimiter=',', comments=None,
                             dtype=float, ndmin=2, quotechar=None)
