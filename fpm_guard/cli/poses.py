@@ -213,7 +213,7 @@ def _masked(w, low):
     return (w & ~m) | (zeros & m)
 
 
-def _plain_csv(block, count):
+def _plain_csv(block, count, check=True):
     """Parse ``count`` lines of 7 plain decimal numbers, or return None.
 
     Each field ``[+-]digits[.digits][(e|E)[+-]digits]`` (at most 4
@@ -228,12 +228,12 @@ def _plain_csv(block, count):
     ten (at most 27), rounded to 53 bits, is the correctly rounded value
     unless it lies on a midpoint of two doubles; such fields, and longer
     or larger ones, are ``float`` itself.  Only on x87 ``long double``
-    (else None).
+    (else None).  ``check=False``: the caller has checked the bytes.
     """
     import numpy as np
     _, p10l, p10, x87, _ = _tables()
     u64 = np.uint64
-    if not x87 or block.translate(None, _PLAIN):
+    if not x87 or (check and block.translate(None, _PLAIN)):
         return None
     buf = np.frombuffer(block, dtype=np.uint8)
     # every byte that is not a digit: separators, points, signs, exponents
@@ -364,11 +364,12 @@ def _fast_csv(block, count):
         block = block.replace(b'\r\n', b'\n')
         if b'\r' in block:
             return None
-    if block.translate(None, _NUMERIC):
+    if not block.translate(None, _PLAIN):
+        values = _plain_csv(block, count, check=False)
+        if values is not None:
+            return values
+    elif block.translate(None, _NUMERIC):
         return None
-    values = _plain_csv(block, count)
-    if values is not None:
-        return values
     try:
         values = np.loadtxt(io.BytesIO(block), delimiter=',', comments=None,
                             dtype=float, ndmin=2, quotechar=None)
