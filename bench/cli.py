@@ -9,8 +9,11 @@ One run, everything on the same machine in the same sitting:
 * ``fpm-guard bag`` on an MCAP recording of the same poses as
   ``PoseStamped`` messages.
 
-Each command runs in a fresh process (wall time of ``main``, output to
-/dev/null; peak RSS of that process by ``resource.getrusage``).  Usage::
+Each command runs in a fresh process (wall and CPU time of ``main``,
+output to /dev/null; peak RSS of that process: ``VmHWM``).  The baseline
+is timed twice, by the wall clock and by CPU time; CPU time is what to
+compare on a loaded machine (the load average is printed before and
+after).  Usage::
 
     .venv/bin/python bench/cli.py [--n 1000000] [--dir /tmp/fpm_bench]
 """
@@ -31,13 +34,15 @@ from fpm_guard.cli import main
 argv = json.loads(sys.argv[1])
 out = open(os.devnull, 'w')
 start = time.perf_counter()
+cpu = time.process_time()
 code = main(argv, out)
+cpu = time.process_time() - cpu
 wall = time.perf_counter() - start
 rss = 0.0
 for line in open('/proc/self/status'):      # VmHWM: reset by exec
     if line.startswith('VmHWM:'):
         rss = int(line.split()[1]) / 1024.0
-print(json.dumps({'code': code, 'wall': wall, 'rss_mb': rss}))
+print(json.dumps({'code': code, 'wall': wall, 'cpu': cpu, 'rss_mb': rss}))
 """
 
 
@@ -82,12 +87,12 @@ def write_bag(path, t, q):
             w.write(conn, ns, store.serialize_cdr(msg, stamped.__msgtype__))
 
 
-def baseline(path, mech):
+def baseline(path, mech, clock=time.perf_counter):
     """Time loadtxt of the CSV and a batched det J of the same poses."""
-    start = time.perf_counter()
+    start = clock()
     v = np.loadtxt(path, delimiter=',', skiprows=1)
-    load = time.perf_counter() - start
-    start = time.perf_counter()
+    load = clock() - start
+    start = clock()
     t, q = v[:, :3], v[:, 3:] / np.linalg.norm(v[:, 3:], axis=1)[:, None]
     x, y, z, w = q.T
     r = np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w),
@@ -99,10 +104,10 @@ def baseline(path, mech):
         0, 2, 1)
     u = p - mech.base_points
     j = np.concatenate([u, np.cross(p - t[:, None, :], u)], axis=2)
-    build = time.perf_counter() - start
-    start = time.perf_counter()
+    build = clock() - start
+    start = clock()
     np.linalg.det(j)
-    return load, build, time.perf_counter() - start
+    return load, build, clock() - start
 
 
 def run(argv):
@@ -133,11 +138,16 @@ def main():
     if not args.no_bag and not bag.exists():
         write_bag(bag, t, q)
     mech = Mechanism.from_file()
+    print(f'{args.n:,} smooth poses, {csv.stat().st_size / 1e6:.0f} MB CSV; '
+          f'load average {_load()}; OPENBLAS_NUM_THREADS='
+          f'{os.environ.get("OPENBLAS_NUM_THREADS", "(unset)")}')
     load, build, det = baseline(csv, mech)
     base = load + det
-    print(f'{args.n:,} smooth poses, {csv.stat().st_size / 1e6:.0f} MB CSV')
+    cload, cbuild, cdet = baseline(csv, mech, time.process_time)
+    cbase = cload + cdet
     print(f'baseline: loadtxt {load:.2f} s + batched det J {det:.2f} s = '
-          f'{base:.2f} s (building the Jacobians: {build:.2f} s more)')
+          f'{base:.2f} s (building the Jacobians: {build:.2f} s more); '
+          f'CPU {cload:.2f} + {cdet:.2f} = {cbase:.2f} s')
     rows = [('trajectory', ['trajectory', '--poses', str(csv), '--quiet']),
             ('check --json', ['check', '--poses', str(csv), '--json',
                               '--quiet'])]
@@ -147,8 +157,18 @@ def main():
         r = run(argv)
         rate = args.n / r['wall']
         print(f'{name:<14} {r["wall"]:7.2f} s  {r["wall"] / base:5.2f}x '
-              f'baseline  {rate:>10,.0f} /s  peak RSS {r["rss_mb"]:.0f} MB'
+              f'baseline  {rate:>10,.0f} /s  CPU {r["cpu"]:6.2f} s '
+              f'{r["cpu"] / cbase:5.2f}x  peak RSS {r["rss_mb"]:.0f} MB'
               f'  (exit {r["code"]})')
+    print(f'load average {_load()}')
+
+
+def _load():
+    """Return the 1, 5 and 15 minute load averages, as text."""
+    try:
+        return ' '.join(f'{v:.2f}' for v in os.getloadavg())
+    except OSError:
+        return '?'
 
 
 if __name__ == '__main__':
