@@ -600,8 +600,9 @@ def test_classify_screen_near_the_singularity(mech):
 
 @pytest.mark.parametrize('fields', [None, 'line,det_j,certain,limits',
                                     'position,rank,twist,gradient'])
-def test_check_json_fast_rows_are_the_dict_rows(tmp_path, capsys,
-                                                monkeypatch, fields):
+@pytest.mark.parametrize('form', ['--json', '--csv'])
+def test_check_fast_rows_are_the_dict_rows(tmp_path, capsys, monkeypatch,
+                                           fields, form):
     # the preformatted path (plain rows from columns, orjson per run) and
     # one dict per row give the same bytes, rows with limits found and
     # singular rows (the per-pose classification) included
@@ -621,7 +622,7 @@ def test_check_json_fast_rows_are_the_dict_rows(tmp_path, capsys,
     path = tmp_path / 'p.csv'
     _write_csv(path, t, q)
     argv = ['check', '--poses', str(path), '--geometry', str(geometry),
-            '--json', '--quiet'] + (['--fields', fields] if fields else [])
+            form, '--quiet'] + (['--fields', fields] if fields else [])
     out = {}
     for fast in (True, False):
         monkeypatch.setattr(check, 'FAST_JSON', fast)
@@ -630,6 +631,14 @@ def test_check_json_fast_rows_are_the_dict_rows(tmp_path, capsys,
         out[fast] = got.out
         assert code == 0, got.err
     assert out[True] == out[False]
+    if form == '--csv':
+        table = list(csv.DictReader(io.StringIO(out[True])))
+        assert len(table) == len(t)
+        assert [float(r['det_j']) for r in table[:50]] == pytest.approx(
+            [_det_numpy(Mechanism.from_file(), a, b)
+             for a, b in zip(t[:50], q[:50])], rel=1e-9) \
+            if 'det_j' in table[0] else True
+        return
     rows = [json.loads(ln) for ln in out[True].splitlines()]
     assert len(rows) == len(t)
     if fields is None or 'limits' in fields:

@@ -101,8 +101,9 @@ def _limit_rows(limits, ev):
     return out
 
 
-#: Write the plain rows of ``--json`` from preformatted columns
-#: (:func:`_json_lines`); False: every row as a dict.
+#: Write the plain rows of ``--json`` and ``--csv`` from the chunk's
+#: columns (:func:`_json_lines`, :func:`_csv_lines`); False: every row
+#: from its own dict (the reference of the tests).
 FAST_JSON = True
 
 #: Fields that need the classification (:func:`batch.classify_screen`).
@@ -194,57 +195,115 @@ def _rows(mech, ev, lines, path, limits=None, fields=FIELDS, rows=None):
         yield row
 
 
+def _columns(mech, ev, lines, fig, fields):
+    """Return the values of ``fields`` for the plain rows, one list each.
+
+    What a plain row holds (rank 6, no condition, no twist, no limit
+    found), per field: Python lists and floats (``tolist`` once per
+    column), or a constant repeated.
+    """
+    from itertools import repeat
+    n = len(ev)
+    source = {'line': lambda: lines if lines is not None else [None] * n,
+              'position': ev.raw_t.tolist, 'orientation': ev.q.tolist,
+              'det_j': ev.det_j.tolist,
+              'det_normalized': ev.det_normalized.tolist,
+              'distance': fig.distance.tolist,
+              'polynomial': ev.polynomial.tolist,
+              'polynomial_error': ev.polynomial_error.tolist,
+              'certain': ev.certain.tolist, 'gradient': fig.gradient.tolist,
+              'rodrigues': ev.x.tolist, 'leg_lengths': ev.lengths.tolist,
+              'min_singular_value': fig.sigma.tolist}
+    constant = {'limits': [], 'mechanism_type': mech.mechanism_type,
+                'rank': 6, 'conditions': [], 'twist': None}
+    return [source[f]() if f in source else repeat(constant[f], n)
+            for f in fields]
+
+
+def _odd_rows(mech, ev, lines, path, limits, fields, fig):
+    """Return the rows that are not plain: ``{row: dict}`` (see _rows)."""
+    import numpy as np
+    regular = fig.plain.copy()
+    if fig.found is not None:
+        regular &= np.array([not f for f in fig.found], dtype=bool)
+    odd = np.flatnonzero(~regular).tolist()
+    return dict(zip(odd, _rows(mech, ev, lines, path, limits, fields,
+                               (odd, fig))))
+
+
 def _json_lines(mech, ev, lines, path, limits, fields, dumps):
     """Return the JSON lines of a chunk, every pose in order (one str).
 
-    The rows whose figures are all batched (plain classification, no
-    limit found) are built from the chunk's columns (``tolist`` once)
-    and written by one orjson call per run of such rows, ``},{`` between
-    rows turned into a newline (no such bytes inside those rows: their
-    lists hold numbers only).  Every other row is the dict of
-    :func:`_rows`, written alone.  The same bytes as one ``dumps`` per
-    row (``test_cli_batch`` compares).
+    The plain rows (plain classification, no limit found) are dicts
+    built from the chunk's columns (:func:`_columns`), the others those
+    of :func:`_rows`; orjson writes each.  The same bytes as one
+    ``dumps`` of :func:`_rows`' dict per row (``test_cli_batch``
+    compares).
     """
-    import numpy as np
     import orjson
+    if not len(ev):
+        return ''
+    fig = _Figures(mech, ev, fields, limits)
+    odd = _odd_rows(mech, ev, lines, path, limits, fields, fig)
+    for row in odd.values():
+        if limits is not None:
+            row['limits'] = common.violation_dicts(row['limits'])
+    option = orjson.OPT_APPEND_NEWLINE
+    dumps = orjson.dumps
+    cols = _columns(mech, ev, lines, fig, fields)
+    if list(fields) == list(FIELDS):
+        (ln, t, q, dj, dn, di, po, pe, ce, gr, x, le, _, kind, _, sv, _,
+         _) = cols
+        kind = mech.mechanism_type
+        rows = [{'line': a, 'position': b, 'orientation': c, 'det_j': d,
+                 'det_normalized': e, 'distance': f, 'polynomial': g,
+                 'polynomial_error': h, 'certain': i, 'gradient': j,
+                 'rodrigues': k, 'leg_lengths': m, 'limits': [],
+                 'mechanism_type': kind, 'rank': 6,
+                 'min_singular_value': o, 'conditions': [], 'twist': None}
+                for a, b, c, d, e, f, g, h, i, j, k, m, o in zip(
+                    ln, t, q, dj, dn, di, po, pe, ce, gr, x, le, sv)]
+    else:
+        rows = [dict(zip(fields, v)) for v in zip(*cols)]
+    for i, row in odd.items():
+        rows[i] = {f: row[f] for f in fields}
+    return b''.join([dumps(r, option=option) for r in rows]).decode()
+
+
+def _csv_lines(mech, ev, lines, path, limits, fields):
+    """Return the CSV rows of a chunk, every pose in order (one str).
+
+    Column by column for the plain rows (``repr`` of each number, empty
+    where not finite, as :func:`_csv_row`); the others by
+    :func:`_csv_row` of :func:`_rows`' dict.  The same text as
+    :func:`_csv_row` row by row (``test_cli_batch`` compares).
+    """
+    from itertools import repeat
     n = len(ev)
     if not n:
         return ''
     fig = _Figures(mech, ev, fields, limits)
-    regular = fig.plain.copy()
-    if fig.found is not None:
-        regular &= np.array([not f for f in fig.found], dtype=bool)
-    kind = mech.mechanism_type
-    line = lines if lines is not None else [None] * n
-    odd = dict(zip(np.flatnonzero(~regular).tolist(), _rows(
-        mech, ev, lines, path, limits, fields,
-        (np.flatnonzero(~regular).tolist(), fig))))
-    every = list(fields) == list(FIELDS)
-    option = orjson.OPT_APPEND_NEWLINE
-    out = []
-    for i, (ln, t, q, dj, dn, di, po, pe, ce, gr, x, le, sv) in enumerate(
-            zip(line, ev.raw_t.tolist(), ev.q.tolist(), ev.det_j.tolist(),
-                ev.det_normalized.tolist(), fig.distance.tolist(),
-                ev.polynomial.tolist(), ev.polynomial_error.tolist(),
-                ev.certain.tolist(), fig.gradient.tolist(), ev.x.tolist(),
-                ev.lengths.tolist(), fig.sigma.tolist())):
-        row = odd.get(i)
-        if row is None:
-            row = {'line': ln, 'position': t, 'orientation': q,
-                   'det_j': dj, 'det_normalized': dn, 'distance': di,
-                   'polynomial': po, 'polynomial_error': pe, 'certain': ce,
-                   'gradient': gr, 'rodrigues': x, 'leg_lengths': le,
-                   'limits': [], 'mechanism_type': kind, 'rank': 6,
-                   'min_singular_value': sv, 'conditions': [],
-                   'twist': None}
-            if not every:
-                row = {f: row[f] for f in fields}
+    odd = _odd_rows(mech, ev, lines, path, limits, fields, fig)
+    cells = []
+    for f, col in zip(fields, _columns(mech, ev, lines, fig, fields)):
+        width = len(COLUMNS.get(f, (f,)))
+        if f == 'twist':
+            cells += [repeat('', n) for _ in range(width)]
+        elif f in ('limits', 'conditions'):
+            cells.append(repeat('', n))
+        elif f in ('mechanism_type', 'rank', 'line'):
+            cells.append(list(map(_csv_cell, col)) if f == 'line'
+                         else repeat(_csv_cell(next(iter(col))), n))
+        elif f == 'certain':
+            cells.append(['true' if v else 'false' for v in col])
+        elif width == 1:
+            cells.append(_reprs(col))
         else:
-            if limits is not None:
-                row['limits'] = common.violation_dicts(row['limits'])
-            row = {f: row[f] for f in fields}
-        out.append(orjson.dumps(row, option=option))
-    return b''.join(out).decode()
+            cells += [_reprs(c) for c in zip(*col)]
+    rows = [','.join(r) for r in zip(*cells)]
+    for i, row in odd.items():
+        rows[i] = _csv_row(row, fields)[:-1]
+    return '\n'.join(rows) + '\n'
 
 
 def _text(where, result):
@@ -284,6 +343,11 @@ def _csv_cell(v):
     if isinstance(v, float):
         return repr(v) if v == v and abs(v) != float('inf') else ''
     return str(v)
+
+
+def _reprs(values):
+    """Return :func:`_csv_cell` of many floats (``v - v`` is 0 if finite)."""
+    return [repr(v) if v - v == 0.0 else '' for v in values]
 
 
 def _csv_row(row, fields):
@@ -352,7 +416,10 @@ def _write_chunks(args, out, mech, chunks, limits, fields, bar):
             ev = batch.evaluate(mech, chunk.positions[:stop],
                                 chunk.orientations[:stop])
         text = []
-        if args.json and not args.csv and fast_json:
+        if args.csv and FAST_JSON:
+            text.append(_csv_lines(mech, ev, lines, args.poses, limits,
+                                   fields))
+        elif args.json and fast_json:
             text.append(_json_lines(mech, ev, lines, args.poses, limits,
                                     fields, dumps))
         asked = fields if args.json or args.csv else FIELDS
