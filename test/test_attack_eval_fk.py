@@ -368,11 +368,6 @@ def test_evaluate_takes_the_loops_bits():
             assert ev.lengths == tuple(lengths)
 
 
-@pytest.mark.xfail(strict=True, raises=NameError, reason=(
-    'columns_det_source writes repr(float) literals: inf and nan are names '
-    'the generated function does not define (NameError), where '
-    'columns_floats gives inf/NaN columns; Mechanism never passes one (its '
-    'loader refuses non-finite joint centres)'))
 @pytest.mark.parametrize('bad', [math.inf, -math.inf, math.nan])
 def test_columns_det_non_finite_joint_centres(bad):
     pairs = (((bad, 0.1, 0.0), (0.0, 0.0, 0.0)),) + tuple(
@@ -686,14 +681,6 @@ CHORD_MISS_CHAIN = (0.0, 0.31672219235424626, 0.3175270787686834,
                     0.3175380776702889)
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    'near=result fails where Newton-only from the same start converges: '
-    'a chord step with the kept factorization (of an earlier iterate, up '
-    'to CHORD_LIMIT away, its det of the start sign) crosses det J = 0 '
-    'unseen, and the proof at the answer then fails ("the solution lies '
-    'across det J = 0 from the start") instead of the call being redone '
-    'with Newton steps; the last target is on the start side, 1.5e-7 rad '
-    'from the locus'))
 def test_tracking_fails_no_more_than_newton():
     mech, axis = _random_chain_case()
     start = _axis_pose(mech, axis, CHORD_MISS_CHAIN[0])

@@ -633,6 +633,26 @@ def _tolerance(geo, tolerance):
 
 
 def _forward(mech, geo, target, start, tol, max_iterations, factors=None):
+    trace = []
+    result = _iterate(mech, geo, target, start, tol, max_iterations, factors,
+                      trace)
+    if trace and not result.converged:
+        # A chord step's matrix is a neighbour's, and so is its sign of
+        # det J: next to the locus it can step across, where the proof
+        # then refuses the answer.  Newton steps only, then, as if no
+        # factorization had been kept.
+        result = _iterate(mech, geo, target, start, tol, max_iterations,
+                          None, None)
+    return result
+
+
+def _iterate(mech, geo, target, start, tol, max_iterations, factors,
+             trace):
+    """Run :func:`_forward`'s iteration.
+
+    ``trace``: a list that records each chord step taken, or None for
+    Newton steps only.
+    """
     if not start.certain:
         return _failure(mech, 0, 'the start pose cannot be told from '
                         'det J = 0: its branch is unknown')
@@ -653,13 +673,14 @@ def _forward(mech, geo, target, start, tol, max_iterations, factors=None):
 
     def solve(t, q, bound):
         nonlocal lu
-        if lu is not None:
+        if lu is not None and trace is not None:
             (x, y, z), (a, b, c, d) = lu[1], lu[2]
             dx, dy, dz = t[0] - x, t[1] - y, t[2] - z
             dot = abs(q[0] * a + q[1] * b + q[2] * c + q[3] * d)
             # 8 (1 - |cos(angle / 2)|) ~ angle^2
             if dx * dx + dy * dy + dz * dz + 8.0 * scale2 * (
                     1.0 - min(dot, 1.0)) <= near2:
+                trace.append(True)
                 return chord(t, q, target, bound, lu[0]) + (True,)
         norm, worst, step, det, f = kernel(t, q, target, bound)
         if f is not None:

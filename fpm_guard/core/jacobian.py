@@ -237,7 +237,8 @@ def columns_det_source(legs):
 def columns_det(legs):
     """Compile :func:`columns_det_source` for ``legs``; return the function."""
     return compile_source(columns_det_source(legs), 'columns_det',
-                          {'sqrt': math.sqrt})
+                          {'sqrt': math.sqrt, 'inf': math.inf,
+                           'nan': math.nan})
 
 
 def det_normalized(det, leg_lengths, characteristic_length):
