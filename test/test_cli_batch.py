@@ -678,10 +678,10 @@ def _write_mixed_bag(path, t, q, stamps, compress=False):
                 w.write(other, stamps[k] + 1, serialize_message(msg))
 
 
-@pytest.mark.parametrize('compress,order,n', [(False, 'sorted', 30000),
-                                              (True, 'sorted', 30000),
+@pytest.mark.parametrize('compress,order,n', [(False, 'sorted', 15000),
+                                              (True, 'sorted', 15000),
                                               (False, 'local', 3000),
-                                              (False, 'shuffled', 30000)])
+                                              (False, 'shuffled', 15000)])
 def test_mcap_reader_is_rosbags(tmp_path, monkeypatch, compress, order, n):
     # the direct MCAP reader gives rosbags' messages in rosbags' order:
     # several topics and frames, zstd chunks, equal stamps, stamps out of
@@ -720,6 +720,10 @@ def test_mcap_reader_is_rosbags(tmp_path, monkeypatch, compress, order, n):
         if topic == '/pose_cmd':
             assert 'base' in set(got[1]) and '' in set(got[1])
     assert (sum(taken) == n + (n + 2) // 3) == (order != 'shuffled')
+    if order == 'sorted':                   # several chunks merged
+        mcap = bag._Mcap(bag._mcap_file(path), '/pose_cmd')
+        assert len(mcap.chunks) > 1
+        mcap.close()
     if order == 'local':
         assert np.any(np.diff(stamps) < 0)
     with pytest.raises(bag.InputError, match='no topic /nothing'):
