@@ -62,7 +62,10 @@ def _domain(first):
     folder = Path(tempfile.gettempdir())
     for k in range(101):
         domain = 1 + (first - 1 + k) % 101
-        f = open(folder / f'fpm_guard_ros_domain_{domain}.lock', 'a')
+        try:
+            f = open(folder / f'fpm_guard_ros_domain_{domain}.lock', 'a')
+        except OSError:
+            return first                # no lock files here: as before
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
