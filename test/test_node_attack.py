@@ -1156,7 +1156,7 @@ class TestWide:
         wide.configure(reference='commanded', on_reject='drop', mode='filter')
         wide.reset()
         wide.send([(HOME[0] + HOME[1], 'rclpy', 'base')])
-        wide.configure(reference='measured', measured_timeout=1.0)
+        wide.configure(reference='measured', measured_timeout=0.5)
         try:
             for sec in (1, 2_000_000_000):          # 1970, 2033
                 wide.k += 1
@@ -1165,7 +1165,7 @@ class TestWide:
                 assert wide.echoed(sec + wide.k) is not None
                 wide.truth = HOME
                 first = wide.send([(HOME[0] + HOME[1], 'rclpy', 'base')])
-                time.sleep(1.05)
+                time.sleep(0.55)           # past the timeout
                 late = wide.send([(HOME[0] + HOME[1], 'rclpy', 'base')])
                 assert wide.verdict(first[0])['verdict'] == 'pass'
                 assert wide.verdict(late[0])['codes'] == \
