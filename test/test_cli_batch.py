@@ -785,3 +785,64 @@ def test_plain_csv_parser_is_float():
         assert pose_files._plain_csv(line.encode() * 3, 3) is None, bad
     six = ('1,2,3,4,5,6\n1,2,3,4,5,6,7,8\n').encode()
     assert pose_files._plain_csv(six, 2) is None
+
+
+def _lz4_copy(source, target):
+    """Copy a rosbag2 MCAP folder with every chunk recompressed by lz4.
+
+    Only the chunk records change (the summary's offsets go stale: the
+    direct reader walks the records and never reads them).
+    """
+    import shutil
+    import struct
+    import lz4.frame
+    shutil.copytree(source, target)
+    file = next(target.glob('*.mcap'))
+    data = file.read_bytes()
+    out, at = [data[:8]], 8
+    while at < len(data) - 8:
+        op, size = struct.unpack_from('<BQ', data, at)
+        body = data[at + 9:at + 9 + size]
+        if op == 0x06:
+            head = body[:28]
+            n, = struct.unpack_from('<I', body, 28)
+            length, = struct.unpack_from('<Q', body, 32 + n)
+            records = body[40 + n:40 + n + length]
+            packed = lz4.frame.compress(records)
+            body = head + struct.pack('<I', 3) + b'lz4' + struct.pack(
+                '<Q', len(packed)) + packed
+        out.append(struct.pack('<BQ', op, len(body)) + body)
+        at += 9 + size
+    out.append(data[-8:])
+    file.write_bytes(b''.join(out))
+
+
+def test_mcap_reader_lz4_chunks(tmp_path, monkeypatch):
+    pytest.importorskip('rosbags')
+    pytest.importorskip('lz4')
+    from fpm_guard.cli import bag
+    n = 12000
+    t, q = _random(n, seed=14)
+    path = tmp_path / 'run'
+    _write_mixed_bag(path, t, q, (np.arange(n) * 1000).tolist())
+    _lz4_copy(path, tmp_path / 'lz4')
+    mcap = bag._Mcap(bag._mcap_file(tmp_path / 'lz4'), '/pose_cmd')
+    assert len(mcap.chunks) > 1 and {c[4] for c in mcap.chunks} == {'lz4'}
+    mcap.close()
+    taken = []
+    real = bag._read_mcap
+
+    def spy(*args):
+        for item in real(*args):
+            taken.append(len(item[0]))
+            yield item
+    monkeypatch.setattr(bag, '_read_mcap', spy)
+    got = list(bag._read_bag(tmp_path / 'lz4', '/pose_cmd'))
+    assert sum(taken) == n                  # read by the direct reader
+    want = list(bag._read_bag(path, '/pose_cmd', fast=False))
+    for k in range(4):
+        a = np.concatenate([np.asarray(c[k], dtype=object if k == 1
+                                       else None) for c in got])
+        b = np.concatenate([np.asarray(c[k], dtype=object if k == 1
+                                       else None) for c in want])
+        assert np.array_equal(a, b)
