@@ -73,7 +73,9 @@ def test_batched_evaluation_is_the_per_pose_one_bit_for_bit(mech):
     q[5] = [0.0, 0.0, 0.0, 0.0]
     t[11] = [0.149784, 0.071495, 0.0]
     q[11] = [0.0, 0.0, 0.0, 1.0]               # leg 1 of zero length
+    q[10001] = [0.0, 0.0, 0.0, 0.0]            # in a later block
     ev = batch.evaluate(mech, t, q)
+    assert batch.BLOCK < len(t) and sorted(ev.errors) == [5, 9, 11, 10001]
     refused = 0
     for i in range(len(t)):
         try:
@@ -89,7 +91,7 @@ def test_batched_evaluation_is_the_per_pose_one_bit_for_bit(mech):
                                ev.certain[i]), i
         assert e.x == tuple(ev.x[i]) and e.q == tuple(ev.q[i])
         assert e.lengths == tuple(ev.lengths[i])
-    assert refused == 3
+    assert refused == 4
     for i in range(0, len(t), 997):            # against numpy's own det J
         if ev.ok[i]:
             assert ev.det_j[i] == pytest.approx(_det_numpy(mech, t[i], q[i]),
