@@ -88,8 +88,8 @@ def _trajectory(args, out):
         clear = joined.certified(b - 1, b, slopes)
         inside = np.ones(len(b), dtype=bool)
         if limits is not None:
-            inside = limits.clear_many(v0[:, :3], v0[:, 3:], v1[:, :3],
-                                       v1[:, 3:])
+            inside = batch.clear_many(limits, v0[:, :3], v0[:, 3:],
+                                      v1[:, :3], v1[:, 3:])
             outside += _outside(limits, ev, b, inside)
         for k in np.flatnonzero(~clear | ~inside).tolist():
             j = int(b[k])
