@@ -9,8 +9,12 @@ themselves 30 times in their first 3 s instead of 5 in 0.5 s
 set): a client made just before its node starts would otherwise finish its
 first announcements before the node listens, and the two would only meet
 at the next periodic announcement, 3 s later (measured: every other node
-start).  These are set here, before any test module imports rclpy, and
-the nodes the tests start inherit them.
+start).  OpenBLAS runs one thread (``OPENBLAS_NUM_THREADS=1`` unless set,
+as the CLI does): its threads spin between the small products of the
+tests and of the nodes, doubling their CPU time (test_certify_attack:
+8.7 s -> 4.6 s user, the same wall time alone) and taking it from the
+other xdist workers.  These are set here, before any test module imports
+numpy or rclpy, and the nodes the tests start inherit them.
 
 The tests that share one node are put in one ``xdist_group``
 (:func:`pytest_collection_modifyitems`), as the hostile stream is: with
@@ -76,6 +80,7 @@ def _domain(first):
     return first
 
 
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_LOCALHOST_ONLY', None)
 # Under pytest-xdist each worker starts its search at the run's pid plus
