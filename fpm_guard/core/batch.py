@@ -25,6 +25,7 @@ from dataclasses import field
 import math
 
 from fpm_guard.core import certificate as _cert
+from fpm_guard.core import rotations as _rot
 from fpm_guard.core.classify import DEFAULT_TOLERANCE
 from fpm_guard.core.evaluation import PoseEvaluation
 from fpm_guard.core.guard import Guard
@@ -185,26 +186,15 @@ def evaluate(mech, positions, orientations):
         norm = np.sqrt(x * x + y * y + z * z + w * w)
         refer |= ~(norm < 1e150) | (norm < 1e-12)
         x, y, z, w = x / norm, y / norm, z / norm, w / norm
-        hx, hy, hz, hw = (float(v) for v in mech.home_orientation)
-        hx, hy, hz = -hx, -hy, -hz
-        rw = hw * w - hx * x - hy * y - hz * z
-        rx = hw * x + w * hx + hy * z - hz * y
-        ry = hw * y + w * hy + hz * x - hx * z
-        rz = hw * z + w * hz + hx * y - hy * x
-        flip = rw < 0.0
-        rx, ry, rz, rw = (np.where(flip, -v, v) for v in (rx, ry, rz, rw))
-        refer |= ~(rw >= REPRESENTATION_TOLERANCE)
-        r = np.empty((n, 3, 3))
-        r[:, 0, 0] = 1 - 2 * (y * y + z * z)
-        r[:, 0, 1] = 2 * (x * y - z * w)
-        r[:, 0, 2] = 2 * (x * z + y * w)
-        r[:, 1, 0] = 2 * (x * y + z * w)
-        r[:, 1, 1] = 1 - 2 * (x * x + z * z)
-        r[:, 1, 2] = 2 * (y * z - x * w)
-        r[:, 2, 0] = 2 * (x * z - y * w)
-        r[:, 2, 1] = 2 * (y * z + x * w)
-        r[:, 2, 2] = 1 - 2 * (x * x + y * y)
-        rod = np.stack([rx / rw, ry / rw, rz / rw], axis=1)
+        q = np.stack([x, y, z, w], axis=1)
+        # The core's single definitions (their float twins make the same
+        # operations: the per-pose path's bits); NaN rows a half turn from
+        # home go to the per-pose path.
+        rod = _rot.rodrigues_from_quaternion(q, mech.home_orientation,
+                                             REPRESENTATION_TOLERANCE,
+                                             errors='nan')
+        refer |= np.isnan(rod[:, 0])
+        r = _rot.matrix_from_quaternion(q)
         m = []
         lengths = np.empty((n, 6))
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = (
@@ -242,7 +232,6 @@ def evaluate(mech, positions, orientations):
         polynomial = det * s3
         refer |= ~(np.abs(det_n) + np.abs(polynomial) + error < math.inf)
         error = np.where(rho > 0.01, math.inf, error)
-    q = np.stack([x, y, z, w], axis=1)
     out = Evaluated(mech, raw_t, raw_q, raw_t.copy(), q, rod, r, polynomial,
                     det, det_n, lengths, error, np.abs(polynomial) > error,
                     ~refer, {})
