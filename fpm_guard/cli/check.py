@@ -133,16 +133,11 @@ class _Figures:
             self.plain = np.ones(n, dtype=bool)
             self.sigma = np.full(n, np.nan)
         if 'gradient' in fields or 'distance' in fields:
+            from fpm_guard.core.polynomial import distance
             _, grad = mech.polynomial.value_and_gradient(ev.t, ev.x)
-            length = mech.characteristic_length
             with np.errstate(all='ignore'):
-                gt, gx = grad[:, :3], grad[:, 3:]
-                norm = np.sqrt(np.einsum('ni,ni->n', gt, gt)
-                               + np.einsum('ni,ni->n', gx, gx)
-                               / (length * length))
-                self.distance = np.where(
-                    norm > 0.0, np.abs(ev.polynomial) / norm,
-                    np.where(ev.polynomial == 0.0, 0.0, np.inf))
+                self.distance = distance(ev.polynomial, grad,
+                                         mech.characteristic_length)
             self.gradient = grad
         else:
             self.gradient = np.full((n, 6), np.nan)
