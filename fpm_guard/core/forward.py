@@ -387,6 +387,26 @@ def _solve_source():
     return '\n'.join(lines) + '\n'
 
 
+def _pose_lines(add):
+    """Emit the pose's locals: ``t1 .. t3``, ``R``'s ``r00 .. r22``, ``l0 .. l5``.
+
+    ``R`` by the expressions of
+    :func:`fpm_guard.core.rotations.matrix_from_quaternion_floats`.
+    """
+    add('t1, t2, t3 = t')
+    add('x, y, z, w = q')
+    add('r00 = 1 - 2 * (y * y + z * z)')
+    add('r01 = 2 * (x * y - z * w)')
+    add('r02 = 2 * (x * z + y * w)')
+    add('r10 = 2 * (x * y + z * w)')
+    add('r11 = 1 - 2 * (x * x + z * z)')
+    add('r12 = 2 * (y * z - x * w)')
+    add('r20 = 2 * (x * z - y * w)')
+    add('r21 = 2 * (y * z + x * w)')
+    add('r22 = 1 - 2 * (x * x + y * y)')
+    add('l0, l1, l2, l3, l4, l5 = target')
+
+
 def _step_source(legs):
     """Source of ``step(t, q, target, tol)``: one Newton step of one pose.
 
@@ -403,18 +423,7 @@ def _step_source(legs):
 
     def add(line):
         lines.append('    ' + line)
-    add('t1, t2, t3 = t')
-    add('x, y, z, w = q')
-    add('r00 = 1 - 2 * (y * y + z * z)')
-    add('r01 = 2 * (x * y - z * w)')
-    add('r02 = 2 * (x * z + y * w)')
-    add('r10 = 2 * (x * y + z * w)')
-    add('r11 = 1 - 2 * (x * x + z * z)')
-    add('r12 = 2 * (y * z - x * w)')
-    add('r20 = 2 * (x * z - y * w)')
-    add('r21 = 2 * (y * z + x * w)')
-    add('r22 = 1 - 2 * (x * x + y * y)')
-    add('l0, l1, l2, l3, l4, l5 = target')
+    _pose_lines(add)
     for i, ((ax, ay, az), (bx, by, bz)) in enumerate(legs):
         ax, ay, az, bx, by, bz = map(repr, (ax, ay, az, bx, by, bz))
         add(f'px = r00 * {ax} + r01 * {ay} + r02 * {az}')
@@ -459,18 +468,7 @@ def _chord_source(legs):
 
     def add(line):
         lines.append('    ' + line)
-    add('t1, t2, t3 = t')
-    add('x, y, z, w = q')
-    add('r00 = 1 - 2 * (y * y + z * z)')
-    add('r01 = 2 * (x * y - z * w)')
-    add('r02 = 2 * (x * z + y * w)')
-    add('r10 = 2 * (x * y + z * w)')
-    add('r11 = 1 - 2 * (x * x + z * z)')
-    add('r12 = 2 * (y * z - x * w)')
-    add('r20 = 2 * (x * z - y * w)')
-    add('r21 = 2 * (y * z + x * w)')
-    add('r22 = 1 - 2 * (x * x + y * y)')
-    add('l0, l1, l2, l3, l4, l5 = target')
+    _pose_lines(add)
     for i, ((ax, ay, az), (bx, by, bz)) in enumerate(legs):
         ax, ay, az, bx, by, bz = map(repr, (ax, ay, az, bx, by, bz))
         add(f'ux = t1 + (r00 * {ax} + r01 * {ay} + r02 * {az}) - {bx}')
