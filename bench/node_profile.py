@@ -34,6 +34,7 @@ from rclpy.qos import ReliabilityPolicy
 def child():
     """Run the instrumented node; print the step medians at shutdown."""
     from fpm_guard.ros import node as guard_node
+    from fpm_guard.ros import transport
     from rclpy.executors import SingleThreadedExecutor
     times = defaultdict(list)
     clock = time.perf_counter_ns
@@ -62,7 +63,7 @@ def child():
     executor = SingleThreadedExecutor()
     node = Timed()
     try:
-        guard_node.spin(node, executor)
+        transport.spin(node, executor)
     finally:
         for label, values in times.items():
             values.sort()
