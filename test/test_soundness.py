@@ -42,8 +42,8 @@ The "previous forwarded pose" is tracked here: the last forwarded command
 The walks are hostile seeded streams (big jumps, single and double
 crossings between safe ends, grazing segments, near-locus starts, band
 edges, near half turns, ``q`` and ``-q``, non-unit quaternions, invalid
-commands, settings changed mid-stream); at least 3,000 commands for each
-of three geometries (10,000 with ``FPM_GUARD_SOAK=1``).  Failures are
+commands, settings changed mid-stream); 10,000 commands for each of
+three geometries (30,000 with ``FPM_GUARD_SOAK=1``).  Failures are
 reported with counts and reproducers.
 """
 
@@ -81,9 +81,10 @@ from soundness_common import same_pose
 from soundness_common import validity
 from soundness_common import Violations
 
-#: Commands per geometry: 3,000 (some 1,600 judged steps each), 10,000
-#: with ``FPM_GUARD_SOAK=1`` (helpers.soak).
-COMMANDS_PER_GEOMETRY = soak(3000, 10000)
+#: Commands per geometry: 10,000 (tens of thousands of hostile commands
+#: in the default run, the brief's size), 30,000 with ``FPM_GUARD_SOAK=1``
+#: (helpers.soak).
+COMMANDS_PER_GEOMETRY = soak(10000, 30000)
 
 
 @functools.lru_cache(maxsize=None)
@@ -641,7 +642,7 @@ coord = st.floats(-1.0, 1.0, allow_nan=False, allow_subnormal=False)
 
 # No shrinking (it takes half a minute here): the first failing example is
 # reported as found, with its poses in full.
-@settings(max_examples=soak(30, 60), deadline=None, derandomize=True, database=None,
+@settings(max_examples=soak(60, 200), deadline=None, derandomize=True, database=None,
           phases=(Phase.explicit, Phase.generate),
           suppress_health_check=[HealthCheck.filter_too_much,
                                  HealthCheck.too_slow])

@@ -83,11 +83,11 @@ LIMIT_TOL = 1e-12
 FALSE_REJECTION_FLOOR = 1e-3
 #: Tolerance of the clamped pose against the interpolation at ``s``.
 ON_STEP_TOL = 1e-11
-#: Commands per stream (two streams per geometry): 800, or 1000 times
+#: Commands per stream (two streams per geometry): 1,000, or 5,000 times
 #: ``FPM_GUARD_SOAK`` for a longer soak (helpers.soak).  The guard's own
 #: time dominates (hostile commands take its exact path);
 #: FPM_GUARD_SEED=<n> draws other streams.
-COMMANDS = soak(800, 1000)
+COMMANDS = soak(1000, 5000)
 
 VERDICTS = ('pass', 'flag', 'escape', 'reject_band', 'reject_crossing',
             'reject_invalid', 'reject_limits', 'clamp')
