@@ -26,7 +26,6 @@ import dataclasses
 from fractions import Fraction
 import functools
 import math
-import os
 from pathlib import Path
 
 from fpm_guard.core import forward as fk
@@ -41,6 +40,7 @@ from fpm_guard.core.rotations import pose_floats
 from helpers import quaternion_product
 from helpers import random_mechanism
 from helpers import random_quaternion
+from helpers import soak
 from helpers import twist
 from hypothesis import given
 from hypothesis import HealthCheck
@@ -54,9 +54,10 @@ BUNDLED = [ROOT / 'config' / 'geometry' / 'demo_hexapod.yaml',
            ROOT / 'config' / 'geometry' / 'hexapod_6_4.yaml',
            ROOT / 'test' / 'data' / 'irregular_hexapod.yaml']
 
-SOAK = os.environ.get('FPM_GUARD_SOAK', '') not in ('', '0')
-#: Cases per test: the default run stays at a few seconds.
-SCALE = 20 if SOAK else 1
+#: Cases per test: the default run stays at a few seconds; 20 times as many
+#: with FPM_GUARD_SOAK=1 (helpers.soak).
+SCALE = soak(1, 20)
+SOAK = SCALE > 1
 
 #: Where the numpy determinant is trusted for a sign (|det J_n|); below
 #: it the exact rational determinant decides.

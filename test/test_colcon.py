@@ -8,7 +8,7 @@ import sys
 
 from fpm_guard.ros.client import GuardClient
 from fpm_guard.ros.client import stop_node
-from fpm_guard.ros.client import z_twist
+from helpers import twist
 import pytest
 import rclpy
 
@@ -69,7 +69,7 @@ def test_installed_guard_runs_from_the_install(workspace):
     client = GuardClient()
     try:
         client.wait_matched(proc=proc)
-        client.send(*z_twist(90))
+        client.send(*twist(90))
         [status] = client.wait_status(1)
         assert status.status[0].message == 'reject_band'
     finally:

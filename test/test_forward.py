@@ -13,6 +13,7 @@ from fpm_guard.core import Mechanism
 from fpm_guard.core.forward import check_lengths
 from fpm_guard.core.forward import forward
 from fpm_guard.core.forward import forward_batch
+from helpers import quaternion_product
 from helpers import random_mechanism
 from helpers import random_pose
 from helpers import random_quaternion
@@ -115,7 +116,7 @@ def test_round_trip_bundled(path):
     for _ in range(40):
         t = mech.home_position + rng.uniform(-0.04, 0.04, 3)
         rel = random_quaternion(rng, 0.4)
-        q = _compose(mech.home_orientation, rel)
+        q = quaternion_product(mech.home_orientation, rel)
         start = perturbed(rng, t, q)
         if np.sign(det_n(mech, *start)) != np.sign(det_n(mech, t, q)) or \
                 abs(det_n(mech, t, q)) < 1e-2:
@@ -125,16 +126,6 @@ def test_round_trip_bundled(path):
         assert 1 <= result.iterations <= 10
         done += 1
     assert done >= 20
-
-
-def _compose(p, q):
-    """Hamilton product p * q written here."""
-    x1, y1, z1, w1 = p
-    x2, y2, z2, w2 = q
-    return np.array([w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-                     w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2])
 
 
 @pytest.mark.parametrize('seed', range(6))
@@ -223,7 +214,7 @@ def plain_newton(mech, lengths, t, q, steps=50):
         unit = u / d[:, None]
         s = np.linalg.solve(np.hstack([unit, np.cross(r, unit)]), e)
         t = t + s[:3]
-        q = _compose(np.r_[s[3:] / 2, 1.0], q)
+        q = quaternion_product(np.r_[s[3:] / 2, 1.0], q)
         q /= np.linalg.norm(q)
     return None
 
@@ -363,7 +354,7 @@ def test_batch_recording_matches_repeated_calls(chunk):
     mech = Mechanism.from_file(GEOMETRIES[2])
     t, q, lengths = _recording(mech)
     t = t + mech.home_position - [0.0, 0.0, 0.3]
-    q = np.array([_compose(mech.home_orientation, v) for v in q])
+    q = np.array([quaternion_product(mech.home_orientation, v) for v in q])
     lengths = np.array([ik(mech, a, b) for a, b in zip(t, q)])
     batch = forward_batch(mech, lengths, near=(t[0], q[0]), chunk=chunk)
     assert batch.converged.all(), set(batch.reason)
@@ -758,7 +749,7 @@ def test_tracking_with_the_previous_result(demo):
     prev = forward(demo, ik(demo, t, q))
     for _ in range(50):
         t = t + rng.normal(scale=1e-4, size=3)
-        q = _compose(random_quaternion(rng, 1e-3), q)
+        q = quaternion_product(random_quaternion(rng, 1e-3), q)
         r = forward(demo, ik(demo, t, q), near=prev)
         assert_answer(demo, r, t, q)
         prev = r

@@ -125,8 +125,8 @@ def z_twist(degrees, height=0.3):
 
     ``(position, quaternion)`` as tuples: centred at ``height``, turned by
     ``degrees`` about z from the home orientation (the Fichter twist is
-    singular at +-90 degrees).  The one definition for the demo and the
-    node tests.
+    singular at +-90 degrees).  For the demo (the tests have their own,
+    ``test/helpers.twist``).
     """
     h = math.radians(degrees) / 2
     return (0.0, 0.0, height), (0.0, 0.0, math.sin(h), math.cos(h))
