@@ -29,7 +29,7 @@ import time
 from fpm_guard.ros.client import ros_environment
 from fpm_guard.ros.client import start_node
 from fpm_guard.ros.client import stop_node
-from fpm_guard.ros.node import waiting
+from fpm_guard.ros.transport import waiting
 from fpm_guard.ros.wire import read_pose_stamped
 from fpm_guard.ros.wire import write_pose_stamped
 from geometry_msgs.msg import PoseStamped

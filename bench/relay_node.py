@@ -9,13 +9,13 @@ Usage: ``relay_node.py [DEPTH] [--raw]``.
   and drains the commands that queued up meanwhile at each wake-up, as
   the guard does.
 
-Both spin with the guard's own executor choice (``fpm_guard.ros.node.spin``).
+Both spin with the guard's own executor choice (``fpm_guard.ros.transport.spin``).
 """
 
 import sys
 
-from fpm_guard.ros.node import spin
-from fpm_guard.ros.node import waiting
+from fpm_guard.ros.transport import spin
+from fpm_guard.ros.transport import waiting
 from geometry_msgs.msg import PoseStamped
 import rclpy
 from rclpy.node import Node
