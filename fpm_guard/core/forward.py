@@ -1028,8 +1028,10 @@ def _newton_batch(mech, geo, t, q, positive, target, tol, max_iterations):
 POLYNOMIAL_CHUNK = 2048
 
 
-def _terms_batch(mech, geo, t, q):
+def _terms_batch(mech, geo, t, q, lengths=True):
     """``x``, ``N``, its rounding bound, ``d`` and ``det_n`` per pose.
+
+    Without ``lengths``, ``d`` and ``det_n`` are None (not computed).
 
     ``x`` is NaN (and ``N`` with it) at the representation singularity.
     The bound's monomials are those of ``N`` in absolute value (products
@@ -1049,9 +1051,12 @@ def _terms_batch(mech, geo, t, q):
         np.abs(mt, out=mt)
         np.abs(mx, out=mx)
         bound[lo:hi] = np.einsum('in,in->n', mt, geo.bound.coefficients @ mx)
-        d[lo:hi] = _legs_batch(geo, np.ascontiguousarray(t[lo:hi].T),
-                               np.ascontiguousarray(q[lo:hi].T))[2].T
+        if lengths:
+            d[lo:hi] = _legs_batch(geo, np.ascontiguousarray(t[lo:hi].T),
+                                   np.ascontiguousarray(q[lo:hi].T))[2].T
     bound *= 1.0 + 1e-12
+    if not lengths:
+        return x, value, bound, None, None
     s = 1.0 + np.einsum('ni,ni->n', x, x)
     det_n = det_normalized(value / (s * s * s), d, mech.characteristic_length)
     return x, value, bound, d, det_n
@@ -1222,10 +1227,17 @@ def _independent(mech, geo, target, position, orientation, tol,
     if q0.shape != (n, 4):
         raise ValueError(f'near: expected orientations of shape ({n}, 4), '
                          f'got {q0.shape}')
-    x0, n0, e0, _, _ = _terms_batch(mech, geo, t0, q0)
+    x0, n0, e0, _, _ = _terms_batch(mech, geo, t0, q0, lengths=False)
     positive = n0 > 0.0
-    t, q, iterations, code = _newton_batch(mech, geo, t0, q0, positive,
-                                           target, tol, max_iterations)
+    t = np.empty((n, 3))
+    q = np.empty((n, 4))
+    iterations = np.empty(n, dtype=np.int64)
+    code = np.empty(n, dtype=np.int64)
+    for lo in range(0, n, CHUNK):   # chunks whose arrays stay in the cache
+        part = slice(lo, lo + CHUNK)
+        t[part], q[part], iterations[part], code[part] = _newton_batch(
+            mech, geo, t0[part], q0[part], positive[part], target[part], tol,
+            max_iterations)
     code[~(np.abs(n0) > e0)] = 7
     x, value, bound, residual, det_n, code = _finish(
         mech, geo, t, q, code, target, tol, positive)
