@@ -2,6 +2,7 @@
 
 import argparse
 import contextlib
+import csv
 import gc
 import json
 import math
@@ -33,6 +34,38 @@ def number(text):
         raise argparse.ArgumentTypeError(
             f'expected a finite number, got {brief(text)}')
     return value
+
+
+def csv_numbers(text, where, header_allowed, expected):
+    """Return the numbers of one CSV line, or None for a header or no cells.
+
+    ``expected`` names what the line should hold, for the error
+    (``{where}: expected {expected}, got ...``).  A line without quotes
+    and line breaks is split at commas (what ``csv.reader`` gives for it;
+    a line break inside a line is its error).
+    """
+    if '"' in text or '\r' in text or '\n' in text:
+        try:
+            row = next(csv.reader([text]))
+        except csv.Error as e:
+            raise InputError(f'{where}: invalid CSV: {e}') from None
+    else:
+        row = text.split(',')
+    cells = [c.strip() for c in row]
+    if not any(cells):
+        return None
+    values = []
+    for c in cells:
+        try:
+            values.append(float(c))
+        except ValueError:
+            values.append(None)
+    if None in values:
+        if header_allowed and all(v is None for v in values):
+            return None                 # a header line
+        raise InputError(f'{where}: expected {expected}, got '
+                         f'{brief(text, 80)}')
+    return values
 
 
 def brief(text, limit=40):

@@ -1,6 +1,5 @@
 """``fpm-guard fk``: the pose from measured leg lengths (forward kinematics)."""
 
-import csv
 import json
 import math
 
@@ -120,28 +119,9 @@ def _from_json(text, where):
 
 
 def _from_csv(text, where, header_allowed):
-    if '"' in text:
-        try:
-            row = next(csv.reader([text]))
-        except csv.Error as e:
-            raise InputError(f'{where}: invalid CSV: {e}') from None
-    else:                           # what csv.reader gives without quotes
-        row = text.split(',')
-    cells = [c.strip() for c in row]
-    if not any(cells):
-        return None
-    values = []
-    for c in cells:
-        try:
-            values.append(float(c))
-        except ValueError:
-            values.append(None)
-    if None in values:
-        if header_allowed and all(v is None for v in values):
-            return None                 # a header line
-        raise InputError(f'{where}: expected six leg lengths, got '
-                         f'{common.brief(text, 80)}')
-    return _numbers(values, where)
+    values = common.csv_numbers(text, where, header_allowed,
+                                'six leg lengths')
+    return None if values is None else _numbers(values, where)
 
 
 def read_lengths(path):

@@ -1,6 +1,5 @@
 """Pose files: JSON lines or CSV, read line by line, bad lines as file:line."""
 
-import csv
 import json
 
 from fpm_guard.cli import common
@@ -75,24 +74,10 @@ def _pose_from_json(text, where):
 
 def _pose_from_csv(text, where, header_allowed):
     """``(position, orientation)`` from one CSV line, or None: a header."""
-    try:
-        row = next(csv.reader([text]))
-    except csv.Error as e:
-        raise InputError(f'{where}: invalid CSV: {e}') from None
-    cells = [c.strip() for c in row]
-    if not any(cells):
+    values = common.csv_numbers(text, where, header_allowed,
+                                '7 numbers (x,y,z,qx,qy,qz,qw)')
+    if values is None:
         return None
-    values = []
-    for c in cells:
-        try:
-            values.append(float(c))
-        except ValueError:
-            values.append(None)
-    if None in values:
-        if header_allowed and all(v is None for v in values):
-            return None                  # a header line
-        raise InputError(f'{where}: expected 7 numbers (x,y,z,qx,qy,qz,qw), '
-                         f'got {common.brief(text, 80)}')
     if len(values) != 7:
         raise InputError(f'{where}: expected 7 numbers (x,y,z,qx,qy,qz,qw), '
                          f'got {len(values)}')
