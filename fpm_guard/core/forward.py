@@ -407,6 +407,17 @@ def _pose_lines(add):
     add('l0, l1, l2, l3, l4, l5 = target')
 
 
+def _leg_lines(add, leg):
+    """Emit ``r = R a`` (``px, py, pz``) and ``u = t + r - B`` of one leg."""
+    (ax, ay, az), (bx, by, bz) = (map(repr, v) for v in leg)
+    add(f'px = r00 * {ax} + r01 * {ay} + r02 * {az}')
+    add(f'py = r10 * {ax} + r11 * {ay} + r12 * {az}')
+    add(f'pz = r20 * {ax} + r21 * {ay} + r22 * {az}')
+    add(f'ux = t1 + px - {bx}')
+    add(f'uy = t2 + py - {by}')
+    add(f'uz = t3 + pz - {bz}')
+
+
 def _step_source(legs):
     """Source of ``step(t, q, target, tol)``: one Newton step of one pose.
 
@@ -424,14 +435,8 @@ def _step_source(legs):
     def add(line):
         lines.append('    ' + line)
     _pose_lines(add)
-    for i, ((ax, ay, az), (bx, by, bz)) in enumerate(legs):
-        ax, ay, az, bx, by, bz = map(repr, (ax, ay, az, bx, by, bz))
-        add(f'px = r00 * {ax} + r01 * {ay} + r02 * {az}')
-        add(f'py = r10 * {ax} + r11 * {ay} + r12 * {az}')
-        add(f'pz = r20 * {ax} + r21 * {ay} + r22 * {az}')
-        add(f'ux = t1 + px - {bx}')
-        add(f'uy = t2 + py - {by}')
-        add(f'uz = t3 + pz - {bz}')
+    for i, leg in enumerate(legs):
+        _leg_lines(add, leg)
         add('d = sqrt(ux * ux + uy * uy + uz * uz)')
         add('if d == 0.0:')
         add('    return inf, inf, None, None')
@@ -469,11 +474,8 @@ def _chord_source(legs):
     def add(line):
         lines.append('    ' + line)
     _pose_lines(add)
-    for i, ((ax, ay, az), (bx, by, bz)) in enumerate(legs):
-        ax, ay, az, bx, by, bz = map(repr, (ax, ay, az, bx, by, bz))
-        add(f'ux = t1 + (r00 * {ax} + r01 * {ay} + r02 * {az}) - {bx}')
-        add(f'uy = t2 + (r10 * {ax} + r11 * {ay} + r12 * {az}) - {by}')
-        add(f'uz = t3 + (r20 * {ax} + r21 * {ay} + r22 * {az}) - {bz}')
+    for i, leg in enumerate(legs):
+        _leg_lines(add, leg)
         add(f'b{i} = l{i} - sqrt(ux * ux + uy * uy + uz * uz)')
     add('norm = ' + ' + '.join(f'b{i} * b{i}' for i in range(6)))
     add('worst = max(' + ', '.join(f'abs(b{i})' for i in range(6)) + ')')
