@@ -28,30 +28,11 @@ import json  # noqa: E402
 import statistics  # noqa: E402
 import time  # noqa: E402
 
+from core import _per_call  # noqa: E402 - bench/core.py, beside this
 from fpm_guard.core import Mechanism  # noqa: E402
 from fpm_guard.core.forward import forward  # noqa: E402
 from fpm_guard.core.forward import forward_batch  # noqa: E402
 import numpy as np  # noqa: E402
-
-
-def _per_call(fn, repeat, target=0.02):
-    n = 1
-    while True:
-        t0 = time.perf_counter()
-        for _ in range(n):
-            fn()
-        dt = time.perf_counter() - t0
-        if dt > target / 4:
-            break
-        n *= 4
-    n = max(1, int(n * target / max(dt, 1e-9)))
-    blocks = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            fn()
-        blocks.append((time.perf_counter() - t0) / n)
-    return statistics.median(blocks)
 
 
 def _matrix(q):
