@@ -119,6 +119,10 @@ AGREEMENT = 1e4
 
 _CACHE = weakref.WeakKeyDictionary()
 
+#: The last mechanism's entry of :data:`_CACHE` (a stream calls with one
+#: mechanism): ``(weakref.ref(mechanism), _Geometry)``, replaced whole.
+_LAST = [None]
+
 
 class _Geometry:
     """Per-mechanism constants of the forward kinematics, computed once."""
@@ -129,6 +133,13 @@ class _Geometry:
         self.legs = tuple(zip(map(tuple, plat.tolist()),
                               map(tuple, base.tolist())))
         self.scale = max(mech.size, mech.characteristic_length)
+        #: The default tolerance and the iteration's squared bounds (the
+        #: expressions of :func:`_iterate`, computed once).
+        self.tolerance = TOLERANCE * self.scale
+        self.scale2 = self.scale * self.scale
+        self.near2 = CHORD_LIMIT * CHORD_LIMIT * self.scale2
+        self.move2 = MAX_TRANSLATION ** 2 * self.scale2
+        self.turn2 = MAX_ROTATION ** 2
         pairs = []
         for i in range(6):
             for j in range(i + 1, 6):
@@ -170,9 +181,13 @@ class _Geometry:
 
 
 def _geometry(mech):
+    last = _LAST[0]             # (weak reference, geometry): one lookup
+    if last is not None and last[0]() is mech:
+        return last[1]
     geo = _CACHE.get(mech)
     if geo is None:
         geo = _CACHE[mech] = _Geometry(mech)
+    _LAST[0] = (weakref.ref(mech), geo)
     return geo
 
 
@@ -238,7 +253,7 @@ def check_lengths(mechanism, lengths, limits=None):
 
 def _check(geo, lengths, limits):
     try:
-        out = [float(v) for v in lengths]
+        out = list(map(float, lengths))
     except TypeError:
         raise ValueError('lengths: expected 6 numbers, got '
                          f'{type(lengths).__name__}') from None
@@ -248,16 +263,15 @@ def _check(geo, lengths, limits):
         raise ValueError('lengths: a number too large for a float') from None
     if len(out) != 6:
         raise ValueError(f'lengths: expected 6 leg lengths, got {len(out)}')
-    for i, v in enumerate(out):
-        if not math.isfinite(v):
-            raise ValueError(f'lengths: leg {i + 1} is {v}: expected a finite '
-                             'number')
-        if not v > geo.short:
-            raise ValueError(f'lengths: leg {i + 1} is {v:.6g} m: expected a '
-                             f'positive length (> {geo.short:.3g} m)')
-        if v > geo.limit:
-            raise ValueError(f'lengths: leg {i + 1} is {v:.6g} m, beyond '
-                             f'{geo.limit:.3g} m (out of range)')
+    l0, l1, l2, l3, l4, l5 = out
+    short, limit = geo.short, geo.limit
+    # Each leg finite, above the coincidence tolerance and in range (NaN
+    # fails every comparison): the legs one at a time only when one is
+    # not, for the message.
+    if not (short < l0 <= limit and short < l1 <= limit
+            and short < l2 <= limit and short < l3 <= limit
+            and short < l4 <= limit and short < l5 <= limit):
+        _check_each(geo, out)
     if limits is not None:
         for i, (v, lo, hi) in enumerate(zip(out, *limits)):
             if not lo <= v <= hi:
@@ -269,6 +283,26 @@ def _check(geo, lengths, limits):
     low, high = min(out), max(out)
     if high - low <= geo.least_total and low + low >= geo.largest_gap:
         return out
+    _check_pairs(geo, out)
+    return out
+
+
+def _check_each(geo, out):
+    """Raise the error of the first leg not finite, too short or too long."""
+    for i, v in enumerate(out):
+        if not math.isfinite(v):
+            raise ValueError(f'lengths: leg {i + 1} is {v}: expected a finite '
+                             'number')
+        if not v > geo.short:
+            raise ValueError(f'lengths: leg {i + 1} is {v:.6g} m: expected a '
+                             f'positive length (> {geo.short:.3g} m)')
+        if v > geo.limit:
+            raise ValueError(f'lengths: leg {i + 1} is {v:.6g} m, beyond '
+                             f'{geo.limit:.3g} m (out of range)')
+
+
+def _check_pairs(geo, out):
+    """Raise the error of the first pair of legs that no pose reaches."""
     for i, j, total, gap in geo.pairs:
         li, lj = out[i], out[j]
         slack = REACH_SLACK * (total + li + lj)
@@ -283,7 +317,6 @@ def _check(geo, lengths, limits):
                 f'lengths: legs {i + 1} and {j + 1} sum to {li + lj:.6g} m, '
                 f'less than ||B_{i + 1} - B_{j + 1}| - |a_{i + 1} - '
                 f'a_{j + 1}|| = {gap:.6g} m: no pose reaches them')
-    return out
 
 
 # -- results ----------------------------------------------------------------
@@ -439,7 +472,7 @@ def _step_source(legs):
         _leg_lines(add, leg)
         add('d = sqrt(ux * ux + uy * uy + uz * uz)')
         add('if d == 0.0:')
-        add('    return inf, inf, None, None')
+        add('    return inf, inf, None, None, None')
         add('ux /= d')
         add('uy /= d')
         add('uz /= d')
@@ -613,18 +646,23 @@ def forward(mechanism, lengths, near=None, tolerance=None,
     (True, [0.01, 0.0, 0.31])
     """
     geo = _geometry(mechanism)
-    target = _check(geo, lengths, _limits(limits))
-    tol = _tolerance(geo, tolerance)
-    start = _start(mechanism, near)
-    factors = near.factors if isinstance(near, ForwardResult) and \
-        near.mechanism is mechanism else None
+    target = _check(geo, lengths,
+                    None if limits is None else _limits(limits))
+    tol = geo.tolerance if tolerance is None else _tolerance(geo, tolerance)
+    if type(near) is ForwardResult and near.mechanism is mechanism and \
+            near.converged and near.evaluation is not None:
+        start, factors = near.evaluation, near.factors      # tracking
+    else:
+        start = _start(mechanism, near)
+        factors = near.factors if isinstance(near, ForwardResult) and \
+            near.mechanism is mechanism else None
     return _forward(mechanism, geo, target, start, tol, int(max_iterations),
                     factors)
 
 
 def _tolerance(geo, tolerance):
     if tolerance is None:
-        return TOLERANCE * geo.scale
+        return geo.tolerance
     tol = float(tolerance)
     if not tol > 0.0 or not math.isfinite(tol):
         raise ValueError(f'tolerance: expected a positive number, got '
@@ -652,6 +690,12 @@ def _iterate(mech, geo, target, start, tol, max_iterations, factors,
 
     ``trace``: a list that records each chord step taken, or None for
     Newton steps only.
+
+    One place solves at the iterate ``(t, q)`` (a chord step or a Newton
+    step, see below), with the bound ``bound``: ``tol`` (the kernels return
+    before solving at an iterate within it), or -1.0 (solved whatever the
+    residual, after the answer's own evaluation found it not within tol
+    after all).
     """
     if not start.certain:
         return _failure(mech, 0, 'the start pose cannot be told from '
@@ -662,17 +706,23 @@ def _iterate(mech, geo, target, start, tol, max_iterations, factors,
     # residual far below tol (the legs' curvature is about 1 / d): its end
     # is evaluated at once, and its residual checked there.
     small = 0.01 * tol * geo.shortest
-    scale2 = geo.scale * geo.scale
-    near2 = CHORD_LIMIT * CHORD_LIMIT * scale2
+    scale2 = geo.scale2
+    near2 = geo.near2
+    move2, turn2 = geo.move2, geo.turn2
     # The last factorization: (factors, t, q).  At an iterate within
     # CHORD_LIMIT sizes of its pose, the step is solved with it (a chord
     # step: the residual is the iterate's own, only the matrix is a
     # neighbour's); a chord step that is not accepted is solved again
     # with the iterate's own factorization (a Newton step).
     lu = factors
-
-    def solve(t, q, bound):
-        nonlocal lu
+    t, q = start.t, start.q
+    bound = tol
+    base = None             # last accepted iterate: (t, q, step, norm)
+    lam = 1.0
+    halvings = 0
+    it = 0
+    while True:
+        chorded = False
         if lu is not None and trace is not None:
             (x, y, z), (a, b, c, d) = lu[1], lu[2]
             dx, dy, dz = t[0] - x, t[1] - y, t[2] - z
@@ -681,29 +731,24 @@ def _iterate(mech, geo, target, start, tol, max_iterations, factors,
             if dx * dx + dy * dy + dz * dz + 8.0 * scale2 * (
                     1.0 - min(dot, 1.0)) <= near2:
                 trace.append(True)
-                return chord(t, q, target, bound, lu[0]) + (True,)
-        norm, worst, step, det, f = kernel(t, q, target, bound)
-        if f is not None:
-            lu = (f, t, q)
-        return norm, worst, step, det, False
-
-    t, q = start.t, start.q
-    norm, worst, step, det, chorded = solve(t, q, tol)
-    base = None             # last accepted iterate: (t, q, step, norm)
-    lam = 1.0
-    halvings = 0
-    it = 0
-    end = None
-    while True:
-        if worst <= tol:
-            end = _evaluate(mech, t, q)
-            if isinstance(end, str):
-                return _failure(mech, it, end, worst, math.nan, (t, q))
+                norm, worst, step, det = chord(t, q, target, bound, lu[0])
+                chorded = True
+        if not chorded:
+            norm, worst, step, det, f = kernel(t, q, target, bound)
+            if f is not None:
+                lu = (f, t, q)
+        if bound > 0.0 and worst <= tol:
+            try:
+                end = mech.evaluate(t, q)
+            except ValueError as e:     # a half turn from home, a zero leg
+                return _failure(mech, it, 'the solution cannot be '
+                                f'evaluated: {e}', worst, math.nan, (t, q))
             residual = max(map(abs, map(sub, end.lengths, target)))
             if residual <= tol:
                 break
             # Not within tol after all: the step is needed.
-            norm, worst, step, det, chorded = solve(t, q, -1.0)
+            bound = -1.0
+            continue
         if it >= max_iterations:
             return _failure(mech, it, f'no convergence in {it} iterations '
                             f'(residual {worst:.3g} m)', worst, math.nan,
@@ -714,32 +759,21 @@ def _iterate(mech, geo, target, start, tol, max_iterations, factors,
             norm, worst, step, det, f = kernel(t, q, target, -1.0)
             if f is not None:
                 lu = (f, t, q)
-            chorded = False
             ok = step is not None and (det > 0.0) == positive and (
                 base is None or norm < base[3])
+        tiny = False
         if ok:
             # Cap the step (a trust region): translation and rotation.
-            move = step[0] * step[0] + step[1] * step[1] + step[2] * step[2]
-            turn = step[3] * step[3] + step[4] * step[4] + step[5] * step[5]
+            s0, s1, s2, s3, s4, s5 = step
+            move = s0 * s0 + s1 * s1 + s2 * s2
+            turn = s3 * s3 + s4 * s4 + s5 * s5
             lam = 1.0
-            if move > MAX_TRANSLATION ** 2 * scale2 or \
-                    turn > MAX_ROTATION ** 2:
+            if move > move2 or turn > turn2:
                 lam = min(MAX_TRANSLATION * geo.scale / math.sqrt(move),
                           MAX_ROTATION / math.sqrt(turn))
+            tiny = lam == 1.0 and move + turn * scale2 <= small
             base = (t, q, step, norm)
             halvings = 0
-            if lam == 1.0 and move + turn * scale2 <= small:
-                t, q = _apply(t, q, step, 1.0)
-                it += 1
-                end = _evaluate(mech, t, q)
-                if isinstance(end, str):
-                    return _failure(mech, it, end, math.nan, math.nan,
-                                    (t, q))
-                residual = max(map(abs, map(sub, end.lengths, target)))
-                if residual <= tol:
-                    break
-                norm, worst, step, det, chorded = solve(t, q, tol)
-                continue
         else:
             if base is None:
                 reason = ('a leg of zero length at the start pose'
@@ -754,28 +788,63 @@ def _iterate(mech, geo, target, start, tol, max_iterations, factors,
                     'side of det J = 0 and reduces the residual (residual '
                     f'{math.sqrt(base[3]):.3g} m)', math.sqrt(base[3]),
                     math.nan, (base[0], base[1]))
-        t, q = _apply(base[0], base[1], base[2], lam)
+            s0, s1, s2, s3, s4, s5 = base[2]
+        # The pose moved by lam * step (_apply, written out): position
+        # added, rotation composed with the increment quaternion (w / 2,
+        # 1), normalized (a Cayley rotation, the rotation vector to first
+        # order), on the left (base frame).
+        bt, (qx, qy, qz, qw) = base[0], base[1]
+        t = (bt[0] + lam * s0, bt[1] + lam * s1, bt[2] + lam * s2)
+        hx, hy, hz = 0.5 * lam * s3, 0.5 * lam * s4, 0.5 * lam * s5
+        nx = qx + hx * qw + hy * qz - hz * qy
+        ny = qy + hy * qw + hz * qx - hx * qz
+        nz = qz + hz * qw + hx * qy - hy * qx
+        nw = qw - hx * qx - hy * qy - hz * qz
+        n = math.sqrt(nx * nx + ny * ny + nz * nz + nw * nw)
+        q = (nx / n, ny / n, nz / n, nw / n)
         it += 1
-        norm, worst, step, det, chorded = solve(t, q, tol)
+        bound = tol
+        if tiny:
+            try:
+                end = mech.evaluate(t, q)
+            except ValueError as e:
+                return _failure(mech, it, 'the solution cannot be '
+                                f'evaluated: {e}', math.nan, math.nan,
+                                (t, q))
+            residual = max(map(abs, map(sub, end.lengths, target)))
+            if residual <= tol:
+                break
+    return _conclude(mech, geo, target, start, positive, end, it, residual,
+                     (t, q), lu)
+
+
+def _conclude(mech, geo, target, start, positive, end, it, residual, last,
+              lu):
+    """Prove an answer within the tolerance; the result of :func:`_iterate`.
+
+    ``end`` the answer's evaluation, ``last`` the iterate it was
+    evaluated at, ``lu`` the last factorization (None: one is made at the
+    answer, for the next call).
+    """
     if not end.certain:
         return _failure(mech, it, 'the solution cannot be told from '
-                        'det J = 0', residual, end.det_normalized, (t, q))
+                        'det J = 0', residual, end.det_normalized, last)
     if (end.polynomial > 0.0) != positive:
         return _failure(mech, it, 'the solution lies across det J = 0 from '
                         'the start (another assembly mode)', residual,
-                        end.det_normalized, (t, q))
+                        end.det_normalized, last)
     check = mech.check_step(start, end, certificate=geo.certificate)
     if not check.clear:
         return _failure(mech, it, 'the segment from the start to the '
                         f'solution is not proved clear of det J = 0 '
                         f'({check.status})', residual, end.det_normalized,
-                        (t, q))
+                        last)
     if lu is None:          # for the next call's first step (tracking)
-        f = kernel(end.t, end.q, target, -1.0)[4]
+        f = geo.step(end.t, end.q, target, -1.0)[4]
         if f is not None:
             lu = (f, end.t, end.q)
     return ForwardResult(mech, end.t, end.q, True, it, residual,
-                         end.det_normalized, None, end, (t, q), lu)
+                         end.det_normalized, None, end, last, lu)
 
 
 # -- many poses, vectorized ---------------------------------------------------
