@@ -26,12 +26,17 @@ demo: $(STAMP)
 # The whole suite, on 3 workers (each with a ROS domain of its own); the
 # tests that share one node (xdist_group, see test/conftest.py) stay on one.
 # FPM_GUARD_SOAK=1 make test: the long soundness walks too (test/helpers.py).
+# Bytecode is cached (PYTHONDONTWRITEBYTECODE cleared): the suite starts some
+# 60 Python processes (nodes, CLI runs, workers), and each would compile the
+# package and pytest would rewrite every test module again.  The linters
+# skip the files that passed unchanged (test/test_lint.py; `make lint`
+# checks them all).
 test: $(STAMP)
-	$(PY) -m pytest -n 3 --dist loadgroup
+	PYTHONDONTWRITEBYTECODE= $(PY) -m pytest -n 3 --dist loadgroup
 
 # The edit loop: everything but the real-node, launch and colcon tests.
 quick: $(STAMP)
-	$(PY) -m pytest -n 3 --dist loadgroup --ignore=test/test_node.py \
+	PYTHONDONTWRITEBYTECODE= $(PY) -m pytest -n 3 --dist loadgroup --ignore=test/test_node.py \
 	  --ignore=test/test_node_hostile.py --ignore=test/test_node_attack.py \
 	  --ignore=test/test_node_outputs.py --ignore=test/test_launch.py \
 	  --ignore=test/test_colcon.py
@@ -39,9 +44,10 @@ quick: $(STAMP)
 bench: $(STAMP)
 	$(PY) bench/core.py
 
-# ament flake8 and pep257 over the package, tests, bench and launch file.
+# ament flake8 and pep257 over the package, tests, bench and launch file,
+# every file (no cache).
 lint: $(STAMP)
-	$(PY) -m pytest -q test/test_lint.py
+	FPM_GUARD_LINT_CACHE=0 $(PY) -m pytest -q test/test_lint.py
 
 clean:
 	rm -rf $(VENV) build install log .pytest_cache
