@@ -13,6 +13,7 @@ import hashlib
 from importlib import metadata
 import os
 from pathlib import Path
+import sys
 
 import pytest
 
@@ -47,8 +48,8 @@ def python_files():
 
 
 def _tool_key(name, extra):
-    """Return a digest of the linters' versions, configuration and args."""
-    h = hashlib.sha256(name.encode())
+    """Return a digest of Python's and the linters' versions and setup."""
+    h = hashlib.sha256(f'{name};{sys.version}'.encode())
     for dist in LINTERS:
         try:
             h.update(f'{dist}={metadata.version(dist)};'.encode())
