@@ -80,14 +80,15 @@ def test_installed_guard_runs_from_the_install(workspace):
 
 
 def test_colcon_test_runs_the_suite_with_pytest(workspace):
-    # a subset (the whole suite would run this test again): colcon finds
-    # pytest through the package's test extra, runs it against the
-    # install, and test-result counts the tests
+    # a subset (the whole suite would run this test again, and it runs
+    # in the suite already): colcon finds pytest through the package's
+    # test extra, runs it against the install, and test-result counts the
+    # tests.  test_cli holds the tests that depend on where the package
+    # and its console script are installed.
     env = dict(os.environ)
     proc = subprocess.run(
         [str(COLCON), 'test', '--base-paths', 'src', '--pytest-args',
-         'test/test_core.py', 'test/test_guard.py', 'test/test_cli.py', '-p',
-         'no:cacheprovider'],
+         'test/test_guard.py', 'test/test_cli.py', '-p', 'no:cacheprovider'],
         cwd=workspace, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     result = subprocess.run(
@@ -95,7 +96,7 @@ def test_colcon_test_runs_the_suite_with_pytest(workspace):
          '--verbose'], cwd=workspace, capture_output=True, text=True,
         timeout=60)
     summary = result.stdout.strip().splitlines()[-1]
-    # "Summary: 113 tests, 0 errors, 0 failures, 0 skipped"
+    # "Summary: 49 tests, 0 errors, 0 failures, 0 skipped"
     assert result.returncode == 0, result.stdout + result.stderr
     tests, errors, failures = (int(summary.split()[k]) for k in (1, 3, 5))
-    assert tests >= 100 and errors == 0 and failures == 0, result.stdout
+    assert tests >= 30 and errors == 0 and failures == 0, result.stdout
