@@ -5,6 +5,7 @@ pose (inverse kinematics), the rotation of a quaternion and ``det J`` from
 numpy's own determinant of the Jacobian built here from the definition.
 """
 
+import dataclasses
 import io
 import json
 from pathlib import Path
@@ -13,6 +14,7 @@ from fpm_guard.core import Mechanism
 from fpm_guard.core.forward import check_lengths
 from fpm_guard.core.forward import forward
 from fpm_guard.core.forward import forward_batch
+from fpm_guard.core.segment import SignCheck
 from helpers import quaternion_product
 from helpers import random_mechanism
 from helpers import random_pose
@@ -638,6 +640,173 @@ def test_newton_step_against_the_definition():
             assert d2 == pytest.approx(np.linalg.det(m2), rel=1e-7)
             assert chord(*pose, target.tolist(), 1.0, other)[2:] == (None,
                                                                      None)
+
+
+def _same(a, b):
+    """Two ForwardResults equal field by field, the bits of every float."""
+    def ev(e):
+        return None if e is None else (e.t, e.q, e.x, e.polynomial, e.det_j,
+                                       e.det_normalized, e.lengths,
+                                       e.polynomial_error, e.certain)
+    fa = (a.position, a.orientation, a.converged, a.iterations,
+          repr(a.residual), repr(a.det_normalized), a.reason, a.last,
+          a.factors, ev(a.evaluation))
+    fb = (b.position, b.orientation, b.converged, b.iterations,
+          repr(b.residual), repr(b.det_normalized), b.reason, b.last,
+          b.factors, ev(b.evaluation))
+    return fa == fb
+
+
+def _tracking_cases(rng):
+    """Yield ``(mech, lengths, near, options)``: tracking steps of all kinds.
+
+    Random walks of 1e-6 to 1e-2 (m, about 10x that in rad) on the three
+    bundled geometries and two random ones, the demo's twist towards,
+    about and across the Fichter locus (to 1e-9 deg), lengths beyond the
+    fold, a few iteration limits and tolerances, and chord steps handed a
+    factorization of the other branch (wrong signs of det).
+    """
+    mechs = [Mechanism.from_file(p) for p in GEOMETRIES] + [
+        random_mechanism(np.random.default_rng(s)) for s in (1, 2)]
+    for mech in mechs:
+        for scale in (1e-6, 1e-5, 1e-4, 1e-3, 1e-2):
+            t = np.array(mech.home_position, dtype=float)
+            q = np.array(mech.home_orientation, dtype=float)
+            kept = forward(mech, ik(mech, t, q), near=(t, q))
+            for _ in range(25):
+                t = t + rng.normal(scale=scale, size=3)
+                q = quaternion_product(random_quaternion(rng, 10 * scale), q)
+                lengths = ik(mech, t, q)
+                options = {}
+                if rng.uniform() < 0.1:
+                    options = {'max_iterations': int(rng.integers(0, 3))}
+                elif rng.uniform() < 0.1:
+                    options = {'tolerance': float(10 ** rng.uniform(-17, -8))}
+                r = yield mech, lengths, kept, options
+                if r.converged:
+                    kept = r
+        for _ in range(8):
+            # jumps: capped steps, halvings, other assembly modes
+            t, q = random_pose(rng, 0.8)
+            t = t - [0.0, 0.0, 0.4] + mech.home_position
+            yield mech, ik(mech, t, quaternion_product(
+                mech.home_orientation, q)), kept, {}
+    mech = mechs[0]
+    tt, qa, qb = _twist_path(mech)
+    s0 = _singular_point(mech, (tt, qa), (tt, qb))
+    s = np.concatenate([np.linspace(s0 - 0.05, s0 - 1e-4, 20),
+                        s0 + rng.normal(scale=1e-3, size=30),
+                        s0 + rng.normal(scale=1e-7, size=30),
+                        np.linspace(s0 + 0.05, s0 - 0.05, 20)])
+    qs = qa + s[:, None] * (qb - qa)
+    qs /= np.linalg.norm(qs, axis=1, keepdims=True)
+    kept = forward(mech, ik(mech, tt, qs[0]), near=(tt, qs[0]))
+    for v in qs[1:]:
+        r = yield mech, ik(mech, tt + rng.normal(scale=1e-4, size=3), v), \
+            kept, {}
+        if r.converged:
+            kept = r
+    q_s = qa + s0 * (qb - qa)
+    q_s /= np.linalg.norm(q_s)
+    p = tt + mech.platform_points @ rot(q_s).T
+    u = p - mech.base_points
+    rows = np.hstack([u, np.cross(p - tt, u)]) / np.linalg.norm(
+        u, axis=1)[:, None]
+    w = np.linalg.svd(rows.T)[2][-1]
+    near = forward(mech, ik(mech, tt, qs[19]), near=(tt, qs[19]))
+    for eps in (1e-4, 1e-6, 0.0, -1e-6, -1e-4):
+        yield mech, ik(mech, tt, q_s) + eps * w, near, {}
+    q_b = qa + s0 * 1.01 * (qb - qa)
+    q_b /= np.linalg.norm(q_b)
+    across = forward(mech, ik(mech, tt, q_b), near=(tt, q_b))
+    assert np.sign(det_n(mech, tt, q_b)) != np.sign(det_n(mech, *near.last))
+    for _ in range(20):
+        # chord steps with the other branch's matrix, labelled as ours
+        fake = dataclasses.replace(near, factors=(
+            across.factors[0], near.evaluation.t, near.evaluation.q))
+        v = qs[19] + rng.normal(scale=1e-3, size=4)
+        yield mech, ik(mech, tt, v / np.linalg.norm(v)), fake, {}
+    # Proofs that fail after chord steps: solved again by Newton steps
+    # only (a segment refused for half of the answers, by their bits).
+    flaky = Mechanism.from_file(GEOMETRIES[0])
+    check_step = flaky.check_step
+
+    def refuse_some(start, end, *args, **kw):
+        if hash(end.t) % 2:
+            return SignCheck('touch', 0, [], [0.5])
+        return check_step(start, end, *args, **kw)
+    flaky.check_step = refuse_some
+    t, q = np.array(tt), qs[0]
+    kept = forward(flaky, ik(flaky, t, q), near=(t, q))
+    for _ in range(40):
+        t = t + rng.normal(scale=1e-4, size=3)
+        q = quaternion_product(random_quaternion(rng, 1e-3), q)
+        r = yield flaky, ik(flaky, t, q), kept, {}
+        if r.converged:
+            kept = r
+
+
+def test_fused_tracking_loop_is_the_reference_bit_for_bit():
+    """``geo.track`` (the fused loop) gives :func:`_reference`'s results.
+
+    Every field of every result the same bits (answers, iterations,
+    residuals, reasons, the kept factorization, the evaluation), on 750
+    tracking steps of all kinds, failures included; most of them taken by
+    the fused loop to the end (it hands the rest back).
+    """
+    from fpm_guard.core import forward as module
+    rng = np.random.default_rng(29)
+    cases = _tracking_cases(rng)
+    fused = handed = failed = 0
+    result = None
+    while True:
+        try:
+            mech, lengths, near, options = cases.send(result)
+        except StopIteration:
+            break
+        geo = module._geometry(mech)
+        tol = options.get('tolerance', geo.tolerance)
+        limit = options.get('max_iterations', module.MAX_ITERATIONS)
+        start = near.evaluation
+        target = module._check(geo, lengths, None)
+        # each from the same cache of box bounds (the proofs' certificate)
+        geo.certificate._box = None
+        ref = module._reference(mech, geo, target, start, tol, limit,
+                                near.factors)
+        geo.certificate._box = None
+        result = forward(mech, lengths, near=near, **options)
+        assert _same(result, ref), (result, ref)
+        out = geo.track(start, target, tol, near.factors,
+                        start.polynomial > 0.0, 0.01 * tol * geo.shortest,
+                        limit, mech.evaluate)
+        fused += out is not None
+        handed += out is None
+        failed += not result.converged
+    assert fused > 600 and handed > 40 and failed > 30, (fused, handed,
+                                                         failed)
+
+
+def test_start_lengths_are_the_kernels_bits():
+    """``evaluate``'s leg lengths are those of the kernels at its pose.
+
+    The fused loop's first chord step takes ``start.lengths`` for the
+    legs the chord kernel would compute at ``(start.t, start.q)``: with
+    the target equal to them, the kernels' residual is exactly zero.
+    """
+    from fpm_guard.core import forward as module
+    rng = np.random.default_rng(31)
+    mechs = [Mechanism.from_file(p) for p in GEOMETRIES] + [
+        random_mechanism(np.random.default_rng(s)) for s in range(3)]
+    for mech in mechs:
+        geo = module._geometry(mech)
+        for _ in range(300):
+            t = mech.home_position + rng.normal(scale=0.05, size=3)
+            q = quaternion_product(mech.home_orientation,
+                                   random_quaternion(rng, 1.0))
+            e = mech.evaluate(t, q * rng.uniform(0.5, 2.0))
+            legs = list(e.lengths)
+            assert geo.chord(e.t, e.q, legs, 1.0, None)[:2] == (0.0, 0.0)
+            assert geo.step(e.t, e.q, legs, 1.0)[:2] == (0.0, 0.0)
 
 
 # -- input ------------------------------------------------------------------------

@@ -166,6 +166,14 @@ class _Geometry:
         self.step = _compile(_step_source(self.legs), 'step')
         #: A chord step (an earlier step's factorization).
         self.chord = _compile(_chord_source(self.legs), 'chord')
+        #: :func:`_iterate`'s loop on these two kernels' lines, while each
+        #: step is taken whole (:func:`_track_source`).  Used only with
+        #: the kernels it was written with: where ``step`` or ``chord`` is
+        #: replaced (instrumented), :func:`_iterate` calls them.
+        self.track = _compile(_track_source(
+            self.legs, self.scale2, self.near2, self.move2, self.turn2),
+            'track')
+        self.kernels = (self.step, self.chord)
         #: ``a_i``'s components as three (6, 1) columns.
         self.platform_columns = tuple(
             np.ascontiguousarray(plat[:, j])[:, None] for j in range(3))
@@ -420,14 +428,12 @@ def _solve_source():
     return '\n'.join(lines) + '\n'
 
 
-def _pose_lines(add):
-    """Emit the pose's locals: ``t1 .. t3``, ``R``'s ``r00 .. r22``, ``l0 .. l5``.
+def _rotation_lines(add):
+    """Emit ``R``'s ``r00 .. r22`` from the quaternion's ``x, y, z, w``.
 
-    ``R`` by the expressions of
+    The expressions of
     :func:`fpm_guard.core.rotations.matrix_from_quaternion_floats`.
     """
-    add('t1, t2, t3 = t')
-    add('x, y, z, w = q')
     add('r00 = 1 - 2 * (y * y + z * z)')
     add('r01 = 2 * (x * y - z * w)')
     add('r02 = 2 * (x * z + y * w)')
@@ -437,6 +443,13 @@ def _pose_lines(add):
     add('r20 = 2 * (x * z - y * w)')
     add('r21 = 2 * (y * z + x * w)')
     add('r22 = 1 - 2 * (x * x + y * y)')
+
+
+def _pose_lines(add):
+    """Emit the pose's locals: ``t1 .. t3``, ``R``'s ``r00 .. r22``, ``l0 .. l5``."""
+    add('t1, t2, t3 = t')
+    add('x, y, z, w = q')
+    _rotation_lines(add)
     add('l0, l1, l2, l3, l4, l5 = target')
 
 
@@ -451,28 +464,18 @@ def _leg_lines(add, leg):
     add(f'uz = t3 + pz - {bz}')
 
 
-def _step_source(legs):
-    """Source of ``step(t, q, target, tol)``: one Newton step of one pose.
+def _row_lines(add, legs, fail, summary=True):
+    """Emit the Newton system's rows ``a{i}0 .. a{i}6`` and its residual.
 
-    At the pose ``(t, q)`` (``q`` a unit quaternion): the rows
-    ``(n_i, r_i x n_i)`` of ``D^-1 J^T`` with the right-hand side
-    ``e_i = l_i - d_i``, ``norm = sum e_i^2`` and ``worst = max |e_i|``;
-    when ``worst > tol``, the solution of the system and the determinant
-    of its matrix.  Returns ``(norm, worst, step, det)``: ``step`` None
-    and ``det`` None at a leg of zero length (``norm = worst = inf``) or
-    when ``worst <= tol`` (not solved); ``step`` None and ``det`` 0.0 at a
-    zero pivot column.
+    The rows ``(n_i, r_i x n_i)`` of ``D^-1 J^T`` with ``e_i = l_i - d_i``
+    as column 6, then (``summary``) ``norm = sum e_i^2`` and ``worst =
+    max |e_i|``; ``fail`` is run at a leg of zero length.
     """
-    lines = ['def step(t, q, target, tol):']
-
-    def add(line):
-        lines.append('    ' + line)
-    _pose_lines(add)
     for i, leg in enumerate(legs):
         _leg_lines(add, leg)
         add('d = sqrt(ux * ux + uy * uy + uz * uz)')
         add('if d == 0.0:')
-        add('    return inf, inf, None, None, None')
+        add(f'    {fail}')
         add('ux /= d')
         add('uy /= d')
         add('uz /= d')
@@ -483,8 +486,46 @@ def _step_source(legs):
         add(f'a{i}4 = pz * ux - px * uz')
         add(f'a{i}5 = px * uy - py * ux')
         add(f'a{i}6 = l{i} - d')
-    add('norm = ' + ' + '.join(f'a{i}6 * a{i}6' for i in range(6)))
-    add('worst = max(' + ', '.join(f'abs(a{i}6)' for i in range(6)) + ')')
+    if summary:
+        add('norm = ' + ' + '.join(f'a{i}6 * a{i}6' for i in range(6)))
+        add('worst = max(' + ', '.join(f'abs(a{i}6)' for i in range(6))
+            + ')')
+
+
+def _residual_lines(add, legs, summary=True):
+    """Emit a chord step's residual ``b0 .. b5``, ``norm`` and ``worst``.
+
+    The bits of :func:`_row_lines`' ``e_i``, ``norm`` and ``worst`` (those
+    two only with ``summary``).
+    """
+    for i, leg in enumerate(legs):
+        _leg_lines(add, leg)
+        add(f'b{i} = l{i} - sqrt(ux * ux + uy * uy + uz * uz)')
+    if summary:
+        add('norm = ' + ' + '.join(f'b{i} * b{i}' for i in range(6)))
+        add('worst = max(' + ', '.join(f'abs(b{i})' for i in range(6))
+            + ')')
+
+
+def _step_source(legs):
+    """Source of ``step(t, q, target, tol)``: one Newton step of one pose.
+
+    At the pose ``(t, q)`` (``q`` a unit quaternion): the rows
+    ``(n_i, r_i x n_i)`` of ``D^-1 J^T`` with the right-hand side
+    ``e_i = l_i - d_i``, ``norm = sum e_i^2`` and ``worst = max |e_i|``;
+    when ``worst > tol``, the solution of the system and the determinant
+    of its matrix.  Returns ``(norm, worst, step, det, factors)``:
+    ``step``, ``det`` and ``factors`` None at a leg of zero length
+    (``norm = worst = inf``) or when ``worst <= tol`` (not solved);
+    ``step`` and ``factors`` None and ``det`` 0.0 at a zero pivot column;
+    else ``factors`` the factorization (:data:`FACTORS`).
+    """
+    lines = ['def step(t, q, target, tol):']
+
+    def add(line):
+        lines.append('    ' + line)
+    _pose_lines(add)
+    _row_lines(add, legs, 'return inf, inf, None, None, None')
     add('if worst <= tol:')
     add('    return norm, worst, None, None, None')
     elimination_lines(add, 'return norm, worst, None, 0.0, None',
@@ -507,11 +548,7 @@ def _chord_source(legs):
     def add(line):
         lines.append('    ' + line)
     _pose_lines(add)
-    for i, leg in enumerate(legs):
-        _leg_lines(add, leg)
-        add(f'b{i} = l{i} - sqrt(ux * ux + uy * uy + uz * uz)')
-    add('norm = ' + ' + '.join(f'b{i} * b{i}' for i in range(6)))
-    add('worst = max(' + ', '.join(f'abs(b{i})' for i in range(6)) + ')')
+    _residual_lines(add, legs)
     add('if worst <= tol:')
     add('    return norm, worst, None, None')
     add('(' + ', '.join(FACTORS) + ',) = factors')
@@ -520,8 +557,179 @@ def _chord_source(legs):
     return '\n'.join(lines) + '\n'
 
 
+def _worst_lines(add, names, out='worst'):
+    """Emit ``out = max(abs(e) for e in names)`` without calls.
+
+    The comparisons of ``max`` in its order (the first of equal values,
+    a NaN kept only in first place), and ``|e|`` as ``e if e >= 0.0 else
+    -e``: the bits of ``abs`` for every ``e`` but -0.0 (a residual ``l -
+    d`` or ``d - l`` with ``l > 0`` and ``d >= 0`` is +0.0 where it is
+    zero) and the sign of a NaN (which every comparison ignores).
+    """
+    first, *rest = names
+    add(f'{out} = {first} if {first} >= 0.0 else -{first}')
+    for e in rest:
+        add(f'v = {e} if {e} >= 0.0 else -{e}')
+        add(f'if v > {out}:')
+        add(f'    {out} = v')
+
+
+def _track_source(legs, scale2, near2, move2, turn2):
+    """Source of ``track(...)``: :func:`_iterate`'s loop in one function.
+
+    ``track(start, target, tol, lu, positive, small, limit, evaluate)``
+    runs the iteration of :func:`_iterate` (chord steps allowed) from the
+    start (a :class:`PoseEvaluation`, ``start.t``, ``start.q``) with the
+    last factorization ``lu`` (``(factors, t, q)`` or None), on the lines
+    of :func:`_step_source` and :func:`_chord_source` (so their bits), as
+    long as every step is taken whole: each accepted at once (the start's
+    sign of ``det``, a falling residual), none capped, the first iterate
+    within ``tol`` within it by its evaluation (``evaluate``,
+    :meth:`Mechanism.evaluate`), at most ``limit`` steps.  Returns
+    ``(end, iterations, residual, t, q, lu, chorded)`` (``chorded``: a
+    chord step was taken) as :func:`_iterate` hands them to
+    :func:`_conclude`; or None wherever :func:`_iterate` would do
+    anything else (halve a step, cap it, redo a chord step as a Newton
+    step, give up, ...): then :func:`_iterate` runs from the start.
+
+    At the start, a chord step takes the leg lengths ``start.lengths``:
+    :meth:`Mechanism.evaluate` computes them from ``start.t`` and
+    ``R(start.q)`` with the expressions of :func:`_leg_lines` (tested),
+    so they are the bits the chord step would compute.  ``scale2 ..
+    turn2``: the :class:`_Geometry` bounds, as literals.
+    """
+    lines = ['def track(start, target, tol, lu, positive, small, limit, '
+             'evaluate):']
+
+    def emit(indent):
+        return lambda line: lines.append(' ' * indent + line)
+    add, body, inner = emit(4), emit(8), emit(12)
+    add('t1, t2, t3 = start.t')
+    add('x, y, z, w = start.q')
+    add('l0, l1, l2, l3, l4, l5 = target')
+    add('have = lu is not None      # a factorization: lu[0] and its pose')
+    add('loaded = False             # lu[0] in the locals of FACTORS')
+    add('if have:')
+    add('    (lx, ly, lz), (la, lb, lc, ld) = lu[1], lu[2]')
+    add('chorded = False')
+    add("last = None                # the last accepted iterate's norm")
+    add('it = 0')
+    add('while True:')
+    # the chord test of _iterate, its expression (8 scale2 a literal;
+    # abs and min written out: the same comparisons, and 1.0 - m is the
+    # same for m = -0.0 as for 0.0)
+    body('near = False')
+    body('if have:')
+    body('    dx, dy, dz = t1 - lx, t2 - ly, t3 - lz')
+    body('    dot = x * la + y * lb + z * lc + w * ld')
+    body('    if not dot >= 0.0:')
+    body('        dot = -dot')
+    body('    if 1.0 < dot:')
+    body('        dot = 1.0')
+    body('    near = dx * dx + dy * dy + dz * dz + '
+         f'{8.0 * scale2!r} * (1.0 - dot) <= {near2!r}')
+    body('if near:')
+    inner('chorded = True')
+    inner('if it:')
+    for line in _lines_of(_rotation_lines):
+        inner('    ' + line)
+    for line in _lines_of(lambda a: _residual_lines(a, legs, False)):
+        inner('    ' + line)
+    inner('else:                    # at the start: its own leg lengths')
+    inner('    d0, d1, d2, d3, d4, d5 = start.lengths')
+    for i in range(6):
+        inner(f'    b{i} = l{i} - d{i}')
+    inner('norm = ' + ' + '.join(f'b{i} * b{i}' for i in range(6)))
+    for line in _lines_of(lambda a: _worst_lines(
+            a, [f'b{i}' for i in range(6)])):
+        inner(line)
+    body('else:')
+    for line in _lines_of(_rotation_lines):
+        inner(line)
+    for line in _lines_of(lambda a: _row_lines(a, legs, 'return None',
+                                               False)):
+        inner(line)
+    inner('norm = ' + ' + '.join(f'a{i}6 * a{i}6' for i in range(6)))
+    for line in _lines_of(lambda a: _worst_lines(
+            a, [f'a{i}6' for i in range(6)])):
+        inner(line)
+    body('if worst <= tol:')
+    _answer_lines(body, 'return None        # the step is needed after all')
+    body('if it >= limit:')
+    body('    return None')
+    body('if near:')
+    inner('if not loaded:')
+    inner('    (' + ', '.join(FACTORS) + ',) = lu[0]')
+    inner('    loaded = True')
+    for line in _lines_of(resolve_lines):
+        inner(line)
+    body('else:')
+    for line in _lines_of(lambda a: elimination_lines(
+            a, 'return None', record=True)):
+        inner(line)
+    # The factorization is now in the locals, for the chord steps (a
+    # Newton branch overwrites its rows only to solve anew, or to stop).
+    inner('have = loaded = True')
+    inner('lx, ly, lz, la, lb, lc, ld = t1, t2, t3, x, y, z, w')
+    inner('lu = ((' + ', '.join(FACTORS) + '), (lx, ly, lz), '
+          '(la, lb, lc, ld))')
+    body('if (det > 0.0) != positive or not (last is None or norm < last):')
+    body('    return None')
+    body('last = norm')
+    body('move = x0 * x0 + x1 * x1 + x2 * x2')
+    body('turn = x3 * x3 + x4 * x4 + x5 * x5')
+    body(f'if move > {move2!r} or turn > {turn2!r}:')
+    body('    return None')
+    body(f'tiny = move + turn * {scale2!r} <= small')
+    # _iterate's step with lam = 1.0, its expressions
+    body('t1, t2, t3 = t1 + 1.0 * x0, t2 + 1.0 * x1, t3 + 1.0 * x2')
+    body('hx, hy, hz = 0.5 * 1.0 * x3, 0.5 * 1.0 * x4, 0.5 * 1.0 * x5')
+    body('nx = x + hx * w + hy * z - hz * y')
+    body('ny = y + hy * w + hz * x - hx * z')
+    body('nz = z + hz * w + hx * y - hy * x')
+    body('nw = w - hx * x - hy * y - hz * z')
+    body('n = sqrt(nx * nx + ny * ny + nz * nz + nw * nw)')
+    body('x, y, z, w = nx / n, ny / n, nz / n, nw / n')
+    body('it += 1')
+    body('if tiny:')
+    _answer_lines(body, 'continue')
+    add('return end, it, residual, (t1, t2, t3), (x, y, z, w), lu, chorded')
+    return '\n'.join(lines) + '\n'
+
+
+def _answer_lines(add, otherwise):
+    """Emit the evaluation of the iterate and its residual (indented once).
+
+    ``break`` where the residual is within ``tol``, ``otherwise`` where it
+    is not, ``return None`` where :meth:`Mechanism.evaluate` refuses the
+    pose.  The residual ``max |d_i - l_i|`` written out
+    (:func:`_worst_lines`).
+    """
+    add('    try:')
+    add('        end = evaluate((t1, t2, t3), (x, y, z, w))')
+    add('    except ValueError:')
+    add('        return None')
+    add('    d0, d1, d2, d3, d4, d5 = end.lengths')
+    for i in range(6):
+        add(f'    e{i} = d{i} - l{i}')
+    for line in _lines_of(lambda a: _worst_lines(
+            a, [f'e{i}' for i in range(6)], 'residual')):
+        add('    ' + line)
+    add('    if not residual <= tol:')
+    add(f'        {otherwise}')
+    add('    break')
+
+
+def _lines_of(emit):
+    """Return the lines that ``emit(add)`` emits, as a list."""
+    out = []
+    emit(out.append)
+    return out
+
+
 def _compile(source, name):
-    return compile_source(source, name, {'sqrt': math.sqrt, 'inf': math.inf})
+    return compile_source(source, name, {'sqrt': math.sqrt, 'inf': math.inf,
+                                         'sub': sub})
 
 
 _SOLVE = []
@@ -671,6 +879,27 @@ def _tolerance(geo, tolerance):
 
 
 def _forward(mech, geo, target, start, tol, max_iterations, factors=None):
+    if start.certain and geo.kernels[0] is geo.step and \
+            geo.kernels[1] is geo.chord:
+        # The common case in one generated function (the same bits as
+        # _iterate, which it leaves to wherever it would branch off).
+        positive = start.polynomial > 0.0
+        out = geo.track(start, target, tol, factors, positive,
+                        0.01 * tol * geo.shortest, max_iterations,
+                        mech.evaluate)
+        if out is not None:
+            end, it, residual, t, q, lu, chorded = out
+            result = _conclude(mech, geo, target, start, positive, end, it,
+                               residual, (t, q), lu)
+            if result.converged or not chorded:
+                return result
+            return _iterate(mech, geo, target, start, tol, max_iterations,
+                            None, None)
+    return _reference(mech, geo, target, start, tol, max_iterations, factors)
+
+
+def _reference(mech, geo, target, start, tol, max_iterations, factors):
+    """Run :func:`_forward` without the fused loop (``geo.track``)."""
     trace = []
     result = _iterate(mech, geo, target, start, tol, max_iterations, factors,
                       trace)
