@@ -864,8 +864,24 @@ def forward(mechanism, lengths, near=None, tolerance=None,
         start = _start(mechanism, near)
         factors = near.factors if isinstance(near, ForwardResult) and \
             near.mechanism is mechanism else None
-    return _forward(mechanism, geo, target, start, tol, int(max_iterations),
-                    factors)
+    limit = int(max_iterations)
+    if start.certain and geo.kernels[0] is geo.step and \
+            geo.kernels[1] is geo.chord:
+        # The common case in one generated function (the same bits as
+        # _iterate, which it leaves to wherever it would branch off).
+        positive = start.polynomial > 0.0
+        out = geo.track(start, target, tol, factors, positive,
+                        0.01 * tol * geo.shortest, limit,
+                        mechanism.evaluate)
+        if out is not None:
+            end, it, residual, t, q, lu, chorded = out
+            result = _conclude(mechanism, geo, target, start, positive, end,
+                               it, residual, (t, q), lu)
+            if result.converged or not chorded:
+                return result
+            return _iterate(mechanism, geo, target, start, tol, limit, None,
+                            None)
+    return _reference(mechanism, geo, target, start, tol, limit, factors)
 
 
 def _tolerance(geo, tolerance):
@@ -878,28 +894,12 @@ def _tolerance(geo, tolerance):
     return tol
 
 
-def _forward(mech, geo, target, start, tol, max_iterations, factors=None):
-    if start.certain and geo.kernels[0] is geo.step and \
-            geo.kernels[1] is geo.chord:
-        # The common case in one generated function (the same bits as
-        # _iterate, which it leaves to wherever it would branch off).
-        positive = start.polynomial > 0.0
-        out = geo.track(start, target, tol, factors, positive,
-                        0.01 * tol * geo.shortest, max_iterations,
-                        mech.evaluate)
-        if out is not None:
-            end, it, residual, t, q, lu, chorded = out
-            result = _conclude(mech, geo, target, start, positive, end, it,
-                               residual, (t, q), lu)
-            if result.converged or not chorded:
-                return result
-            return _iterate(mech, geo, target, start, tol, max_iterations,
-                            None, None)
-    return _reference(mech, geo, target, start, tol, max_iterations, factors)
-
-
 def _reference(mech, geo, target, start, tol, max_iterations, factors):
-    """Run :func:`_forward` without the fused loop (``geo.track``)."""
+    """Run :func:`forward`'s iteration without the fused loop (``geo.track``).
+
+    :func:`_iterate` with chord steps, and where it took one and did not
+    converge, again with Newton steps only.
+    """
     trace = []
     result = _iterate(mech, geo, target, start, tol, max_iterations, factors,
                       trace)
