@@ -20,6 +20,12 @@ The tests that share one node are put in one ``xdist_group``
 (:func:`pytest_collection_modifyitems`), as the hostile stream is: with
 ``--dist loadgroup`` (``make test``) each group runs on one worker.
 
+The test files run heaviest first: each run stores the seconds every file
+took in pytest's cache (``.pytest_cache``), and the next run sorts the
+files by them (:func:`pytest_collection_modifyitems`), so that the xdist
+workers do not end the run waiting for one of them on a long test.  The
+order within a file stays as written; a fresh clone runs in file order.
+
 A shared ``ros`` fixture (module scope) initializes rclpy for the tests
 that talk to a node.
 """
@@ -113,16 +119,49 @@ def ros():
     rclpy.try_shutdown()
 
 
-def pytest_collection_modifyitems(config, items):
-    """Put the tests on ``test_node.py``'s shared node in one xdist group.
+#: Where the seconds of each test file are kept in pytest's cache.
+DURATIONS_KEY = 'fpm_guard/file_seconds'
+#: The seconds of each test file in this run (the controller's reports).
+_seconds = {}
 
-    Its node is a module fixture: under xdist's default ``load``
-    distribution each worker that gets one of these tests starts a node
-    of its own; ``--dist loadgroup`` sends the group to one worker and
-    spreads the rest as ``load`` does.
+
+def pytest_collection_modifyitems(config, items):
+    """Order the files heaviest first; group ``test_node``'s shared node.
+
+    The files are sorted by the seconds they took in the last run (stable:
+    the tests of a file stay together and in order; unknown files last).
+    Every xdist worker reads the same cache, so all collect one order.
+
+    The shared node of ``test_node.py`` is a module fixture: under xdist's
+    default ``load`` distribution each worker that gets one of its tests
+    starts a node of its own; ``--dist loadgroup`` sends the group to one
+    worker and spreads the rest as ``load`` does.
     """
+    cache = getattr(config, 'cache', None)
+    last = cache.get(DURATIONS_KEY, {}) if cache is not None else {}
+    if isinstance(last, dict) and last:
+        items.sort(key=lambda item: -float(
+            last.get(item.nodeid.split('::')[0], 0.0)))
     for item in items:
         module = getattr(item, 'module', None)
         if module is not None and module.__name__ == 'test_node' and (
                 'shared' in item.fixturenames):
             item.add_marker(pytest.mark.xdist_group('test_node_shared'))
+
+
+def pytest_runtest_logreport(report):
+    """Add up the seconds of each test file (setup, call and teardown)."""
+    path = report.nodeid.split('::')[0]
+    _seconds[path] = _seconds.get(path, 0.0) + float(report.duration)
+
+
+def pytest_sessionfinish(session):
+    """Keep this run's seconds per file for the next run's order."""
+    cache = getattr(session.config, 'cache', None)
+    if cache is None or hasattr(session.config, 'workerinput') or (
+            not _seconds):
+        return
+    last = cache.get(DURATIONS_KEY, {})
+    merged = dict(last) if isinstance(last, dict) else {}
+    merged.update({k: round(v, 3) for k, v in _seconds.items()})
+    cache.set(DURATIONS_KEY, merged)

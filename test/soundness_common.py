@@ -166,7 +166,7 @@ class Judge:
         for i in range(0, len(t), self.chunk):
             ti, xi = t[i:i + self.chunk], x[i:i + self.chunk]
             r = self.Rh @ rodrigues_matrix(xi)
-            ra = np.einsum('npq,iq->nip', r, self.A)        # R a_i
+            ra = np.matmul(self.A, r.transpose(0, 2, 1))     # R a_i
             jt = np.empty(ra.shape[:2] + (6,), dtype=ra.dtype)
             u = jt[..., :3]
             np.add(ti[:, None, :], ra, out=u)
