@@ -681,9 +681,10 @@ def _track_source(legs, scale2, near2, move2, turn2):
     body(f'if move > {move2!r} or turn > {turn2!r}:')
     body('    return None')
     body(f'tiny = move + turn * {scale2!r} <= small')
-    # _iterate's step with lam = 1.0, its expressions
-    body('t1, t2, t3 = t1 + 1.0 * x0, t2 + 1.0 * x1, t3 + 1.0 * x2')
-    body('hx, hy, hz = 0.5 * 1.0 * x3, 0.5 * 1.0 * x4, 0.5 * 1.0 * x5')
+    # _iterate's step with lam = 1.0, its expressions (1.0 * s is s, and
+    # 0.5 * 1.0 * s is 0.5 * s, bit for bit)
+    body('t1, t2, t3 = t1 + x0, t2 + x1, t3 + x2')
+    body('hx, hy, hz = 0.5 * x3, 0.5 * x4, 0.5 * x5')
     body('nx = x + hx * w + hy * z - hz * y')
     body('ny = y + hy * w + hz * x - hx * z')
     body('nz = z + hz * w + hx * y - hy * x')
