@@ -584,8 +584,11 @@ def _track_source(legs, scale2, near2, move2, turn2):
     of :func:`_step_source` and :func:`_chord_source` (so their bits), as
     long as every step is taken whole: each accepted at once (the start's
     sign of ``det``, a falling residual), none capped, the first iterate
-    within ``tol`` within it by its evaluation (``evaluate``,
-    :meth:`Mechanism.evaluate`), at most ``limit`` steps.  Returns
+    within ``tol`` within it by its evaluation (``evaluate``:
+    ``Mechanism._evaluate``, :meth:`Mechanism.evaluate` of a position that
+    is a tuple of finite floats; any error it raises hands the pose back
+    to :func:`_iterate` and so to :meth:`Mechanism.evaluate`'s own
+    message), at most ``limit`` steps.  Returns
     ``(end, iterations, residual, t, q, lu, chorded)`` (``chorded``: a
     chord step was taken) as :func:`_iterate` hands them to
     :func:`_conclude`; or None wherever :func:`_iterate` would do
@@ -873,7 +876,7 @@ def forward(mechanism, lengths, near=None, tolerance=None,
         positive = start.polynomial > 0.0
         out = geo.track(start, target, tol, factors, positive,
                         0.01 * tol * geo.shortest, limit,
-                        mechanism.evaluate)
+                        mechanism._evaluate)
         if out is not None:
             end, it, residual, t, q, lu, chorded = out
             result = _conclude(mechanism, geo, target, start, positive, end,

@@ -401,7 +401,15 @@ class Mechanism:
         RepresentationSingularityError
             The orientation is a half turn from home.
         """
-        t = tuple(_floats(position, 3, 'position'))
+        return self._evaluate(tuple(_floats(position, 3, 'position')),
+                              orientation)
+
+    def _evaluate(self, t, orientation):
+        """Return :meth:`evaluate` of a position given as 3 finite floats.
+
+        ``t`` a tuple of 3 finite floats (the forward kinematics'
+        iterates): the same computation, without the copy and its checks.
+        """
         t1, t2, t3 = t
         reach = abs(t1) + abs(t2) + abs(t3)
         if not reach <= self.position_limit:
