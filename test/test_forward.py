@@ -661,10 +661,14 @@ def _tracking_cases(rng):
     """Yield ``(mech, lengths, near, options)``: tracking steps of all kinds.
 
     Random walks of 1e-6 to 1e-2 (m, about 10x that in rad) on the three
-    bundled geometries and two random ones, the demo's twist towards,
-    about and across the Fichter locus (to 1e-9 deg), lengths beyond the
-    fold, a few iteration limits and tolerances, and chord steps handed a
-    factorization of the other branch (wrong signs of det).
+    bundled geometries and two random ones, with a few iteration limits
+    and tolerances, and jumps from each walk's last answer (capped and
+    halved steps, other assembly modes); the demo's twist towards, about
+    (to 1e-7 of the twist) and across the Fichter locus; lengths beyond
+    the fold; chord steps handed a factorization of the other branch
+    (wrong signs of det); proofs refused after chord steps (solved again
+    with Newton steps only).  Each ``send`` of the previous result gets
+    the next case.
     """
     mechs = [Mechanism.from_file(p) for p in GEOMETRIES] + [
         random_mechanism(np.random.default_rng(s)) for s in (1, 2)]
@@ -673,7 +677,7 @@ def _tracking_cases(rng):
             t = np.array(mech.home_position, dtype=float)
             q = np.array(mech.home_orientation, dtype=float)
             kept = forward(mech, ik(mech, t, q), near=(t, q))
-            for _ in range(25):
+            for _ in range(80):
                 t = t + rng.normal(scale=scale, size=3)
                 q = quaternion_product(random_quaternion(rng, 10 * scale), q)
                 lengths = ik(mech, t, q)
@@ -750,9 +754,9 @@ def test_fused_tracking_loop_is_the_reference_bit_for_bit():
     """``geo.track`` (the fused loop) gives :func:`_reference`'s results.
 
     Every field of every result the same bits (answers, iterations,
-    residuals, reasons, the kept factorization, the evaluation), on 750
-    tracking steps of all kinds, failures included; most of them taken by
-    the fused loop to the end (it hands the rest back).
+    residuals, reasons, the kept factorization, the evaluation), on 2,200
+    tracking steps of all kinds, 160 failures included; most of them taken
+    by the fused loop to the end (it hands the rest back).
     """
     from fpm_guard.core import forward as module
     rng = np.random.default_rng(29)
@@ -778,12 +782,12 @@ def test_fused_tracking_loop_is_the_reference_bit_for_bit():
         assert _same(result, ref), (result, ref)
         out = geo.track(start, target, tol, near.factors,
                         start.polynomial > 0.0, 0.01 * tol * geo.shortest,
-                        limit, mech.evaluate)
+                        limit, mech._evaluate)
         fused += out is not None
         handed += out is None
         failed += not result.converged
-    assert fused > 600 and handed > 40 and failed > 30, (fused, handed,
-                                                         failed)
+    assert fused > 1800 and handed > 150 and failed > 100, (
+        fused, handed, failed)
 
 
 def test_start_lengths_are_the_kernels_bits():
