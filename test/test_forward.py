@@ -540,7 +540,9 @@ def test_tracking_with_the_kept_factorization_is_newton():
     singularity and on a creeping platform, the answers equal those from
     ``near=(position, orientation)`` (Newton steps only) to the condition
     number times the tolerance, within one iteration, with the same
-    failures.
+    failures.  (The spy on ``geo.chord`` sends ``forward`` through
+    ``_iterate``; the fused loop's bits are ``_iterate``'s, tested
+    below.)
     """
     from fpm_guard.core import forward as module
     mech = Mechanism.from_file(GEOMETRIES[0])
