@@ -782,9 +782,9 @@ def test_fused_tracking_loop_is_the_reference_bit_for_bit():
         geo.certificate._box = None
         result = forward(mech, lengths, near=near, **options)
         assert _same(result, ref), (result, ref)
-        out = geo.track(start, target, tol, near.factors,
-                        start.polynomial > 0.0, 0.01 * tol * geo.shortest,
-                        limit, mech._evaluate)
+        out = geo.fused()(start, target, tol, near.factors,
+                          start.polynomial > 0.0, 0.01 * tol * geo.shortest,
+                          limit, mech._evaluate)
         fused += out is not None
         handed += out is None
         failed += not result.converged

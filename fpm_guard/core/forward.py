@@ -167,12 +167,11 @@ class _Geometry:
         #: A chord step (an earlier step's factorization).
         self.chord = _compile(_chord_source(self.legs), 'chord')
         #: :func:`_iterate`'s loop on these two kernels' lines, while each
-        #: step is taken whole (:func:`_track_source`).  Used only with
-        #: the kernels it was written with: where ``step`` or ``chord`` is
-        #: replaced (instrumented), :func:`_iterate` calls them.
-        self.track = _compile(_track_source(
-            self.legs, self.scale2, self.near2, self.move2, self.turn2),
-            'track')
+        #: step is taken whole (:func:`_track_source`), compiled on the
+        #: first single pose (:meth:`fused`).  Used only with the kernels
+        #: it was written with: where ``step`` or ``chord`` is replaced
+        #: (instrumented), :func:`_iterate` calls them.
+        self.track = None
         self.kernels = (self.step, self.chord)
         #: ``a_i``'s components as three (6, 1) columns.
         self.platform_columns = tuple(
@@ -186,6 +185,14 @@ class _Geometry:
         #: see an old or a new box, never half of one.
         self.certificate = StepCertificate(mech.polynomial,
                                            mech.characteristic_length)
+
+    def fused(self):
+        """Return :attr:`track`, compiled on the first call (5 ms)."""
+        if self.track is None:
+            self.track = _compile(_track_source(
+                self.legs, self.scale2, self.near2, self.move2, self.turn2),
+                'track')
+        return self.track
 
 
 def _geometry(mech):
@@ -874,9 +881,9 @@ def forward(mechanism, lengths, near=None, tolerance=None,
         # The common case in one generated function (the same bits as
         # _iterate, which it leaves to wherever it would branch off).
         positive = start.polynomial > 0.0
-        out = geo.track(start, target, tol, factors, positive,
-                        0.01 * tol * geo.shortest, limit,
-                        mechanism._evaluate)
+        track = geo.track or geo.fused()
+        out = track(start, target, tol, factors, positive,
+                    0.01 * tol * geo.shortest, limit, mechanism._evaluate)
         if out is not None:
             end, it, residual, t, q, lu, chorded = out
             result = _conclude(mechanism, geo, target, start, positive, end,
