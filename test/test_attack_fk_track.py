@@ -26,8 +26,14 @@ home ``x = v / w`` of ``conj(q_home) q`` and ``R = R_home R(x)`` with
 ``R(x) = (2 (x x^T + [x]_x) + (1 - x.x) I) / (1 + x.x)`` (MATH.md, Eq. 20)
 along the segment.
 
-Defects found are pinned as ``xfail(strict=True)`` tests (each says what
-is expected and what came).  ``FPM_GUARD_SOAK=1`` runs about 20 times the
+The defects this file found (2026-12-18) are fixed and its tests of them
+pass: a ZeroDivisionError of a capped step without rotation; a stale or
+foreign ``near.evaluation`` (a replaced pose, another mechanism's) and a
+duck-typed ``near`` trusted as the start; the fused loop bypassing an
+overridden ``evaluate``; a converged residual within the tolerance only
+on the rounded leg lengths (now within it plus ``LEG_ROUNDING``); a
+writable ``Mechanism`` whose caches kept the old joint centres; option
+errors other than ValueError.  ``FPM_GUARD_SOAK=1`` runs about 20 times the
 cases.  The tests can fail: ``test_the_judge_catches_wrong_answers`` is
 the judge's positive control, and these mutants (applied by a pytest
 plugin, by hand) each fail the walks or the jumps: in the fused loop
@@ -853,14 +859,6 @@ def test_alien_near_objects(near):
     judge(demo, r, lengths, near, {})
 
 
-@pytest.mark.xfail(strict=True, raises=AttributeError, reason=(
-    'forward.py:800-802 (_start) takes any object with the attributes '
-    'polynomial_error and certain, and no mechanism attribute, as a '
-    'PoseEvaluation of this mechanism: one with only those two gets '
-    "AttributeError ('polynomial') out of forward.py:883; one with t, q, "
-    'x, polynomial and lengths too is trusted as the start unchecked; '
-    'expected isinstance(near, PoseEvaluation) and near.mechanism is '
-    'mechanism, anything else re-evaluated or refused'))
 def test_duck_typed_evaluation_is_not_trusted():
     """An object that only looks like a PoseEvaluation, as near.
 
@@ -912,15 +910,6 @@ def test_the_judge_catches_wrong_answers():
         assert same(a, dataclasses.replace(a, **{f: v})) == f
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'forward.py:871-873 (and _start, forward.py:797-798, which '
-    'forward_batch uses too) take '
-    'near.evaluation as the start without checking that it is the pose '
-    'near reports (near.position / near.orientation) or of this mechanism: '
-    'a result whose pose was replaced (dataclasses.replace, or an '
-    'assignment to the mutable dataclass) starts from its old evaluation, '
-    'and the answer is proved joined to that pose, here across det J = 0 '
-    'from the pose near reports'))
 @pytest.mark.parametrize('how', ['replace', 'assign', 'foreign', 'batch'])
 def test_stale_evaluation_is_not_trusted(how):
     """A result at 91 degrees relabelled with the pose at 89 degrees.
@@ -960,12 +949,6 @@ def test_stale_evaluation_is_not_trusted(how):
         judge(demo, r, lengths, near, {})
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'Mechanism (mechanism.py:185-186) keeps base_points and '
-    'platform_points as writable arrays, and every cache keeps the old '
-    'geometry (forward.py _CACHE / _Geometry, Mechanism._legs, its '
-    'polynomial): after an in-place change, forward answers for the old '
-    'joint centres; expected the arrays read-only (ValueError on write)'))
 def test_mutated_mechanism():
     """A mechanism whose joint centres change in place after use.
 
@@ -987,12 +970,6 @@ def test_mutated_mechanism():
 
 # -- 5. options and steps at their edges ------------------------------------------
 
-@pytest.mark.xfail(strict=True, raises=ZeroDivisionError, reason=(
-    'forward.py:1012-1013 (_iterate) caps a step by min(0.5 scale / '
-    'sqrt(move), 0.5 / sqrt(turn)) when either bound is exceeded: a step '
-    'with no rotation at all (turn == 0.0, exact on the 3-2-1 fixture) '
-    'that exceeds the translation bound divides by zero; expected a '
-    'capped step (the term of a bound not exceeded left out, or inf)'))
 def test_capped_step_without_rotation():
     """A translation of 2 m (0.85 sizes) of the 3-2-1 fixture from home.
 
@@ -1020,17 +997,6 @@ NEAR_EDGE = ((-0.015109153942022231, 0.022398474886081297, 0.2782568509647181),
               0.2846114317265081, 0.3196892653593323, 0.3358186234496828))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'forward.py:898-905 (_tolerance) accepts any positive tolerance, and '
-    'the iteration and _conclude compare the computed residual (max |d_i '
-    '- l_i| of the rounded leg lengths) with it: the exact residual can '
-    'exceed the tolerance by the rounding of d_i (a few ulps, ~1e-16 m on '
-    '0.3 m legs). At 3e-15 m: computed 2.9976e-15, exact above 3e-15; at '
-    '1e-17 m and below (5e-324 included): converged with the computed '
-    'residual 0.0 and the exact one 4e-17 m. Expected: a tolerance below '
-    'what floats can prove refused (ValueError), and the comparison with '
-    'tol minus a bound on the rounding of the legs (or the claim documented '
-    'as on the computed lengths)'))
 @pytest.mark.parametrize('tol', [5e-324, 1e-300, 1e-17, 3e-15])
 def test_the_tolerance_is_met_exactly(tol):
     """A converged answer's exact residual is within the tolerance.
@@ -1094,15 +1060,6 @@ class Picky(Mechanism):
         return ev
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'forward.py:882-887: the fused loop evaluates its iterates and the '
-    'answer by mechanism._evaluate (passed at forward.py:886), where '
-    '_iterate calls mech.evaluate: a Mechanism subclass or instance that '
-    'overrides evaluate (a stricter check) is bypassed by the fused loop '
-    'only, and forward differs from _reference (here converged at z = '
-    '0.31 where _reference fails: the solution cannot be evaluated). '
-    'Expected: the fused loop only where evaluate is Mechanism.evaluate '
-    "(as for the kernels, geo.kernels), or evaluate's override honoured"))
 @pytest.mark.parametrize('how', ['subclass', 'instance'])
 def test_an_overridden_evaluate_is_honoured(how):
     """``forward`` is ``_reference`` with evaluate overridden.
@@ -1131,33 +1088,12 @@ def test_an_overridden_evaluate_is_honoured(how):
 
 
 @pytest.mark.parametrize('options, match', [
-    pytest.param({'tolerance': [1e-9]}, 'tolerance', marks=pytest.mark.xfail(
-        strict=True, raises=TypeError, reason=(
-            'forward.py:901 float(tolerance) lets TypeError escape'))),
-    pytest.param({'tolerance': 10 ** 400}, 'tolerance',
-                 marks=pytest.mark.xfail(strict=True, raises=OverflowError,
-                                         reason=('forward.py:901 '
-                                                 'float(tolerance) lets '
-                                                 'OverflowError escape'))),
-    pytest.param({'max_iterations': math.inf}, 'max_iterations',
-                 marks=pytest.mark.xfail(strict=True, raises=OverflowError,
-                                         reason=('forward.py:878 int('
-                                                 'max_iterations) is not '
-                                                 'checked'))),
-    pytest.param({'max_iterations': None}, 'max_iterations',
-                 marks=pytest.mark.xfail(strict=True, raises=TypeError,
-                                         reason=('forward.py:878 int('
-                                                 'max_iterations) is not '
-                                                 'checked'))),
-    pytest.param({'max_iterations': math.nan}, 'max_iterations',
-                 marks=pytest.mark.xfail(strict=True, reason=(
-                     'forward.py:878: "cannot convert float NaN to integer",'
-                     ' a ValueError that does not name max_iterations'))),
-    pytest.param({'limits': (0.0, 10 ** 400)}, 'limits',
-                 marks=pytest.mark.xfail(strict=True, raises=OverflowError,
-                                         reason=('forward.py:217-219 '
-                                                 '_limits catches TypeError '
-                                                 'and ValueError only'))),
+    ({'tolerance': [1e-9]}, 'tolerance'),
+    ({'tolerance': 10 ** 400}, 'tolerance'),
+    ({'max_iterations': math.inf}, 'max_iterations'),
+    ({'max_iterations': None}, 'max_iterations'),
+    ({'max_iterations': math.nan}, 'max_iterations'),
+    ({'limits': (0.0, 10 ** 400)}, 'limits'),
     ({'tolerance': -1.0}, 'tolerance'),
     ({'tolerance': math.nan}, 'tolerance'),
     ({'tolerance': math.inf}, 'tolerance'),

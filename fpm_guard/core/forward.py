@@ -49,11 +49,13 @@ import weakref
 from fpm_guard.core.batch import step_slopes
 from fpm_guard.core.certificate import StepCertificate
 from fpm_guard.core.classify import normalized_jacobian
+from fpm_guard.core.evaluation import PoseEvaluation
 from fpm_guard.core.jacobian import compile_source
 from fpm_guard.core.jacobian import det_normalized
 from fpm_guard.core.jacobian import elimination_lines
 from fpm_guard.core.jacobian import FACTORS
 from fpm_guard.core.jacobian import resolve_lines
+from fpm_guard.core.mechanism import Mechanism
 from fpm_guard.core.polynomial import SingularityPolynomial
 from fpm_guard.core.rotations import matrix_from_quaternion
 from fpm_guard.core.rotations import normalize_quaternions
@@ -63,6 +65,14 @@ import numpy as np
 #: Default residual tolerance: this fraction of the mechanism's size
 #: (``max(size, characteristic_length)``), metres.
 TOLERANCE = 1e-10
+
+#: A bound on the rounding of a computed leg length ``|t + R a - B|``
+#: against the exact length at the same pose: this fraction of ``|t|_1 +
+#: max |a_i|_1 + max |B_i|_1`` (16 unit roundoffs, for the rotation's
+#: entries, the three products and sums, the difference and the root).
+#: An answer converges only when its computed residual plus this bound
+#: is within the tolerance, so that the exact residual is too.
+LEG_ROUNDING = 2.0 ** -49
 
 #: Default bound on the Newton steps (accepted and rejected) of one pose.
 MAX_ITERATIONS = 60
@@ -119,6 +129,11 @@ AGREEMENT = 1e4
 
 _CACHE = weakref.WeakKeyDictionary()
 
+#: :meth:`Mechanism.evaluate` itself: the fused loop evaluates by
+#: ``Mechanism._evaluate``, so it runs only where ``evaluate`` is this one
+#: (not overridden by a subclass or on the instance).
+_PLAIN_EVALUATE = Mechanism.evaluate
+
 #: The last mechanism's entry of :data:`_CACHE` (a stream calls with one
 #: mechanism): ``(weakref.ref(mechanism), _Geometry)``, replaced whole.
 _LAST = [None]
@@ -140,6 +155,9 @@ class _Geometry:
         self.near2 = CHORD_LIMIT * CHORD_LIMIT * self.scale2
         self.move2 = MAX_TRANSLATION ** 2 * self.scale2
         self.turn2 = MAX_ROTATION ** 2
+        #: ``max |a_i|_1 + max |B_i|_1``, for :data:`LEG_ROUNDING`.
+        self.joint_reach = float(np.max(np.sum(np.abs(plat), axis=1))
+                                 + np.max(np.sum(np.abs(base), axis=1)))
         pairs = []
         for i in range(6):
             for j in range(i + 1, 6):
@@ -216,7 +234,7 @@ def _limits(limits, name='limits'):
         lower, upper = limits
         lo = np.broadcast_to(np.asarray(lower, dtype=float), (6,))
         hi = np.broadcast_to(np.asarray(upper, dtype=float), (6,))
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ValueError(f'{name}: expected (lower, upper), each one number '
                          'or 6 numbers') from None
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))
@@ -794,11 +812,11 @@ def _start(mechanism, near):
         if not near.converged:
             raise ValueError('near: a ForwardResult that did not converge '
                              'has no pose')
-        if near.evaluation is not None and near.mechanism is mechanism:
+        if _own_evaluation(mechanism, near):
             return near.evaluation
         return mechanism.evaluate(near.position, near.orientation)
-    if hasattr(near, 'polynomial_error') and hasattr(near, 'certain'):
-        if getattr(near, 'mechanism', mechanism) is mechanism:
+    if isinstance(near, PoseEvaluation):
+        if near.mechanism is mechanism:
             return near                 # a PoseEvaluation of this mechanism
         return mechanism.evaluate(near.t, near.q)
     try:
@@ -806,6 +824,21 @@ def _start(mechanism, near):
     except (TypeError, ValueError):
         raise ValueError('near: expected (position, orientation)') from None
     return mechanism.evaluate(position, orientation)
+
+
+def _own_evaluation(mechanism, near):
+    """Tell whether ``near.evaluation`` is the pose ``near`` reports.
+
+    A :class:`ForwardResult` made by :func:`_conclude` holds its answer's
+    evaluation, of this mechanism, with ``position`` and ``orientation``
+    its very ``t`` and ``q``; one whose pose was replaced since
+    (``dataclasses.replace``, an assignment), or that holds another
+    mechanism's evaluation, is evaluated again.
+    """
+    ev = near.evaluation
+    return ev is not None and near.mechanism is mechanism and \
+        ev.mechanism is mechanism and ev.t is near.position and \
+        ev.q is near.orientation
 
 
 def _evaluate(mech, t, q):
@@ -868,16 +901,19 @@ def forward(mechanism, lengths, near=None, tolerance=None,
     target = _check(geo, lengths,
                     None if limits is None else _limits(limits))
     tol = geo.tolerance if tolerance is None else _tolerance(geo, tolerance)
-    if type(near) is ForwardResult and near.mechanism is mechanism and \
-            near.converged and near.evaluation is not None:
+    if type(near) is ForwardResult and near.converged and \
+            _own_evaluation(mechanism, near):
         start, factors = near.evaluation, near.factors      # tracking
     else:
         start = _start(mechanism, near)
         factors = near.factors if isinstance(near, ForwardResult) and \
             near.mechanism is mechanism else None
-    limit = int(max_iterations)
+    limit = max_iterations if type(max_iterations) is int and \
+        max_iterations >= 0 else _iterations(max_iterations)
     if start.certain and geo.kernels[0] is geo.step and \
-            geo.kernels[1] is geo.chord:
+            geo.kernels[1] is geo.chord and \
+            type(mechanism).evaluate is _PLAIN_EVALUATE and \
+            'evaluate' not in mechanism.__dict__:
         # The common case in one generated function (the same bits as
         # _iterate, which it leaves to wherever it would branch off).
         positive = start.polynomial > 0.0
@@ -887,7 +923,7 @@ def forward(mechanism, lengths, near=None, tolerance=None,
         if out is not None:
             end, it, residual, t, q, lu, chorded = out
             result = _conclude(mechanism, geo, target, start, positive, end,
-                               it, residual, (t, q), lu)
+                               it, residual, (t, q), lu, tol)
             if result.converged or not chorded:
                 return result
             return _iterate(mechanism, geo, target, start, tol, limit, None,
@@ -898,11 +934,28 @@ def forward(mechanism, lengths, near=None, tolerance=None,
 def _tolerance(geo, tolerance):
     if tolerance is None:
         return geo.tolerance
-    tol = float(tolerance)
+    try:
+        tol = float(tolerance)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f'tolerance: expected a positive number, got '
+                         f'{tolerance!r}') from None
     if not tol > 0.0 or not math.isfinite(tol):
         raise ValueError(f'tolerance: expected a positive number, got '
                          f'{tolerance!r}')
     return tol
+
+
+def _iterations(max_iterations):
+    """``max_iterations`` as an int >= 0, or a ValueError that names it."""
+    try:
+        limit = int(max_iterations)
+        whole = limit == max_iterations
+    except (TypeError, ValueError, OverflowError):
+        whole = False
+    if not whole or limit < 0:
+        raise ValueError('max_iterations: expected a whole number >= 0, got '
+                         f'{max_iterations!r}')
+    return limit
 
 
 def _reference(mech, geo, target, start, tol, max_iterations, factors):
@@ -1009,8 +1062,11 @@ def _iterate(mech, geo, target, start, tol, max_iterations, factors,
             turn = s3 * s3 + s4 * s4 + s5 * s5
             lam = 1.0
             if move > move2 or turn > turn2:
-                lam = min(MAX_TRANSLATION * geo.scale / math.sqrt(move),
-                          MAX_ROTATION / math.sqrt(turn))
+                # (a bound not exceeded may be 0: no cap from it)
+                lam = min(MAX_TRANSLATION * geo.scale / math.sqrt(move)
+                          if move > move2 else 1.0,
+                          MAX_ROTATION / math.sqrt(turn)
+                          if turn > turn2 else 1.0)
             tiny = lam == 1.0 and move + turn * scale2 <= small
             base = (t, q, step, norm)
             halvings = 0
@@ -1055,17 +1111,25 @@ def _iterate(mech, geo, target, start, tol, max_iterations, factors,
             if residual <= tol:
                 break
     return _conclude(mech, geo, target, start, positive, end, it, residual,
-                     (t, q), lu)
+                     (t, q), lu, tol)
 
 
 def _conclude(mech, geo, target, start, positive, end, it, residual, last,
-              lu):
+              lu, tol):
     """Prove an answer within the tolerance; the result of :func:`_iterate`.
 
     ``end`` the answer's evaluation, ``last`` the iterate it was
     evaluated at, ``lu`` the last factorization (None: one is made at the
-    answer, for the next call).
+    answer, for the next call), ``residual`` its computed residual
+    (within ``tol``).
     """
+    t1, t2, t3 = end.t
+    rounding = LEG_ROUNDING * (abs(t1) + abs(t2) + abs(t3) + geo.joint_reach)
+    if not residual + rounding <= tol:
+        return _failure(mech, it, f'the residual ({residual:.3g} m) is within '
+                        f'the tolerance ({tol:.3g} m) only to the rounding of '
+                        f'the leg lengths ({rounding:.3g} m)', residual,
+                        end.det_normalized, last)
     if not end.certain:
         return _failure(mech, it, 'the solution cannot be told from '
                         'det J = 0', residual, end.det_normalized, last)
@@ -1152,6 +1216,8 @@ _REASONS = {
     8: 'the segment from the start to the solution is not proved clear of '
        'det J = 0',
     9: 'no converged previous pose to start from',
+    10: 'the residual is within the tolerance only to the rounding of the '
+        'leg lengths',
 }
 
 
@@ -1416,6 +1482,9 @@ def _finish(mech, geo, t, q, code, target, tol, positive):
     code[good & ~np.all(np.isfinite(x), axis=1)] = 6
     good = code == 0
     code[good & (residual > tol)] = 1
+    # within tol, but perhaps not exactly: see LEG_ROUNDING
+    rounding = LEG_ROUNDING * (np.sum(np.abs(t), axis=1) + geo.joint_reach)
+    code[(code == 0) & ~(residual + rounding <= tol)] = 10
     code[(code == 0) & ~(np.abs(value) > bound)] = 4
     code[(code == 0) & ((value > 0.0) != positive)] = 5
     return x, value, bound, residual, det_n, code
@@ -1504,8 +1573,9 @@ def forward_batch(mechanism, lengths, near=None, tolerance=None,
     tol = _tolerance(geo, tolerance)
     chunk = max(1, int(chunk))
     independent = False
+    iterations = _iterations(max_iterations)
     if near is not None and not isinstance(near, ForwardResult) and \
-            not hasattr(near, 'polynomial_error'):
+            not isinstance(near, PoseEvaluation):
         try:
             position, orientation = near
             independent = np.ndim(position) == 2
@@ -1514,10 +1584,10 @@ def forward_batch(mechanism, lengths, near=None, tolerance=None,
                 from None
     if independent:
         return _independent(mechanism, geo, target, position, orientation,
-                            tol, int(max_iterations))
+                            tol, iterations)
     start = _start(mechanism, near)
     return _recording(mechanism, geo, target, start, tol,
-                      int(max_iterations), chunk)
+                      iterations, chunk)
 
 
 def _pack(mech, n):

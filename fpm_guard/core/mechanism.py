@@ -217,6 +217,13 @@ class Mechanism:
         except ValueError as e:
             raise GeometryError(str(e)) from None
         self.home_rotation = _rot.matrix_from_quaternion(self.home_orientation)
+        # Read-only: the caches built from them (the polynomial, the leg
+        # kernels, the forward kinematics' constants) would otherwise go
+        # on answering for the old joint centres after an in-place change.
+        for array in (self.base_points, self.platform_points,
+                      self.home_position, self.home_orientation,
+                      self.home_rotation):
+            array.setflags(write=False)
         self._home = tuple(float(v) for v in self.home_orientation)
         if characteristic_length is None:
             radius = np.max(np.linalg.norm(
