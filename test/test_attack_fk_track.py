@@ -1021,7 +1021,7 @@ def test_the_tolerance_is_met_exactly(tol):
 
 
 def test_the_tolerance_is_met_to_the_rounding_of_the_legs():
-    """The exact residual exceeds the tolerance by 4 ulps of a leg at most.
+    """The exact residual of a converged answer is within the tolerance.
 
     Tolerances from 1e-15 m to 1e-10 m on walks of the demo and the 6-4
     (chord steps included), in rationals.
@@ -1040,10 +1040,9 @@ def test_the_tolerance_is_met_to_the_rounding_of_the_legs():
             tol = float(rng.choice([1e-15, 3e-15, 1e-14, 1e-12, 1e-10]))
             r = attack(mech, lengths, kept, {'tolerance': tol})
             if r.converged:
-                slack = 4.0 * float(np.spacing(np.max(lengths)))
+                # exactly within tol (the answer's LEG_ROUNDING margin)
                 assert exact_residual_within(mech, r.position,
-                                             r.orientation, lengths,
-                                             tol + slack)
+                                             r.orientation, lengths, tol)
                 checked += 1
                 kept = r
     assert checked > 10
@@ -1107,3 +1106,49 @@ def test_bad_options_raise_value_error(options, match):
     lengths = ik(demo, *twist(10.0))
     with pytest.raises(ValueError, match=match):
         forward(demo, lengths, **options)
+
+
+def test_leg_rounding_bounds_the_computed_leg_lengths():
+    """``LEG_ROUNDING`` bounds ``|d_computed - d_exact|`` at any pose.
+
+    ``evaluate``'s leg lengths (the kernels' bits) against the exact
+    ``|t + R a - B|`` in rationals, ``R`` of the reported quaternion as it
+    is: on the three files, a km geometry 3e4 m off the origin, a mm one,
+    random poses (positions up to twice the size, rotations up to 2 rad).
+    The bound is at least the observed error, and not loose by more than
+    a factor of about 100 (it is meant as a few ulps, not a fudge).
+    """
+    rng = np.random.default_rng(47)
+    demo = mechanism('demo')
+    mechs = [Mechanism.from_file(f) for f in FILES] + [
+        scaled(demo, 5000.0, (3e4, -2e4, 1e3)), scaled(demo, 1e-3)]
+    worst = 0.0
+    for mech in mechs:
+        geo = fk._geometry(mech)
+        size = geo.scale
+        for _ in range(40 * SCALE):
+            t = np.asarray(mech.home_position) + rng.uniform(
+                -size, size, 3) * 2.0
+            q = quaternion_product(random_quaternion(rng, 1.0),
+                                   mech.home_orientation)
+            try:
+                ev = mech.evaluate(t, q)
+            except ValueError:
+                continue
+            r = rot_exact(ev.q)
+            te = [Fraction(c) for c in ev.t]
+            bound = fk.LEG_ROUNDING * (sum(abs(c) for c in ev.t)
+                                       + geo.joint_reach)
+            for a, b, d in zip(mech.platform_points.tolist(),
+                               mech.base_points.tolist(), ev.lengths):
+                u = [te[i] + sum(r[i][k] * Fraction(a[k]) for k in range(3))
+                     - Fraction(b[i]) for i in range(3)]
+                exact = math.sqrt(float(sum(c * c for c in u)))
+                # |d - exact| through the rational square: exact is rounded
+                # (one ulp), so allow that ulp on top of the bound
+                err = abs(Fraction(d) - Fraction(exact))
+                assert err <= Fraction(bound) + Fraction(
+                    float(np.spacing(exact))), (mech.name, t, q)
+                worst = max(worst, float(err) / bound)
+    # observed: up to 0.11 of the bound (a few ulps of the coordinates)
+    assert 0.01 < worst
