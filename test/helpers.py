@@ -7,6 +7,7 @@ on ``sys.path``.  The node client, and the demo's own ``z_twist``, are in
 :func:`twist`.
 """
 
+from fractions import Fraction
 import math
 import os
 from pathlib import Path
@@ -145,3 +146,28 @@ def demo_figures(position, orientation, step=1e-6):
             'distance': abs(n) / np.sqrt(gradient[:3] @ gradient[:3]
                                          + gradient[3:] @ gradient[3:]
                                          / length ** 2)}
+
+
+def fraction_det(rows):
+    """Return the determinant of a square matrix of Fractions, exactly.
+
+    Gaussian elimination in rationals (every operation exact), the first
+    non-zero entry of a column as its pivot; ``rows`` is changed.  For
+    the attack tests' own ``det J`` where floats are in doubt.
+    """
+    det = Fraction(1)
+    n = len(rows)
+    for k in range(n):
+        pivot = next((i for i in range(k, n) if rows[i][k] != 0), None)
+        if pivot is None:
+            return Fraction(0)
+        if pivot != k:
+            rows[k], rows[pivot] = rows[pivot], rows[k]
+            det = -det
+        det *= rows[k][k]
+        for i in range(k + 1, n):
+            f = rows[i][k] / rows[k][k]
+            if f:
+                for j in range(k + 1, n):
+                    rows[i][j] -= f * rows[k][j]
+    return det

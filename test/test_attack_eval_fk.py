@@ -37,6 +37,7 @@ from fpm_guard.core.jacobian import columns_floats
 from fpm_guard.core.jacobian import det_floats
 from fpm_guard.core.jacobian import det_floats_loop
 from fpm_guard.core.rotations import pose_floats
+from helpers import fraction_det
 from helpers import quaternion_product
 from helpers import random_mechanism
 from helpers import random_quaternion
@@ -128,21 +129,7 @@ def exact_det(base, plat, t, q):
         u = [t[i] + p[i] - b[i] for i in range(3)]
         rows.append(u + [p[1] * u[2] - p[2] * u[1], p[2] * u[0] - p[0] * u[2],
                          p[0] * u[1] - p[1] * u[0]])
-    det = Fraction(1)
-    for k in range(6):
-        pivot = next((i for i in range(k, 6) if rows[i][k] != 0), None)
-        if pivot is None:
-            return Fraction(0)
-        if pivot != k:
-            rows[k], rows[pivot] = rows[pivot], rows[k]
-            det = -det
-        det *= rows[k][k]
-        for i in range(k + 1, 6):
-            f = rows[i][k] / rows[k][k]
-            if f:
-                for j in range(k + 1, 6):
-                    rows[i][j] -= f * rows[k][j]
-    return det
+    return fraction_det(rows)
 
 
 def exact_det_of(mech, t, q):

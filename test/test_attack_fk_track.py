@@ -55,6 +55,7 @@ from fpm_guard.core import Mechanism
 from fpm_guard.core.forward import forward
 from fpm_guard.core.forward import forward_batch
 from fpm_guard.core.forward import ForwardResult
+from helpers import fraction_det
 from helpers import quaternion_product
 from helpers import random_mechanism
 from helpers import random_quaternion
@@ -174,21 +175,7 @@ def det_exact(mech, t, r):
         u = [t[i] + p[i] - Fraction(b[i]) for i in range(3)]
         rows.append(u + [p[1] * u[2] - p[2] * u[1], p[2] * u[0] - p[0] * u[2],
                          p[0] * u[1] - p[1] * u[0]])
-    det = Fraction(1)
-    for k in range(6):
-        pivot = next((i for i in range(k, 6) if rows[i][k] != 0), None)
-        if pivot is None:
-            return Fraction(0)
-        if pivot != k:
-            rows[k], rows[pivot] = rows[pivot], rows[k]
-            det = -det
-        det *= rows[k][k]
-        for i in range(k + 1, 6):
-            f = rows[i][k] / rows[k][k]
-            if f:
-                for j in range(k + 1, 6):
-                    rows[i][j] -= f * rows[k][j]
-    return det
+    return fraction_det(rows)
 
 
 def sign_of(value):
