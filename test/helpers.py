@@ -98,6 +98,12 @@ def z_rotation(degrees):
 DEMO_GEOMETRY = (Path(__file__).resolve().parents[1] / 'config' / 'geometry'
                  / 'demo_hexapod.yaml')
 
+#: The three geometry files of the tests: the demo hexapod, the 6-4 and
+#: the irregular hexapod (test/data).
+GEOMETRY_FILES = [DEMO_GEOMETRY, DEMO_GEOMETRY.parent / 'hexapod_6_4.yaml',
+                  Path(__file__).resolve().parent / 'data'
+                  / 'irregular_hexapod.yaml']
+
 
 def _rodrigues_matrix(x):
     """Rotation of Rodrigues parameters ``x`` (MATH.md, Eq. 20)."""

@@ -38,6 +38,7 @@ from fpm_guard.core.jacobian import det_floats
 from fpm_guard.core.jacobian import det_floats_loop
 from fpm_guard.core.rotations import pose_floats
 from helpers import fraction_det
+from helpers import GEOMETRY_FILES
 from helpers import quaternion_product
 from helpers import random_mechanism
 from helpers import random_quaternion
@@ -51,9 +52,7 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-BUNDLED = [ROOT / 'config' / 'geometry' / 'demo_hexapod.yaml',
-           ROOT / 'config' / 'geometry' / 'hexapod_6_4.yaml',
-           ROOT / 'test' / 'data' / 'irregular_hexapod.yaml']
+BUNDLED = GEOMETRY_FILES
 
 #: Cases per test: the default run stays at a few seconds; 20 times as many
 #: with FPM_GUARD_SOAK=1 (helpers.soak).

@@ -56,6 +56,7 @@ from fpm_guard.core.forward import forward
 from fpm_guard.core.forward import forward_batch
 from fpm_guard.core.forward import ForwardResult
 from helpers import fraction_det
+from helpers import GEOMETRY_FILES
 from helpers import quaternion_product
 from helpers import random_mechanism
 from helpers import random_quaternion
@@ -69,9 +70,7 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-FILES = [ROOT / 'config' / 'geometry' / 'demo_hexapod.yaml',
-         ROOT / 'config' / 'geometry' / 'hexapod_6_4.yaml',
-         ROOT / 'test' / 'data' / 'irregular_hexapod.yaml']
+FILES = GEOMETRY_FILES
 
 #: Cases per test: a few seconds by default, 20 times as many in a soak.
 SCALE = soak(1, 20)

@@ -15,6 +15,7 @@ from fpm_guard.core.forward import check_lengths
 from fpm_guard.core.forward import forward
 from fpm_guard.core.forward import forward_batch
 from fpm_guard.core.segment import SignCheck
+from helpers import GEOMETRY_FILES
 from helpers import quaternion_product
 from helpers import random_mechanism
 from helpers import random_pose
@@ -23,9 +24,7 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-GEOMETRIES = [ROOT / 'config' / 'geometry' / 'demo_hexapod.yaml',
-              ROOT / 'config' / 'geometry' / 'hexapod_6_4.yaml',
-              ROOT / 'test' / 'data' / 'irregular_hexapod.yaml']
+GEOMETRIES = GEOMETRY_FILES
 
 
 # -- formulas of the test ------------------------------------------------------
