@@ -177,3 +177,19 @@ def fraction_det(rows):
                 for j in range(k + 1, n):
                     rows[i][j] -= f * rows[k][j]
     return det
+
+
+def soak_settings(examples, factor=20):
+    """Hypothesis settings of the attack tests: bounded, no deadline.
+
+    ``examples`` examples, ``factor`` times as many with
+    ``FPM_GUARD_SOAK`` (:func:`soak`); the same examples every run unless
+    soaking (derandomized), no example database.
+    """
+    from hypothesis import HealthCheck
+    from hypothesis import settings
+    scale = soak(1, factor)
+    return settings(max_examples=examples * scale, deadline=None,
+                    derandomize=scale == 1, database=None,
+                    suppress_health_check=[HealthCheck.too_slow,
+                                           HealthCheck.data_too_large])

@@ -61,10 +61,9 @@ from helpers import quaternion_product
 from helpers import random_mechanism
 from helpers import random_quaternion
 from helpers import soak
+from helpers import soak_settings
 from helpers import twist
 from hypothesis import given
-from hypothesis import HealthCheck
-from hypothesis import settings
 from hypothesis import strategies as st
 import numpy as np
 import pytest
@@ -85,10 +84,7 @@ PATH_SAMPLES = 33
 
 def fuzz(examples):
     """Hypothesis settings: bounded, no deadline, the same examples."""
-    return settings(max_examples=examples * SCALE, deadline=None,
-                    derandomize=not SOAK, database=None,
-                    suppress_health_check=[HealthCheck.too_slow,
-                                           HealthCheck.data_too_large])
+    return soak_settings(examples)
 
 
 # -- formulas of the test -------------------------------------------------------
