@@ -54,6 +54,7 @@ from fpm_guard.core.jacobian import compile_source
 from fpm_guard.core.jacobian import det_normalized
 from fpm_guard.core.jacobian import elimination_lines
 from fpm_guard.core.jacobian import FACTORS
+from fpm_guard.core.jacobian import leg_lines
 from fpm_guard.core.jacobian import resolve_lines
 from fpm_guard.core.mechanism import Mechanism
 from fpm_guard.core.polynomial import SingularityPolynomial
@@ -478,17 +479,6 @@ def _pose_lines(add):
     add('l0, l1, l2, l3, l4, l5 = target')
 
 
-def _leg_lines(add, leg):
-    """Emit ``r = R a`` (``px, py, pz``) and ``u = t + r - B`` of one leg."""
-    (ax, ay, az), (bx, by, bz) = (map(repr, v) for v in leg)
-    add(f'px = r00 * {ax} + r01 * {ay} + r02 * {az}')
-    add(f'py = r10 * {ax} + r11 * {ay} + r12 * {az}')
-    add(f'pz = r20 * {ax} + r21 * {ay} + r22 * {az}')
-    add(f'ux = t1 + px - {bx}')
-    add(f'uy = t2 + py - {by}')
-    add(f'uz = t3 + pz - {bz}')
-
-
 def _row_lines(add, legs, fail, summary=True):
     """Emit the Newton system's rows ``a{i}0 .. a{i}6`` and its residual.
 
@@ -497,7 +487,7 @@ def _row_lines(add, legs, fail, summary=True):
     max |e_i|``; ``fail`` is run at a leg of zero length.
     """
     for i, leg in enumerate(legs):
-        _leg_lines(add, leg)
+        leg_lines(add, leg)
         add('d = sqrt(ux * ux + uy * uy + uz * uz)')
         add('if d == 0.0:')
         add(f'    {fail}')
@@ -524,7 +514,7 @@ def _residual_lines(add, legs, summary=True):
     two only with ``summary``).
     """
     for i, leg in enumerate(legs):
-        _leg_lines(add, leg)
+        leg_lines(add, leg)
         add(f'b{i} = l{i} - sqrt(ux * ux + uy * uy + uz * uz)')
     if summary:
         add('norm = ' + ' + '.join(f'b{i} * b{i}' for i in range(6)))
@@ -622,8 +612,9 @@ def _track_source(legs, scale2, near2, move2, turn2):
 
     At the start, a chord step takes the leg lengths ``start.lengths``:
     :meth:`Mechanism.evaluate` computes them from ``start.t`` and
-    ``R(start.q)`` with the expressions of :func:`_leg_lines` (tested),
-    so they are the bits the chord step would compute.  ``scale2 ..
+    ``R(start.q)`` with the same lines
+    (:func:`fpm_guard.core.jacobian.leg_lines`, tested), so they are the
+    bits the chord step would compute.  ``scale2 ..
     turn2``: the :class:`_Geometry` bounds, as literals.
     """
     lines = ['def track(start, target, tol, lu, positive, small, limit, '

@@ -191,6 +191,25 @@ def columns_floats(position, rotation, legs):
     return columns, lengths
 
 
+def leg_lines(add, leg):
+    """Emit ``p = R a`` (``px, py, pz``) and ``u = t + p - B`` of one leg.
+
+    ``leg`` is ``(a_i, B_i)``, the joint centres written as literals
+    (``repr`` of a float reads back exactly); the locals ``t1 .. t3`` and
+    ``r00 .. r22`` hold the position and the rotation.  The one source of
+    these lines for :func:`columns_det` and the forward kinematics'
+    kernels, so that both compute the same leg vectors bit for bit.
+    """
+    (ax, ay, az), (bx, by, bz) = ((repr(float(v)) for v in point)
+                                  for point in leg)
+    add(f'px = r00 * {ax} + r01 * {ay} + r02 * {az}')
+    add(f'py = r10 * {ax} + r11 * {ay} + r12 * {az}')
+    add(f'pz = r20 * {ax} + r21 * {ay} + r22 * {az}')
+    add(f'ux = t1 + px - {bx}')
+    add(f'uy = t2 + py - {by}')
+    add(f'uz = t3 + pz - {bz}')
+
+
 def columns_det_source(legs):
     """Source of ``columns_det(t, r)`` for fixed joint centres ``legs``.
 
@@ -212,15 +231,8 @@ def columns_det_source(legs):
         lines.append('    ' + line)
     add('t1, t2, t3 = t')
     add('(r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r')
-    for i, ((ax, ay, az), (bx, by, bz)) in enumerate(legs):
-        ax, ay, az, bx, by, bz = (repr(float(v))
-                                  for v in (ax, ay, az, bx, by, bz))
-        add(f'px = r00 * {ax} + r01 * {ay} + r02 * {az}')
-        add(f'py = r10 * {ax} + r11 * {ay} + r12 * {az}')
-        add(f'pz = r20 * {ax} + r21 * {ay} + r22 * {az}')
-        add(f'ux = t1 + px - {bx}')
-        add(f'uy = t2 + py - {by}')
-        add(f'uz = t3 + pz - {bz}')
+    for i, leg in enumerate(legs):
+        leg_lines(add, leg)
         add(f'a{i}0 = ux')
         add(f'a{i}1 = uy')
         add(f'a{i}2 = uz')
