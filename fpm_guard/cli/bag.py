@@ -1,5 +1,6 @@
 """``fpm-guard bag``: replay a recorded pose stream through the guard."""
 
+from itertools import repeat
 import math
 
 from fpm_guard.cli import common
@@ -366,7 +367,8 @@ def _mcap_chunks(path, topic, mcap):
                 store = get_typestore(Stores.ROS2_JAZZY)
             raws = [bytes(buf[a:a + n]) for a, n in
                     zip(starts.tolist(), sizes.tolist())]
-            got = _deserialized(store, raws, kind)
+            got = _deserialized(store.deserialize_cdr, raws,
+                                repeat(kind))
         frames, t, q = got
         if frames is None:
             frames = [None] * len(t)
@@ -404,13 +406,16 @@ def _text_frames(frames):
         for f in frames]
 
 
-def _deserialized(store, raws, kind):
-    """``(frames, t, q)`` of messages by rosbags' deserializer."""
+def _deserialized(deserialize, raws, kinds):
+    """``(frames, t, q)`` of messages by rosbags' ``deserialize(raw, kind)``.
+
+    ``kinds`` the message type of each of ``raws`` (an iterable as long).
+    """
     import numpy as np
     frames, t, q = [], [], []
-    for raw in raws:
-        msg = store.deserialize_cdr(raw, kind)
-        frame = None
+    for raw, kind in zip(raws, kinds):
+        msg = deserialize(raw, kind)
+        frame = None                       # a bare Pose has no frame
         if kind == _TYPES[0]:
             frame, msg = msg.header.frame_id, msg.pose
         p, o = msg.position, msg.orientation
@@ -432,8 +437,6 @@ def _read_bag(path, topic, fast=True):
     list of str (None for a bare Pose).
     """
     from pathlib import Path
-
-    import numpy as np
     file = _mcap_file(path) if fast else None
     if file is not None:
         try:
@@ -470,17 +473,17 @@ def _read_bag(path, topic, fast=True):
                 raws.append(raw)
                 kinds.append(conn.msgtype)
                 if len(raws) >= CHUNK:
-                    yield _decode(reader, stamps, raws, kinds, fast, np)
+                    yield _decode(reader, stamps, raws, kinds, fast)
                     stamps, raws, kinds = [], [], []
             if raws:
-                yield _decode(reader, stamps, raws, kinds, fast, np)
+                yield _decode(reader, stamps, raws, kinds, fast)
     except InputError:
         raise
     except Exception as e:  # noqa: BLE001 - any reader error: one line
         raise InputError(f'{path}: cannot read the bag: {e}') from None
 
 
-def _decode(reader, stamps, raws, kinds, fast, np):
+def _decode(reader, stamps, raws, kinds, fast):
     one = kinds[0] if all(k == kinds[0] for k in kinds) else None
     got = decode_poses(raws, one == _TYPES[0]) if fast and one else None
     if got is not None:
@@ -488,18 +491,7 @@ def _decode(reader, stamps, raws, kinds, fast, np):
         if frames is not None:
             frames = [f.decode('utf-8') for f in frames]
         return stamps, frames, t, q
-    frames, t, q = [], [], []
-    for raw, kind in zip(raws, kinds):
-        msg = reader.deserialize(raw, kind)
-        frame = None                       # a bare Pose has no frame
-        if kind == _TYPES[0]:
-            frame, msg = msg.header.frame_id, msg.pose
-        p, o = msg.position, msg.orientation
-        frames.append(frame)
-        t.append((p.x, p.y, p.z))
-        q.append((o.x, o.y, o.z, o.w))
-    return stamps, frames, np.array(t, dtype=float).reshape(-1, 3), \
-        np.array(q, dtype=float).reshape(-1, 4)
+    return (stamps,) + _deserialized(reader.deserialize, raws, kinds)
 
 
 def cmd_bag(args, out):
