@@ -433,6 +433,40 @@ def test_geometry_file_errors(tmp_path):
         Mechanism.from_file(missing)
 
 
+def _nested(style, depth):
+    """YAML of ``depth`` collections in all (the top mapping included)."""
+    if style == 'flow':
+        return 'a: ' + '[' * (depth - 1) + ']' * (depth - 1) + '\n'
+    if style == 'mixed':
+        return 'a: ' + '{b: ' * (depth - 1) + '}' * (depth - 1) + '\n'
+    return ''.join(' ' * (2 * k) + 'a:\n' for k in range(depth)) + \
+        ' ' * (2 * depth) + '1\n'
+
+
+@pytest.mark.parametrize('style', ['flow', 'mixed', 'block'])
+def test_yaml_nesting_limit_is_exact(tmp_path, style):
+    """YAML_DEPTH_LIMIT collections are read; one more is refused as such."""
+    from fpm_guard.core.loading import read_geometry
+    from fpm_guard.core.loading import YAML_DEPTH_LIMIT
+    f = tmp_path / 'deep.yaml'
+    f.write_text(_nested(style, YAML_DEPTH_LIMIT))
+    data, _ = read_geometry(f)
+    depth = 0
+    while isinstance(data, (dict, list)):
+        data = next(iter(data.values())) if isinstance(data, dict) else (
+            data[0] if data else None)
+        depth += 1
+    assert depth == YAML_DEPTH_LIMIT
+    f.write_text(_nested(style, YAML_DEPTH_LIMIT + 1))
+    with pytest.raises(GeometryError, match=f'nested deeper than '
+                       f'{YAML_DEPTH_LIMIT} levels'):
+        read_geometry(f)
+    # a run of flow collections far deeper, unclosed: the same refusal
+    f.write_text('a: ' + '[' * 200_000 + '\n')
+    with pytest.raises(GeometryError, match='nested deeper'):
+        read_geometry(f)
+
+
 def test_bundled_geometries_load():
     demo = Mechanism.from_file()
     assert demo.name == 'demo-hexapod'

@@ -179,22 +179,48 @@ def _points(value, name, scale=1.0):
     return arr
 
 
-def _yaml_too_deep(text, limit):
-    """Tell whether YAML ``text`` nests deeper than ``limit`` collections.
+class _TooDeep(Exception):
+    """The YAML being composed nests deeper than :data:`YAML_DEPTH_LIMIT`."""
 
-    Reads the parser's events (no recursion, nothing built), so that a
-    deeply nested file is refused quickly, before the composer recurses.
+
+def _safe_load_shallow(text, limit):
+    """``yaml.safe_load(text)``, refusing nesting deeper than ``limit``.
+
+    One pass: the composer counts the collections it is inside and stops
+    at the first one too deep (raising :class:`_TooDeep`), before it or
+    the constructor recurses further; the same parser events in the same
+    order as ``safe_load``.  The scanner stops too at a flow collection
+    (``[`` or ``{``) more than ``limit`` deep: before its first token it
+    reads ahead through a run of them, each a possible key, in time
+    quadratic in the run (0.2 s for a run of a thousand and more, where
+    this refuses the file in a millisecond).
     """
     import yaml
-    depth = 0
-    for event in yaml.parse(text, Loader=yaml.SafeLoader):
-        if isinstance(event, yaml.CollectionStartEvent):
-            depth += 1
-            if depth > limit:
-                return True
-        elif isinstance(event, yaml.CollectionEndEvent):
-            depth -= 1
-    return False
+
+    class Loader(yaml.SafeLoader):
+        depth = 0
+
+        def fetch_flow_collection_start(self, token_class):
+            if self.flow_level >= limit:
+                raise _TooDeep
+            super().fetch_flow_collection_start(token_class)
+
+        def compose_node(self, parent, index):
+            if not self.check_event(yaml.CollectionStartEvent):
+                return super().compose_node(parent, index)
+            self.depth += 1
+            if self.depth > limit:
+                raise _TooDeep
+            try:
+                return super().compose_node(parent, index)
+            finally:
+                self.depth -= 1
+
+    loader = Loader(text)
+    try:
+        return loader.get_single_data()
+    finally:
+        loader.dispose()
 
 
 def _radius(points):
@@ -379,11 +405,11 @@ def read_geometry(path=None):
         raise GeometryError(f'{path}:{line}: not UTF-8 text (byte '
                             f'0x{raw[e.start]:02x})') from None
     try:
-        if _yaml_too_deep(text, YAML_DEPTH_LIMIT):
-            raise GeometryError(f'{path}: invalid YAML: nested deeper '
-                                f'than {YAML_DEPTH_LIMIT} levels (a '
-                                'geometry file nests 3)')
-        data = yaml.safe_load(text)
+        data = _safe_load_shallow(text, YAML_DEPTH_LIMIT)
+    except _TooDeep:
+        raise GeometryError(f'{path}: invalid YAML: nested deeper than '
+                            f'{YAML_DEPTH_LIMIT} levels (a geometry file '
+                            'nests 3)') from None
     except yaml.YAMLError as e:
         mark = getattr(e, 'problem_mark', None)
         where = f':{mark.line + 1}' if mark is not None else ''
