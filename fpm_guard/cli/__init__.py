@@ -91,6 +91,16 @@ def build_parser():
     return parser
 
 
+_PARSER = []
+
+
+def _parser():
+    """Return the parser, built once per process (parsing leaves it as is)."""
+    if not _PARSER:
+        _PARSER.append(build_parser())
+    return _PARSER[0]
+
+
 def _one_line(message, limit=2000):
     """``message`` as one printable line: control characters escaped."""
     text = ''.join(c if c.isprintable() else
@@ -135,7 +145,7 @@ def main(argv=None, out=None):
     out = sys.stdout if out is None else out
     try:
         argv = sys.argv[1:] if argv is None else list(argv)
-        args = build_parser().parse_args(common.protect_negative_numbers(argv))
+        args = _parser().parse_args(common.protect_negative_numbers(argv))
         return args.func(args, _Output(out))
     except common.InputError as e:
         return _fail(e)
