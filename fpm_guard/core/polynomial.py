@@ -262,21 +262,35 @@ def _flat_index(degree):
     return e[:, 0] * n * n + e[:, 1] * n + e[:, 2]
 
 
+def _products(first, second, into):
+    """Return the one-hot table of products of monomials (exponent triples).
+
+    Shape ``(len(first), len(second), len(into))``: which monomial of
+    ``into`` is the product of a monomial of ``first`` and one of
+    ``second``.
+    """
+    total = first[:, None, None, :] + second[None, :, None, :]
+    return np.all(total == into[None, None, :, :], axis=-1).astype(float)
+
+
 @lru_cache(maxsize=None)
 def _tables():
-    """Geometry-independent tables: monomials and the ``rho~`` products."""
+    """Geometry-independent tables: monomials and the ``rho~`` products.
+
+    ``mt`` (64, 20): the ``t`` monomial of each product ``tau_a tau_b
+    tau_c`` (``tau = 1, t1, t2, t3``); ``mx`` (1000, 84): the coefficients
+    of each product ``rho~_p rho~_q rho~_r`` over the ``x`` monomials.  All
+    entries are small integers, so the products and sums (one-hot tables
+    and ``einsum``) are exact.
+    """
     t_exp = monomial_exponents(POSITION_DEGREE)            # (20, 3)
     x_exp = monomial_exponents(ROTATION_DEGREE)            # (84, 3)
-    t_index = {tuple(e): i for i, e in enumerate(t_exp)}
-    x_index = {tuple(e): i for i, e in enumerate(x_exp)}
-    # tau_a tau_b tau_c -> t monomial (tau = 1, t1, t2, t3).
-    mt = np.zeros((_TAU ** 3, len(t_exp)))
-    for n, (a, b, c) in enumerate(product(range(_TAU), repeat=3)):
-        e = [0, 0, 0]
-        for k in (a, b, c):
-            if k:
-                e[k - 1] += 1
-        mt[n, t_index[tuple(e)]] = 1.0
+    # tau_a tau_b tau_c -> t monomial (tau_k raises t_k's exponent by 1);
+    # (a, b, c) in the order of product(range(4), repeat=3).
+    tau = np.vstack([np.zeros((1, 3), np.int64), np.eye(3, dtype=np.int64)])
+    e = (tau[:, None, None] + tau[None, :, None]
+         + tau[None, None, :]).reshape(-1, 3)
+    mt = np.all(e[:, None, :] == t_exp[None, :, :], axis=-1).astype(float)
     # rho~ = (s, Rn_11, ..., Rn_33) as polynomials in x, {exponent:
     # coefficient}: Eq. (20) times s = 1 + x.x, i.e.
     # Rn = 2 (x x^T + [x]_x) + (1 - x.x) I.
@@ -306,21 +320,22 @@ def _tables():
                 for k in range(3):
                     add(mono(k, k), -1.0)
             rho.append({e: c for e, c in poly.items() if c != 0.0})
-    pair = {}
-    for p in range(_RHO):
-        for q in range(_RHO):
-            acc = {}
-            for e1, c1 in rho[p].items():
-                for e2, c2 in rho[q].items():
-                    e = (e1[0] + e2[0], e1[1] + e2[1], e1[2] + e2[2])
-                    acc[e] = acc.get(e, 0.0) + c1 * c2
-            pair[p, q] = acc
-    mx = np.zeros((_RHO ** 3, len(x_exp)))
-    for n, (p, q, r) in enumerate(product(range(_RHO), repeat=3)):
-        for e1, c1 in pair[p, q].items():
-            for e2, c2 in rho[r].items():
-                e = (e1[0] + e2[0], e1[1] + e2[1], e1[2] + e2[2])
-                mx[n, x_index[e]] += c1 * c2
+    # Dense over the monomials of degree <= 2, then the products of two
+    # (degree <= 4) and of three (degree <= 6, the x monomials), with
+    # (p, q, r) in the order of product(range(10), repeat=3).
+    two = monomial_exponents(2)
+    four = monomial_exponents(4)
+    index = {tuple(e): i for i, e in enumerate(two.tolist())}
+    dense = np.zeros((_RHO, len(two)))
+    for p, poly in enumerate(rho):
+        for e, c in poly.items():
+            dense[p, index[e]] = c
+    n2, n4, n6 = len(two), len(four), len(x_exp)
+    pair = np.kron(dense, dense) @ _products(two, two, four).reshape(
+        n2 * n2, n4)                                        # (pq, 35)
+    by_factor = (pair @ _products(four, two, x_exp).reshape(
+        n4, n2 * n6)).reshape(_RHO * _RHO, n2, n6)          # (pq, c, 84)
+    mx = (dense @ by_factor).reshape(_RHO ** 3, n6)         # (pq r, 84)
     return t_exp, x_exp, mt, mx
 
 
