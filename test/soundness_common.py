@@ -70,17 +70,29 @@ def conj(q):
 
 
 def rodrigues_matrix(x):
-    """Return ``[2 (x x^T + [x]_x) + (1 - x.x) I] / (1 + x.x)`` (Eq. 20)."""
-    xx = np.sum(x * x, axis=-1)[..., None, None]
-    outer = x[..., :, None] * x[..., None, :]
-    skew = np.zeros(x.shape[:-1] + (3, 3), dtype=x.dtype)
-    skew[..., 0, 1] = -x[..., 2]
-    skew[..., 0, 2] = x[..., 1]
-    skew[..., 1, 0] = x[..., 2]
-    skew[..., 1, 2] = -x[..., 0]
-    skew[..., 2, 0] = -x[..., 1]
-    skew[..., 2, 1] = x[..., 0]
-    return (2.0 * (outer + skew) + (1.0 - xx) * np.eye(3)) / (1.0 + xx)
+    """Return ``[2 (x x^T + [x]_x) + (1 - x.x) I] / (1 + x.x)`` (Eq. 20).
+
+    Entry by entry, on the columns of ``x`` (a few operations on long
+    vectors rather than many on (..., 3, 3) arrays): the same floating
+    point operations in the same order as the matrix expression, so the
+    same bits.
+    """
+    x0, x1, x2 = x[..., 0], x[..., 1], x[..., 2]
+    xx = x0 * x0 + x1 * x1 + x2 * x2
+    diag = 1.0 - xx                       # (1 - x.x) I on the diagonal
+    off = diag * 0.0                      # ... and off it
+    r = np.empty(x.shape[:-1] + (3, 3), dtype=x.dtype)
+    r[..., 0, 0] = 2.0 * (x0 * x0 + 0.0) + diag
+    r[..., 0, 1] = 2.0 * (x0 * x1 - x2) + off
+    r[..., 0, 2] = 2.0 * (x0 * x2 + x1) + off
+    r[..., 1, 0] = 2.0 * (x1 * x0 + x2) + off
+    r[..., 1, 1] = 2.0 * (x1 * x1 + 0.0) + diag
+    r[..., 1, 2] = 2.0 * (x1 * x2 - x0) + off
+    r[..., 2, 0] = 2.0 * (x2 * x0 - x1) + off
+    r[..., 2, 1] = 2.0 * (x2 * x1 + x0) + off
+    r[..., 2, 2] = 2.0 * (x2 * x2 + 0.0) + diag
+    r /= (1.0 + xx)[..., None, None]
+    return r
 
 
 def quaternion_matrix(q):
@@ -163,23 +175,29 @@ class Judge:
         x = x.reshape(-1, 3)
         out = np.empty(len(t), dtype=np.result_type(t, x))
         legs = np.empty((len(t), 6))
-        for i in range(0, len(t), self.chunk):
-            ti, xi = t[i:i + self.chunk], x[i:i + self.chunk]
-            r = self.Rh @ rodrigues_matrix(xi)
-            ra = np.matmul(self.A, r.transpose(0, 2, 1))     # R a_i
-            jt = np.empty(ra.shape[:2] + (6,), dtype=ra.dtype)
-            u = jt[..., :3]
-            np.add(ti[:, None, :], ra, out=u)
-            u -= self.B                                     # u_i = P_i - B_i
-            # v_i = (P_i - t) x u_i; the rows of jt are the columns of J
-            jt[..., 3] = ra[..., 1] * u[..., 2] - ra[..., 2] * u[..., 1]
-            jt[..., 4] = ra[..., 2] * u[..., 0] - ra[..., 0] * u[..., 2]
-            jt[..., 5] = ra[..., 0] * u[..., 1] - ra[..., 1] * u[..., 0]
-            with np.errstate(all='ignore'):
+        complex_ = np.iscomplexobj(out)
+        with np.errstate(all='ignore'):
+            for i in range(0, len(t), self.chunk):
+                ti, xi = t[i:i + self.chunk], x[i:i + self.chunk]
+                r = self.Rh @ rodrigues_matrix(xi)
+                ra = np.matmul(self.A, r.transpose(0, 2, 1))     # R a_i
+                u = np.add(ti[:, None, :], ra)
+                u -= self.B                                 # u_i = P_i - B_i
+                # v_i = (P_i - t) x u_i; the rows of jt are the columns of J
+                jt = np.empty(ra.shape[:2] + (6,), dtype=ra.dtype)
+                jt[..., :3] = u
+                a0, a1, a2 = ra[..., 0], ra[..., 1], ra[..., 2]
+                u0, u1, u2 = u[..., 0], u[..., 1], u[..., 2]
+                jt[..., 3] = a1 * u2 - a2 * u1
+                jt[..., 4] = a2 * u0 - a0 * u2
+                jt[..., 5] = a0 * u1 - a1 * u0
                 out[i:i + self.chunk] = np.linalg.det(jt)
-                uu = u.real * u.real + u.imag * u.imag if np.iscomplexobj(
-                    u) else u * u
-                legs[i:i + self.chunk] = np.sqrt(np.sum(uu, axis=-1))
+                if complex_:
+                    uu = u.real * u.real + u.imag * u.imag
+                    uu = uu[..., 0] + uu[..., 1] + uu[..., 2]
+                else:
+                    uu = u0 * u0 + u1 * u1 + u2 * u2
+                legs[i:i + self.chunk] = np.sqrt(uu)
         return out.reshape(shape), legs.reshape(shape + (6,))
 
     def det_n(self, t, x):
