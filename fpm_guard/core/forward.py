@@ -56,6 +56,7 @@ from fpm_guard.core.jacobian import elimination_lines
 from fpm_guard.core.jacobian import FACTORS
 from fpm_guard.core.jacobian import leg_lines
 from fpm_guard.core.jacobian import resolve_lines
+from fpm_guard.core.jacobian import rotation_lines as _rotation_lines
 from fpm_guard.core.mechanism import Mechanism
 from fpm_guard.core.polynomial import SingularityPolynomial
 from fpm_guard.core.rotations import matrix_from_quaternion
@@ -452,23 +453,6 @@ def _solve_source():
     elimination_lines(add, 'return None, 0.0')
     add('return [x0, x1, x2, x3, x4, x5], det')
     return '\n'.join(lines) + '\n'
-
-
-def _rotation_lines(add):
-    """Emit ``R``'s ``r00 .. r22`` from the quaternion's ``x, y, z, w``.
-
-    The expressions of
-    :func:`fpm_guard.core.rotations.matrix_from_quaternion_floats`.
-    """
-    add('r00 = 1 - 2 * (y * y + z * z)')
-    add('r01 = 2 * (x * y - z * w)')
-    add('r02 = 2 * (x * z + y * w)')
-    add('r10 = 2 * (x * y + z * w)')
-    add('r11 = 1 - 2 * (x * x + z * z)')
-    add('r12 = 2 * (y * z - x * w)')
-    add('r20 = 2 * (x * z - y * w)')
-    add('r21 = 2 * (y * z + x * w)')
-    add('r22 = 1 - 2 * (x * x + y * y)')
 
 
 def _pose_lines(add):

@@ -210,6 +210,45 @@ def leg_lines(add, leg):
     add(f'uz = t3 + pz - {bz}')
 
 
+def column_lines(add, legs):
+    """Emit the columns ``a{i}0 .. a{i}5`` of ``J`` and the leg lengths ``d{i}``.
+
+    Column ``i`` is ``(u_i; p_i x u_i)`` with ``p_i = R a_i`` (moments
+    about ``t``), from :func:`leg_lines`, and ``d{i} = |u_i|``: the
+    expressions of :func:`columns_floats`, so its bits.  The one source of
+    these lines for :func:`columns_det` and the mechanism's generated
+    evaluation (:meth:`fpm_guard.core.mechanism.Mechanism.evaluate`).
+    """
+    for i, leg in enumerate(legs):
+        leg_lines(add, leg)
+        add(f'a{i}0 = ux')
+        add(f'a{i}1 = uy')
+        add(f'a{i}2 = uz')
+        add(f'a{i}3 = py * uz - pz * uy')
+        add(f'a{i}4 = pz * ux - px * uz')
+        add(f'a{i}5 = px * uy - py * ux')
+        add(f'd{i} = sqrt(ux * ux + uy * uy + uz * uz)')
+
+
+def rotation_lines(add):
+    """Emit ``R``'s ``r00 .. r22`` from a unit quaternion's ``x, y, z, w``.
+
+    The expressions of
+    :func:`fpm_guard.core.rotations.matrix_from_quaternion_floats`, so its
+    bits: the one source of these lines for the generated code (the
+    mechanism's evaluation, the forward kinematics' kernels).
+    """
+    add('r00 = 1 - 2 * (y * y + z * z)')
+    add('r01 = 2 * (x * y - z * w)')
+    add('r02 = 2 * (x * z + y * w)')
+    add('r10 = 2 * (x * y + z * w)')
+    add('r11 = 1 - 2 * (x * x + z * z)')
+    add('r12 = 2 * (y * z - x * w)')
+    add('r20 = 2 * (x * z - y * w)')
+    add('r21 = 2 * (y * z + x * w)')
+    add('r22 = 1 - 2 * (x * x + y * y)')
+
+
 def columns_det_source(legs):
     """Source of ``columns_det(t, r)`` for fixed joint centres ``legs``.
 
@@ -231,15 +270,7 @@ def columns_det_source(legs):
         lines.append('    ' + line)
     add('t1, t2, t3 = t')
     add('(r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r')
-    for i, leg in enumerate(legs):
-        leg_lines(add, leg)
-        add(f'a{i}0 = ux')
-        add(f'a{i}1 = uy')
-        add(f'a{i}2 = uz')
-        add(f'a{i}3 = py * uz - pz * uy')
-        add(f'a{i}4 = pz * ux - px * uz')
-        add(f'a{i}5 = px * uy - py * ux')
-        add(f'd{i} = sqrt(ux * ux + uy * uy + uz * uz)')
+    column_lines(add, legs)
     add('lengths = [' + ', '.join(f'd{i}' for i in range(6)) + ']')
     elimination_lines(add, 'return 0.0, lengths', width=6)
     add('return det, lengths')

@@ -16,15 +16,19 @@ from fpm_guard.core.classify import classify as _classify_pose
 from fpm_guard.core.classify import DEFAULT_TOLERANCE
 from fpm_guard.core.evaluation import PoseEvaluation
 from fpm_guard.core.evaluation import SegmentCheck
+from fpm_guard.core.jacobian import column_lines as _column_lines
 from fpm_guard.core.jacobian import columns_det as _columns_det
+from fpm_guard.core.jacobian import compile_source as _compile_source
 from fpm_guard.core.jacobian import det_laplace
 from fpm_guard.core.jacobian import det_laplace_first_leg
 from fpm_guard.core.jacobian import det_normalized as _det_normalized
 from fpm_guard.core.jacobian import det_normalized_floats as \
     _det_normalized_floats
+from fpm_guard.core.jacobian import elimination_lines as _elimination_lines
 from fpm_guard.core.jacobian import jacobian as _jacobian
 from fpm_guard.core.jacobian import minors as _minors
 from fpm_guard.core.jacobian import platform_points_in_base
+from fpm_guard.core.jacobian import rotation_lines as _rotation_lines
 from fpm_guard.core.loading import COORDINATE_LIMIT  # noqa: F401 - API
 from fpm_guard.core.loading import default_geometry_path  # noqa: F401
 from fpm_guard.core.loading import geometry_dir  # noqa: F401 - API
@@ -142,6 +146,131 @@ def _clusters(points, tol):
     return labels
 
 
+def _reference(mech, position, orientation):
+    """Return :meth:`Mechanism.evaluate` by its definition (no generated code).
+
+    Where the generated evaluation hands a pose over: the position's copy
+    and checks (:func:`_floats`), then
+    :meth:`Mechanism._evaluate_reference`.
+    """
+    return mech._evaluate_reference(tuple(_floats(position, 3, 'position')),
+                                    orientation)
+
+
+def _absolute(v):
+    """``|v|`` as an expression without a call (see :func:`_evaluate_source`)."""
+    return f'({v} if {v} >= 0.0 else -{v})'
+
+
+def _evaluate_source(mech):
+    """Source of ``evaluate(mech, position, orientation)`` for one mechanism.
+
+    :meth:`Mechanism._evaluate_reference` after :func:`_floats` of the
+    position, written out for this mechanism's constants: the joint
+    centres, the home quaternion, the shortest leg, ``L^3`` and the
+    rounding model as literals (``repr`` of a float reads back exactly);
+    the quaternion's normalization, its Rodrigues parameters from home and
+    its matrix (the expressions of :mod:`fpm_guard.core.rotations`), the
+    columns and the leg lengths (:func:`fpm_guard.core.jacobian.
+    column_lines`), the pivoted elimination
+    (:func:`fpm_guard.core.jacobian.elimination_lines`), the zero leg
+    test, ``det J_n``, the rounding bound and the
+    :class:`PoseEvaluation`: the same operations in the same order, so the
+    same bits (tested, ``test/test_evaluate_fused.py``).  Every pose it
+    does not finish (a position or an orientation that is not a tuple, a
+    list or an array of numbers, a quaternion to rescale, zero or not
+    finite, a half turn, a position out of range or not finite, a zero
+    pivot column, a zero leg, an overflow, ``rho > 0.01``) goes to
+    :func:`_reference`, which starts again and so gives its result or its
+    exception.  A sequence is read twice then (its numbers converted
+    again); any other iterable goes to :func:`_reference` unread.
+
+    ``|v|`` is written as ``v if v >= 0.0 else -v`` (no call): it differs
+    from ``abs(v)`` only for ``v = -0.0``, where no comparison and no sum
+    here sees the difference (``reach`` is only compared and added,
+    times a constant, to ``e_elim d_max > 0``; ``1.1e-15 |det|`` is added
+    to a product of non-negative factors, which is not -0.0), and for the
+    sign of a NaN, which no comparison sees.  ``min`` and ``max`` of the
+    leg lengths are written as comparisons in their order.
+    """
+    home = mech._home
+    hx, hy, hz = (repr(-float(v)) for v in home[:3])
+    hw = repr(float(home[3]))
+    model = mech._rounding_model
+    lines = ['def evaluate(mech, position, orientation):']
+
+    def add(line):
+        lines.append('    ' + line)
+    hand = 'return reference(mech, position, orientation)'
+    # the position as _floats copies it, or the reference
+    add('kind = type(position)')
+    add('if kind is not tuple and kind is not list and kind is not ndarray:')
+    add(f'    {hand}')
+    add('try:')
+    add('    t1, t2, t3 = map(float, position)')
+    add('except (TypeError, ValueError, OverflowError):')
+    add(f'    {hand}')
+    add('t = (t1, t2, t3)')
+    add('reach = ' + ' + '.join(_absolute(v) for v in ('t1', 't2', 't3')))
+    add('if not reach <= mech.position_limit:      # NaN and inf too')
+    add(f'    {hand}')
+    # rotations.unit_quaternion_floats without its rare paths
+    add('kind = type(orientation)')
+    add('if kind is not tuple and kind is not list and kind is not ndarray:')
+    add(f'    {hand}')
+    add('try:')
+    add('    x, y, z, w = map(float, orientation)')
+    add('except (TypeError, ValueError, OverflowError):')
+    add(f'    {hand}')
+    add('norm = sqrt(x * x + y * y + z * z + w * w)')
+    add('if not 1e-12 <= norm < 1e150:')
+    add(f'    {hand}')
+    add('x, y, z, w = x / norm, y / norm, z / norm, w / norm')
+    # rotations.rodrigues_from_quaternion_floats, home's literals
+    add(f'rw = {hw} * w - ({hx}) * x - ({hy}) * y - ({hz}) * z')
+    add(f'rx = {hw} * x + w * ({hx}) + ({hy}) * z - ({hz}) * y')
+    add(f'ry = {hw} * y + w * ({hy}) + ({hz}) * x - ({hx}) * z')
+    add(f'rz = {hw} * z + w * ({hz}) + ({hx}) * y - ({hy}) * x')
+    add('if rw < 0.0:')
+    add('    rx, ry, rz, rw = -rx, -ry, -rz, -rw')
+    add(f'if not rw >= {float(_rot.REPRESENTATION_TOLERANCE)!r}:')
+    add(f'    {hand}')
+    add('g0, g1, g2 = rx / rw, ry / rw, rz / rw')
+    _rotation_lines(add)
+    _column_lines(add, mech._legs)
+    _elimination_lines(add, hand, width=6)
+    add('short = d0')
+    for i in range(1, 6):
+        add(f'if d{i} < short:')
+        add(f'    short = d{i}')
+    add(f'if not short > {float(mech._short_leg)!r}:')
+    add(f'    {hand}')
+    add('big = d0')
+    for i in range(1, 6):
+        add(f'if d{i} > big:')
+        add(f'    big = d{i}')
+    add('sq = 1.0 + g0 * g0 + g1 * g1 + g2 * g2')
+    add('s3 = sq * sq * sq')
+    add('prod = d0 * d1 * d2 * d3 * d4 * d5')
+    add(f'det_n = det / (prod * {float(model.length_cubed)!r})')
+    add(f'rho = {float(model.error_base)!r} + ('
+        f'{float(model.error_elimination)!r} * big + '
+        f'{float(model.error_per_metre)!r} * reach + '
+        f'{float(model.error_per_leg)!r}) / short')
+    add('if rho > 0.01:')
+    add(f'    {hand}')
+    add(f'error = ({float(model.error_scale)!r} * prod * expm1(2.02 * rho) '
+        f'+ 1.1e-15 * {_absolute("det")}) * s3')
+    add('polynomial = det * s3')
+    add(f'size = {_absolute("polynomial")}')
+    add(f'if not {_absolute("det_n")} + size + error < inf:   # NaN too')
+    add(f'    {hand}')
+    add('return PoseEvaluation(mech, t, (x, y, z, w), (g0, g1, g2), '
+        'polynomial, det, det_n, (d0, d1, d2, d3, d4, d5), error, '
+        'size > error)')
+    return '\n'.join(lines) + '\n'
+
+
 class Mechanism:
     """A 6-6 fully-parallel mechanism or one of its m-n variants.
 
@@ -257,6 +386,7 @@ class Mechanism:
                                map(tuple, self.base_points.tolist())))
         self._length_cubed = length ** 3
         self._columns_det = None        # compiled for _legs on first use
+        self._fused_evaluate = None     # evaluate's, on its first call
         self.size = float(size)
         self.position_limit = POSITION_RANGE * max(size, length)
         self._short_leg = tol
@@ -408,14 +538,41 @@ class Mechanism:
         RepresentationSingularityError
             The orientation is a half turn from home.
         """
-        return self._evaluate(tuple(_floats(position, 3, 'position')),
-                              orientation)
+        fused = self._fused_evaluate
+        if fused is None:
+            fused = self._compile_evaluate()
+        return fused(self, position, orientation)
 
     def _evaluate(self, t, orientation):
         """Return :meth:`evaluate` of a position given as 3 finite floats.
 
-        ``t`` a tuple of 3 finite floats (the forward kinematics'
-        iterates): the same computation, without the copy and its checks.
+        ``t`` a tuple of 3 finite floats (the forward kinematics' iterates):
+        the same function, the same bits.
+        """
+        fused = self._fused_evaluate
+        if fused is None:
+            fused = self._compile_evaluate()
+        return fused(self, t, orientation)
+
+    def _compile_evaluate(self):
+        """Compile :func:`_evaluate_source` for this mechanism; return it."""
+        fused = self._fused_evaluate = _compile_source(
+            _evaluate_source(self), 'evaluate',
+            {'sqrt': math.sqrt, 'expm1': math.expm1, 'inf': math.inf,
+             'tuple': tuple, 'list': list, 'ndarray': np.ndarray,
+             'PoseEvaluation': PoseEvaluation, 'reference': _reference})
+        return fused
+
+    def _evaluate_reference(self, t, orientation):
+        """Return :meth:`evaluate` of 3 finite floats ``t``: the definition.
+
+        The computation that the generated function of
+        :func:`_evaluate_source` (what :meth:`evaluate` runs) writes out,
+        bit for bit (tested); that function hands every pose it does not
+        finish itself (a quaternion to rescale, zero or not finite, a
+        half turn, a position out of range, a zero leg, a zero pivot
+        column, an overflow, ``rho > 0.01``) to this one, so that every
+        message comes from here.
         """
         t1, t2, t3 = t
         reach = abs(t1) + abs(t2) + abs(t3)

@@ -1,0 +1,403 @@
+"""``Mechanism.evaluate``'s generated function equals its definition, bit for bit.
+
+``Mechanism.evaluate`` runs one function generated per mechanism
+(``mechanism._evaluate_source``); ``Mechanism._evaluate_reference`` after
+``_floats`` of the position (``mechanism._reference``) is the definition,
+and the generated function hands it every pose it does not finish.  Here
+both run on the same input, on the bundled geometries, random ones (some
+with a home orientation other than the identity) and hostile ones (km off
+the origin, mm-sized, planes of zero coordinates, an exactly singular
+one), and every outcome must be the same: each field of the
+:class:`PoseEvaluation` to the bit (``struct``: signed zeros, NaN
+payloads), its types, or the exception's type, code and message.  The
+hand-overs are counted: ordinary poses must be the generated function's
+own (else the comparison would test the reference against itself), and
+each rare path must reach the reference.
+"""
+
+import itertools
+import math
+import struct
+
+from fpm_guard.core import Mechanism
+from fpm_guard.core import mechanism as mm
+from fpm_guard.core import rotations as rot
+from helpers import GEOMETRY_FILES
+from helpers import quaternion_product
+from helpers import random_mechanism
+from helpers import random_pose
+from helpers import random_quaternion
+from helpers import twist
+import numpy as np
+import pytest
+
+
+def _bits(v):
+    """Return a float's 8 bytes, each float's of a tuple, or the value."""
+    if type(v) is float:
+        return struct.pack('<d', v)
+    if type(v) is tuple:
+        return ('tuple',) + tuple(_bits(e) for e in v)
+    return (type(v).__name__, v)
+
+
+def _outcome(fn, *args):
+    try:
+        e = fn(*args)
+    except Exception as exc:        # any type: it must be the same
+        return ('raised', type(exc), getattr(exc, 'code', None), str(exc))
+    return ('evaluated', id(e.mechanism), type(e).__name__) + tuple(
+        _bits(getattr(e, name)) for name in (
+            't', 'q', 'x', 'polynomial', 'det_j', 'det_normalized',
+            'lengths', 'polynomial_error', 'certain'))
+
+
+class _Counted:
+    """Count the hand-overs: the calls of ``mechanism._floats``.
+
+    Only ``mechanism._reference`` calls it (its first step), and every
+    hand-over of the generated function is a call of ``_reference``.
+    """
+
+    def __init__(self, monkeypatch):
+        self.calls = 0
+        plain = mm._floats
+
+        def counted(value, size, name):
+            self.calls += 1
+            return plain(value, size, name)
+        monkeypatch.setattr(mm, '_floats', counted)
+
+    def compare(self, mech, position, orientation, fresh=None):
+        """Compare ``evaluate`` with its definition; return hand-overs.
+
+        ``fresh``: a function of no argument that returns the
+        ``(position, orientation)`` to pass (one-shot iterables are made
+        anew for each call).
+        """
+        def args():
+            return fresh() if fresh else (position, orientation)
+        before = self.calls
+        got = _outcome(mech.evaluate, *args())
+        handed = self.calls - before
+        want = _outcome(mm._reference, mech, *args())
+        assert got == want, (position, orientation, got, want)
+        if got[0] == 'evaluated' and fresh is None:
+            t = tuple(map(float, position))
+            # the forward kinematics' entry: a tuple of finite floats
+            before = self.calls
+            inner = _outcome(mech._evaluate, t, orientation)
+            assert self.calls - before == handed
+            assert inner == got == _outcome(mech._evaluate_reference, t,
+                                            orientation)
+        return handed
+
+
+@pytest.fixture
+def counted(monkeypatch):
+    return _Counted(monkeypatch)
+
+
+def _offset_mechanism(rng, offset, scale=1.0):
+    base = rng.normal(scale=0.3, size=(6, 3)) * scale
+    plat = rng.normal(scale=0.15, size=(6, 3)) * scale
+    base[:, 2] *= 0.2
+    plat[:, 2] *= 0.2
+    return Mechanism(base + offset, plat,
+                     np.array([0.0, 0.0, 0.4 * scale]) + offset)
+
+
+def _planar_mechanism(rng):
+    """Joint centres in z = 0 (zero literals in every leg's lines)."""
+    base = rng.normal(scale=0.3, size=(6, 3))
+    plat = rng.normal(scale=0.15, size=(6, 3))
+    base[:, 2] = 0.0
+    plat[:, 2] = -0.0
+    plat[0, 0] = 0.0
+    base[1, 1] = -0.0
+    return Mechanism(base, plat, [0.0, 0.0, 0.4])
+
+
+def _geometries():
+    rng = np.random.default_rng(2024)
+    out = [Mechanism.from_file(path) for path in GEOMETRY_FILES]
+    out += [random_mechanism(rng) for _ in range(3)]
+    out += [random_mechanism(rng, random_quaternion(rng, 3.0))
+            for _ in range(3)]
+    out += [_offset_mechanism(rng, [2e3, -1e3, 500.0]),
+            _offset_mechanism(rng, [0.0, 0.0, 0.0], 1e-3),
+            _planar_mechanism(rng)]
+    return out
+
+
+GEOMETRIES = _geometries()
+
+
+def _hostile_quaternions(rng, q):
+    """``q`` scaled oddly, negated, with zero and -0.0 components."""
+    q = np.asarray(q, dtype=float)
+    yield q
+    yield -q
+    for k in rng.uniform(-11.9, 149.9, 4):
+        yield q * 10.0 ** k
+    for k in (0.99, 0.9999999, 1.0, 1.0000001, 3.0, 9.99):
+        yield q * (k * 1e-12)      # about the zero quaternion's 1e-12
+    yield q * 1.5e150
+    yield q * 1e300
+    for _ in range(3):
+        z = q.copy()
+        z[rng.random(4) < 0.5] = 0.0
+        z[rng.random(4) < 0.3] = -0.0
+        yield z
+
+
+def _hostile_positions(rng, t):
+    t = np.asarray(t, dtype=float)
+    yield t
+    z = t.copy()
+    z[rng.integers(3)] = -0.0
+    yield z
+    yield t * (1.0 + rng.normal(scale=1e-15, size=3))
+
+
+def test_random_poses_all_geometries(counted):
+    rng = np.random.default_rng(7)
+    handed = compared = 0
+    for mech in GEOMETRIES:
+        home, size = mech.home_position, mech.size
+        for _ in range(60):
+            t, q = random_pose(rng)
+            t = home + (t - [0.0, 0.0, 0.4]) * size
+            q = quaternion_product(mech.home_orientation, q)
+            handed += counted.compare(mech, t.tolist(), q.tolist())
+            handed += counted.compare(mech, tuple(t.tolist()), tuple(q))
+            handed += counted.compare(mech, t, q)
+            compared += 3
+    # ordinary poses: the generated function's own answers
+    assert handed == 0 and compared > 2000
+
+
+def test_hostile_scales_and_zeros(counted):
+    rng = np.random.default_rng(8)
+    handed = evaluated = 0
+    for mech in GEOMETRIES:
+        home, size = mech.home_position, mech.size
+        for _ in range(8):
+            t, q = random_pose(rng)
+            t = home + (t - [0.0, 0.0, 0.4]) * size
+            q = quaternion_product(mech.home_orientation, q)
+            for tt, qq in itertools.product(_hostile_positions(rng, t),
+                                            _hostile_quaternions(rng, q)):
+                out = counted.compare(mech, tt.tolist(), qq.tolist())
+                handed += out
+                evaluated += out == 0
+        # the home pose itself, in its own and in negated components
+        counted.compare(mech, home.tolist(),
+                        (-mech.home_orientation).tolist())
+    # the huge quaternions are rescaled by the reference, the tiny ones
+    # refused there; the others are the generated function's
+    assert handed > 500 and evaluated > 1500
+
+
+def test_near_a_half_turn(counted):
+    rng = np.random.default_rng(9)
+    tol = rot.REPRESENTATION_TOLERANCE
+    handed = evaluated = 0
+    for mech in GEOMETRIES[:6]:
+        for _ in range(20):
+            axis = rng.normal(size=3)
+            axis /= np.linalg.norm(axis)
+            for w in (tol * (1 + 1e-9), tol, tol * (1 - 1e-9), tol * 2,
+                      tol * 0.5, 0.0, -tol, -tol * (1 + 1e-9)):
+                rel = np.concatenate([axis * math.sqrt(1 - w * w), [w]])
+                q = quaternion_product(mech.home_orientation, rel)
+                out = counted.compare(mech, mech.home_position.tolist(),
+                                      q.tolist())
+                handed += out
+                evaluated += out == 0
+    assert handed > 100 and evaluated > 100
+
+
+def test_near_singular_poses(counted):
+    demo = GEOMETRIES[0]
+    handed = 0
+    for degrees in np.concatenate([90.0 + np.geomspace(1e-9, 1.0, 60),
+                                   90.0 - np.geomspace(1e-9, 1.0, 60),
+                                   [-90.0, 90.0]]):
+        for tilt in ((0.0, 0.0), (1e-7, 0.0), (0.0, -1e-5)):
+            t, q = twist(degrees, tilt=tilt)
+            handed += counted.compare(demo, list(t), list(q))
+    # the rounding bound: uncertain signs among them (certain False)
+    got = [demo.evaluate(*twist(d)).certain
+           for d in 90.0 + np.geomspace(1e-12, 1e-6, 20)]
+    assert not all(got) and handed == 0
+
+
+def test_an_exactly_singular_pose_hands_over(counted):
+    # platform and base points with the same x, leg by leg: at R = I and
+    # t_x = 0 every leg has u_x = 0 exactly, a zero pivot column
+    rng = np.random.default_rng(12)
+    plat = rng.normal(scale=0.15, size=(6, 3))
+    base = rng.normal(scale=0.3, size=(6, 3))
+    base[:, 0] = plat[:, 0]
+    mech = Mechanism(base, plat, [0.0, 0.0, 0.4])
+    for t in ([0.0, 0.0, 0.4], [-0.0, 0.1, 0.35], [0.0, -0.05, 0.5]):
+        assert counted.compare(mech, t, [0.0, 0.0, 0.0, 1.0]) == 1
+        e = mech.evaluate(t, [0.0, 0.0, 0.0, 1.0])
+        assert e.det_j == 0.0 and not e.certain
+    # a hair off it: the generated function's own answer
+    assert counted.compare(mech, [1e-9, 0.0, 0.4], [0, 0, 0, 1.0]) == 0
+
+
+def test_positions_at_the_range_and_tiny(counted):
+    handed = expected = 0
+    for mech in GEOMETRIES:
+        # 6: out of range or not finite; 4 more where the joint centres
+        # lie in z = 0 (u_z = 0 for every leg at t_z = 0: a zero pivot
+        # column)
+        expected += 6 + 4 * (not np.any(mech.base_points[:, 2])
+                             and not np.any(mech.platform_points[:, 2]))
+        limit = mech.position_limit
+        q = mech.home_orientation.tolist()
+        for t in ([limit, 0.0, 0.0], [0.0, -limit, 0.0],
+                  [limit / 2, limit / 4, limit / 4],
+                  [math.nextafter(limit, math.inf), 0.0, 0.0],
+                  [limit * (1 + 1e-12), 0.0, 0.0], [1e300, 0.0, 0.0],
+                  [5e-324, -5e-324, 1e-300], [-0.0, -0.0, -0.0],
+                  [0.0, 0.0, 0.0], [math.inf, 0.0, 0.0],
+                  [0.0, math.nan, 0.0], [-math.inf, 1.0, 1.0]):
+            handed += counted.compare(mech, t, q)
+    assert handed == expected
+
+
+def test_zero_legs_and_short_legs(counted):
+    handed = evaluated = 0
+    rng = np.random.default_rng(10)
+    for mech in GEOMETRIES:
+        for _ in range(4):
+            q = quaternion_product(mech.home_orientation,
+                                   random_quaternion(rng, 0.3))
+            r = rot.matrix_from_quaternion(q)
+            i = int(rng.integers(6))
+            # leg i of (nearly) zero length, and just beyond the tolerance
+            touch = mech.base_points[i] - r @ mech.platform_points[i]
+            tol = mech.coincidence_tolerance
+            for gap in (0.0, 1e-3, 0.5, 0.999999, 1.0, 1.000001, 2.0, 10.0):
+                t = touch + [gap * tol, 0.0, 0.0]
+                out = counted.compare(mech, t.tolist(), q.tolist())
+                handed += out
+                evaluated += out == 0
+    assert handed > 50 and evaluated > 50
+
+
+def _rho(mech, t, lengths):
+    """Return the rounding model's ``rho`` (its formula, written here)."""
+    m = mech.rounding_model
+    return m.error_base + (m.error_elimination * max(lengths)
+                           + m.error_per_metre * sum(map(abs, t))
+                           + m.error_per_leg) / min(lengths)
+
+
+def test_large_rounding_hands_over(counted):
+    # far from the origin with one leg nearly zero: rho > 0.01, where the
+    # bound is infinite (the reference's result, handed over); gaps found
+    # by bisection with rho on both sides of 0.01, to the last bits
+    rng = np.random.default_rng(11)
+    mech = _offset_mechanism(rng, [6e5, 0.0, 0.0])
+    q = mech.home_orientation.tolist()
+    r = rot.matrix_from_quaternion(mech.home_orientation)
+    touch = mech.base_points[0] - r @ mech.platform_points[0]
+    tol = mech.coincidence_tolerance
+
+    def pose(gap):
+        return (touch + [0.0, gap * tol, 0.0]).tolist()
+
+    def rho(gap):
+        return _rho(mech, pose(gap), mech._evaluate_reference(
+            tuple(pose(gap)), q).lengths)
+    low, high = 1.5, 3e4
+    assert rho(low) > 0.01 > rho(high)
+    for _ in range(80):
+        mid = 0.5 * (low + high)
+        low, high = (mid, high) if rho(mid) > 0.01 else (low, mid)
+    seen = set()
+    for gap in (1.5, 3.0, low, high, 0.5 * (low + high), high * 1.01,
+                low * 0.99, 3e4):
+        handed = counted.compare(mech, pose(gap), q)
+        infinite = mech.evaluate(pose(gap), q).polynomial_error == math.inf
+        assert handed == infinite == (rho(gap) > 0.01)
+        seen.add(handed)
+    assert seen == {0, 1}
+
+
+def test_a_leg_exactly_at_the_coincidence_tolerance(counted):
+    # a_1 = B_1 = 0 and R = I: leg 1 is exactly |t_1| (sqrt of a square)
+    rng = np.random.default_rng(13)
+    base = rng.normal(scale=0.3, size=(6, 3))
+    plat = rng.normal(scale=0.15, size=(6, 3))
+    base[0] = plat[0] = 0.0
+    mech = Mechanism(base, plat, [0.0, 0.0, 0.4])
+    tol = float(mech.coincidence_tolerance)
+    outcomes = []
+    for t1 in (tol, math.nextafter(tol, 0.0), math.nextafter(tol, 1.0)):
+        outcomes.append(counted.compare(mech, [t1, 0.0, 0.0],
+                                        [0.0, 0.0, 0.0, 1.0]))
+    assert outcomes == [1, 1, 0]          # zero_leg at <= tol
+    with pytest.raises(ValueError, match='leg 1 has zero length'):
+        mech.evaluate([tol, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])
+
+
+class _Floaty:
+    def __init__(self, v):
+        self.v = v
+
+    def __float__(self):
+        return self.v
+
+
+@pytest.mark.parametrize('kind', range(24))
+def test_input_types_and_errors(counted, kind):
+    mech = GEOMETRIES[0]
+    t, q = [0.01, 0.02, 0.3], [0.05, 0.02, 0.1, 1.0]
+    cases = [
+        (np.array(t), np.array(q)), (np.array(t, np.float32), q),
+        (np.array([0, 0, 1]), np.array([0, 0, 0, 2])),
+        ([np.float64(v) for v in t], [np.float32(v) for v in q]),
+        ([True, False, 1], [0, 0, 0, True]),
+        (t, [0, 0, 0, 0]), (t, [0.0, 0.0, 0.0, math.nan]),
+        (t, [math.inf, 0, 0, 1]), (t, q[:3]), (t, q + [1.0]),
+        (t[:2], q), (t + [0.0], q), ('abc', q), (t, 'abcd'),
+        (None, q), (t, None), (t, 3.0), ([10 ** 400, 0, 0], q),
+        (t, [10 ** 400, 0, 0, 1]), (np.array([t]), q),
+        ([_Floaty(v) for v in t], [_Floaty(v) for v in q]),
+        (t, [[0.0, 0.0], [0.0, 1.0]]), ((0, 0, 1), (0, 0, 0, 2)),
+        (tuple(map(np.float64, t)), tuple(map(np.float64, q))),
+    ]
+    position, orientation = cases[kind]
+    counted.compare(mech, position, orientation)
+
+
+def test_one_shot_iterables_go_to_the_reference_unread(counted):
+    mech = GEOMETRIES[0]
+    t, q = [0.01, 0.02, 0.3], [0.05, 0.02, 0.1, 1.0]
+    for make in (lambda: (iter(t), q), lambda: (t, iter(q)),
+                 lambda: ((v for v in t), (v for v in q)),
+                 lambda: (iter(['x', 0.01, 0.02, 0.3]), q),
+                 lambda: (t, iter(['x', 0.05, 0.02, 0.1, 1.0])),
+                 lambda: (range(3), q), lambda: (t, range(1, 5))):
+        assert counted.compare(mech, None, None, fresh=make) == 1
+    # a sequence that fails is read twice, with the same error
+    assert counted.compare(mech, t, ['x', 0.0, 0.0, 1.0]) == 1
+
+
+def test_the_constants_are_read_back_exactly():
+    # the literals of the generated source are the mechanism's own floats
+    for mech in GEOMETRIES:
+        source = mm._evaluate_source(mech)
+        model = mech.rounding_model
+        for value in (model.error_base, model.error_elimination,
+                      model.error_per_metre, model.error_per_leg,
+                      model.error_scale, model.length_cubed,
+                      float(mech._short_leg)):
+            assert repr(float(value)) in source
+            assert float(repr(float(value))) == value
