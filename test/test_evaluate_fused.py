@@ -22,6 +22,10 @@ import struct
 from fpm_guard.core import Mechanism
 from fpm_guard.core import mechanism as mm
 from fpm_guard.core import rotations as rot
+from fpm_guard.core.jacobian import columns_det
+from fpm_guard.core.jacobian import columns_floats
+from fpm_guard.core.jacobian import det_floats_loop
+from fpm_guard.core.jacobian import sum_lines as _sum_lines
 from helpers import GEOMETRY_FILES
 from helpers import quaternion_product
 from helpers import random_mechanism
@@ -401,3 +405,80 @@ def test_the_constants_are_read_back_exactly():
                       float(mech._short_leg)):
             assert repr(float(value)) in source
             assert float(repr(float(value))) == value
+
+
+def _whole(terms):
+    """Return the sum of ``terms`` written out in full (the test's own)."""
+    def product(factors):
+        return ' * '.join(f if isinstance(f, str) else f'({float(f)!r})'
+                          for f in factors)
+    return product(terms[0][1]) + ''.join(
+        f' {op} {product(f)}' for op, f in terms[1:])
+
+
+def test_sum_lines_is_the_whole_sum_bit_for_bit():
+    # the generated sums leave out zero and unit literals: the bits of the
+    # whole sum, signed zeros included, for any values of the locals
+    rng = np.random.default_rng(14)
+    literals = [0.0, -0.0, 1.0, -1.0, 0.5, -0.114907, 3e-300]
+    values = [0.0, -0.0, 1.0, -1.0, 5e-324, -5e-324, 1e300, 0.75, -0.3]
+    names = ['v0', 'v1', 'v2', 'v3']
+    checked = 0
+    for _ in range(400):
+        terms = []
+        for k in range(int(rng.integers(1, 5))):
+            op = '+' if rng.random() < 0.5 else '-'
+            kind = rng.integers(3)
+            if kind == 0:
+                factors = (str(rng.choice(names)),
+                           float(rng.choice(literals)))
+            elif kind == 1:
+                factors = (float(rng.choice(literals)),
+                           str(rng.choice(names)))
+            else:
+                factors = (str(rng.choice(names)),) if rng.random() < 0.5 \
+                    else (float(rng.choice(literals)),)
+            terms.append((op, factors))
+        lines = ['def f(v0, v1, v2, v3):']
+        _sum_lines(lambda line: lines.append('    ' + line), 's', terms)
+        lines.append('    return s')
+        space = {}
+        exec('\n'.join(lines) + '\n', space)
+        exec(f'def g(v0, v1, v2, v3):\n    return {_whole(terms)}\n', space)
+        for _ in range(30):
+            args = [float(v) for v in rng.choice(values, 4)]
+            got, want = space['f'](*args), space['g'](*args)
+            assert struct.pack('<d', got) == struct.pack('<d', want), (
+                lines, args, got, want)
+            checked += 1
+    assert checked == 12000
+
+
+def test_zero_coordinates_at_exact_rotations():
+    # columns_det (leg_lines' sums without the zero coordinates) against
+    # columns_floats (every product and sum) where rotation entries and
+    # positions are exact zeros of either sign: quarter and half turns
+    s = math.sqrt(0.5)
+    quaternions = [(0.0, 0.0, 0.0, 1.0), (-0.0, 0.0, -0.0, 1.0),
+                   (0.0, 0.0, s, s), (s, 0.0, 0.0, s), (0.0, -s, 0.0, s),
+                   (0.0, 0.0, 1.0, 0.0), (0.5, 0.5, 0.5, 0.5),
+                   (-0.5, 0.5, -0.5, 0.5)]
+    positions = [(0.0, 0.0, 0.0), (-0.0, -0.0, -0.0), (0.0, -0.0, 0.3),
+                 (0.246202, 0.0, -0.0), (-0.0, 0.043412, 0.0)]
+    pairs = [mech._legs for mech in GEOMETRIES if not np.all(
+        mech.platform_points[:, 2]) or not np.all(mech.base_points[:, 2])]
+    pairs.append(tuple(((0.0, -0.0, 0.0), (-0.0, 0.0, -0.0))
+                       for _ in range(6)))
+    pairs.append(tuple(((-0.0, 0.1 * i, 0.0), (0.2, -0.0, -0.0))
+                       for i in range(6)))
+    for legs in pairs:
+        fused = columns_det(legs)
+        for q in quaternions:
+            r = rot.matrix_from_quaternion_floats(q)
+            for t in positions:
+                columns, want = columns_floats(t, r, legs)
+                want = [det_floats_loop([c[:] for c in columns])] + want
+                det, got = fused(t, r)
+                got = [det] + got
+                assert [struct.pack('<d', v) for v in got] == \
+                    [struct.pack('<d', v) for v in want], (legs, q, t)

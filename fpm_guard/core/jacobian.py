@@ -191,23 +191,87 @@ def columns_floats(position, rotation, legs):
     return columns, lengths
 
 
+def _literal(value):
+    """Return a float's literal (``repr``), in parentheses when negative."""
+    text = repr(float(value))
+    return f'({text})' if text.startswith('-') else text
+
+
+def sum_lines(add, name, terms):
+    """Emit ``name = t_0 op_1 t_1 op_2 t_2 ...``, evaluated left to right.
+
+    ``terms``: ``(op, factors)`` pairs, ``op`` ``'+'`` or ``'-'`` (ignored
+    for the first term) and ``factors`` one or two of a local's name (a
+    ``str``) or a float (written as its literal).  The value is that of
+    the whole expression, bit for bit, with fewer operations where
+    literals allow: a factor 1.0 is left out (``1.0 * v`` is ``v``); a
+    ``- 0.0`` or a ``+ -0.0`` is left out (``v - 0.0`` and ``v + -0.0``
+    are ``v``, -0.0 and NaN included); any other term with a factor
+    ``+-0.0`` (a signed zero, the other factor being finite) is left out,
+    and where the sum of the others is zero (either sign), the whole
+    expression is evaluated instead.  A sum without such a term is left
+    out of nothing.  (Adding a signed zero to a non-zero value gives that
+    value; so, term by term, the partial sums with and without the zero
+    terms are equal or both zero, and where the shorter sum is not zero
+    it is the whole one's.)
+    """
+    def text(factors, negate=False):
+        out = []
+        for f in factors:
+            if not isinstance(f, str) and negate:
+                f, negate = -f, False   # (-c) * v is -(c * v)
+            out.append(f if isinstance(f, str) else _literal(f))
+        product = ' * '.join(out)
+        if negate:
+            return f'-{product}' if len(out) == 1 else f'-({product})'
+        return product
+    full = text(terms[0][1]) + ''.join(
+        f' {op} {text(factors)}' for op, factors in terms[1:])
+    kept = []
+    zeros = False
+    for k, (op, factors) in enumerate(terms):
+        literals = [f for f in factors if not isinstance(f, str)]
+        if k and factors == tuple(literals) and len(literals) == 1 and \
+                literals[0] == 0.0 and \
+                (op == '-') == (math.copysign(1.0, literals[0]) > 0.0):
+            continue                    # - 0.0 or + -0.0: exact
+        if any(f == 0.0 for f in literals):
+            zeros = True                # a signed zero: left out, checked
+            continue
+        factors = tuple(f for f in factors
+                        if isinstance(f, str) or f != 1.0) or (1.0,)
+        kept.append(('+' if k == 0 else op, factors))
+    if not kept:
+        add(f'{name} = {full}')
+        return
+    (op, factors), rest = kept[0], kept[1:]
+    add(f'{name} = ' + text(factors, negate=op == '-') + ''.join(
+        f' {o} {text(f)}' for o, f in rest))
+    if zeros:
+        add(f'if {name} == 0.0:')
+        add(f'    {name} = {full}')
+
+
 def leg_lines(add, leg):
     """Emit ``p = R a`` (``px, py, pz``) and ``u = t + p - B`` of one leg.
 
     ``leg`` is ``(a_i, B_i)``, the joint centres written as literals
     (``repr`` of a float reads back exactly); the locals ``t1 .. t3`` and
     ``r00 .. r22`` hold the position and the rotation.  The one source of
-    these lines for :func:`columns_det` and the forward kinematics'
-    kernels, so that both compute the same leg vectors bit for bit.
+    these lines for :func:`columns_det`, the mechanism's generated
+    evaluation and the forward kinematics' kernels, so that all compute
+    the same leg vectors bit for bit.  Each sum by :func:`sum_lines`: the
+    bits of ``r00 * ax + r01 * ay + r02 * az`` and ``t1 + px - bx``, with
+    the terms of zero coordinates left out (a planar platform or base).
     """
-    (ax, ay, az), (bx, by, bz) = ((repr(float(v)) for v in point)
-                                  for point in leg)
-    add(f'px = r00 * {ax} + r01 * {ay} + r02 * {az}')
-    add(f'py = r10 * {ax} + r11 * {ay} + r12 * {az}')
-    add(f'pz = r20 * {ax} + r21 * {ay} + r22 * {az}')
-    add(f'ux = t1 + px - {bx}')
-    add(f'uy = t2 + py - {by}')
-    add(f'uz = t3 + pz - {bz}')
+    a, b = ((float(v) for v in point) for point in leg)
+    a, b = tuple(a), tuple(b)
+    for c, row in zip('xyz', range(3)):
+        sum_lines(add, f'p{c}', [('+', (f'r{row}{j}', a[j]))
+                                 for j in range(3)])
+    for c, j in zip('xyz', range(3)):
+        sum_lines(add, f'u{c}', [('+', (f't{j + 1}',)), ('+', (f'p{c}',)),
+                                 ('-', (b[j],))])
 
 
 def column_lines(add, legs):
@@ -235,18 +299,25 @@ def rotation_lines(add):
 
     The expressions of
     :func:`fpm_guard.core.rotations.matrix_from_quaternion_floats`, so its
-    bits: the one source of these lines for the generated code (the
-    mechanism's evaluation, the forward kinematics' kernels).
+    bits, with each of the nine products computed once (``qxy = x * y``
+    for ``r01`` and ``r10``, ...) and the constants as floats (``2 * v``
+    is ``2.0 * v``, ``1 - v`` is ``1.0 - v``: float arithmetic, without
+    converting the int first): the one source of these lines for the
+    generated code (the mechanism's evaluation, the forward kinematics'
+    kernels).
     """
-    add('r00 = 1 - 2 * (y * y + z * z)')
-    add('r01 = 2 * (x * y - z * w)')
-    add('r02 = 2 * (x * z + y * w)')
-    add('r10 = 2 * (x * y + z * w)')
-    add('r11 = 1 - 2 * (x * x + z * z)')
-    add('r12 = 2 * (y * z - x * w)')
-    add('r20 = 2 * (x * z - y * w)')
-    add('r21 = 2 * (y * z + x * w)')
-    add('r22 = 1 - 2 * (x * x + y * y)')
+    add('qxx, qyy, qzz = x * x, y * y, z * z')
+    add('qxy, qzw, qxz, qyw, qyz, qxw = x * y, z * w, x * z, y * w, y * z, '
+        'x * w')
+    add('r00 = 1.0 - 2.0 * (qyy + qzz)')
+    add('r01 = 2.0 * (qxy - qzw)')
+    add('r02 = 2.0 * (qxz + qyw)')
+    add('r10 = 2.0 * (qxy + qzw)')
+    add('r11 = 1.0 - 2.0 * (qxx + qzz)')
+    add('r12 = 2.0 * (qyz - qxw)')
+    add('r20 = 2.0 * (qxz - qyw)')
+    add('r21 = 2.0 * (qyz + qxw)')
+    add('r22 = 1.0 - 2.0 * (qxx + qyy)')
 
 
 def columns_det_source(legs):

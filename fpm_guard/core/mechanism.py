@@ -29,6 +29,7 @@ from fpm_guard.core.jacobian import jacobian as _jacobian
 from fpm_guard.core.jacobian import minors as _minors
 from fpm_guard.core.jacobian import platform_points_in_base
 from fpm_guard.core.jacobian import rotation_lines as _rotation_lines
+from fpm_guard.core.jacobian import sum_lines as _sum_lines
 from fpm_guard.core.loading import COORDINATE_LIMIT  # noqa: F401 - API
 from fpm_guard.core.loading import default_geometry_path  # noqa: F401
 from fpm_guard.core.loading import geometry_dir  # noqa: F401 - API
@@ -194,8 +195,8 @@ def _evaluate_source(mech):
     leg lengths are written as comparisons in their order.
     """
     home = mech._home
-    hx, hy, hz = (repr(-float(v)) for v in home[:3])
-    hw = repr(float(home[3]))
+    hx, hy, hz = (-float(v) for v in home[:3])
+    hw = float(home[3])
     model = mech._rounding_model
     lines = ['def evaluate(mech, position, orientation):']
 
@@ -227,10 +228,15 @@ def _evaluate_source(mech):
     add(f'    {hand}')
     add('x, y, z, w = x / norm, y / norm, z / norm, w / norm')
     # rotations.rodrigues_from_quaternion_floats, home's literals
-    add(f'rw = {hw} * w - ({hx}) * x - ({hy}) * y - ({hz}) * z')
-    add(f'rx = {hw} * x + w * ({hx}) + ({hy}) * z - ({hz}) * y')
-    add(f'ry = {hw} * y + w * ({hy}) + ({hz}) * x - ({hx}) * z')
-    add(f'rz = {hw} * z + w * ({hz}) + ({hx}) * y - ({hy}) * x')
+    # (identity home: rw = w and rx = x ... where not zero, sum_lines)
+    _sum_lines(add, 'rw', [('+', (hw, 'w')), ('-', (hx, 'x')),
+                           ('-', (hy, 'y')), ('-', (hz, 'z'))])
+    _sum_lines(add, 'rx', [('+', (hw, 'x')), ('+', ('w', hx)),
+                           ('+', (hy, 'z')), ('-', (hz, 'y'))])
+    _sum_lines(add, 'ry', [('+', (hw, 'y')), ('+', ('w', hy)),
+                           ('+', (hz, 'x')), ('-', (hx, 'z'))])
+    _sum_lines(add, 'rz', [('+', (hw, 'z')), ('+', ('w', hz)),
+                           ('+', (hx, 'y')), ('-', (hy, 'x'))])
     add('if rw < 0.0:')
     add('    rx, ry, rz, rw = -rx, -ry, -rz, -rw')
     add(f'if not rw >= {float(_rot.REPRESENTATION_TOLERANCE)!r}:')
