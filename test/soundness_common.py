@@ -216,16 +216,14 @@ class Judge:
         """Return ``(N, grad N)`` over ``(t, x)`` by complex steps."""
         h = 1e-20
         n = self.polynomial(t, x).real
-        g = np.empty(t.shape[:-1] + (6,))
-        for k in range(6):
-            tc = t.astype(complex)
-            xc = x.astype(complex)
-            if k < 3:
-                tc[..., k] += 1j * h
-            else:
-                xc[..., k - 3] += 1j * h
-            g[..., k] = self.polynomial(tc, xc).imag / h
-        return n, g
+        # the six steps at once: row k of the stack steps coordinate k
+        tc = np.repeat(t.astype(complex)[None], 6, axis=0)
+        xc = np.repeat(x.astype(complex)[None], 6, axis=0)
+        for k in range(3):
+            tc[k, ..., k] += 1j * h
+            xc[3 + k, ..., k] += 1j * h
+        g = self.polynomial(tc, xc).imag / h
+        return n, np.ascontiguousarray(np.moveaxis(g, 0, -1))
 
     def distance(self, t, x):
         """Return ``|N| / sqrt(|dN/dt|^2 + |dN/dx|^2 / L^2)``."""
@@ -303,8 +301,17 @@ class Judge:
                 h > 0.0)
         return change, refine & ~change
 
-    def judge(self, ta, xa, tb, xb, n=64, depth=11, cap=60000, sub=8):
+    def judge(self, ta, xa, tb, xb, n=64, depth=11, cap=60000, sub=8,
+              floor=None):
         """Judge segments ``(ta, xa) -> (tb, xb)``, arrays (m, 3).
+
+        With ``floor``, the question is only whether a segment keeps one
+        sign with ``|det J_n| > floor`` all along (``~sign_change & (min_abs
+        > floor)``, the false-crossing check): a segment is refined no
+        further once its samples change sign or come down to ``floor``
+        (neither can be undone by more samples), and no sign change is
+        bisected (``s_cross`` stays NaN).  The answer to that question is
+        the one the full judge gives.
 
         Returns
         -------
@@ -316,7 +323,8 @@ class Judge:
             inside), ``s_min``, ``d0``, ``d1`` (``det J_n`` at the ends),
             ``touch`` (an inner ``|det J_n|`` below ``TOUCH`` and far below
             both ends) and ``ambiguous`` (a change of sign lost in
-            round-off).
+            round-off); with ``floor``, only ``sign_change`` and
+            ``min_abs`` where it is above ``floor`` are the full judge's.
         """
         m = len(ta)
         out = {'sign_change': np.zeros(m, bool),
@@ -351,13 +359,14 @@ class Judge:
                 self._record(out, group, s, v, inner_from=1, inner_to=-1)
                 change, refine = self._scan(s, v, 0)
                 self._crossings(out, group, s, v, change)
-                r, k = np.nonzero(refine & ~self._certain(out)[group][:, None])
+                r, k = np.nonzero(refine & ~self._settled(out, floor)[group][
+                    :, None])
                 cand.append((group[r], s[r, k], s[r, k + 1], v[r, k],
                              v[r, k + 1]))
         seg, lo, hi, vlo, vhi = (np.concatenate(c) for c in zip(*cand))
         frac = np.arange(1, sub) / sub
         for level in range(1, depth + 1):
-            keep = ~self._certain(out)[seg]
+            keep = ~self._settled(out, floor)[seg]
             seg, lo, hi, vlo, vhi = (a[keep] for a in (seg, lo, hi, vlo, vhi))
             if len(seg) == 0:
                 break
@@ -382,8 +391,17 @@ class Judge:
         out['touch'] = ~out['cross'] & (out['min_inner'] < TOUCH) & (
             out['min_inner'] < 1e-3 * ends)
         out['ambiguous'] = out['sign_change'] & ~out['cross'] & ~out['touch']
-        self._locate(out, ta, xa, tb, xb)
+        if floor is None:
+            self._locate(out, ta, xa, tb, xb)
         return out
+
+    @classmethod
+    def _settled(cls, out, floor):
+        """Tell which segments more samples cannot change (see judge)."""
+        done = cls._certain(out)
+        if floor is not None:
+            done |= out['sign_change'] | (out['min_abs'] <= floor)
+        return done
 
     @staticmethod
     def _certain(out):

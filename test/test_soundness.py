@@ -604,12 +604,13 @@ def judge_walk(name, mech, walk):
     if false_cand:
         a = np.array([r[1] for r in false_cand])
         b = np.array([r[0] for r in false_cand])
-        res = j.judge(P[a], xs[a], P[b], xs[b])
+        res = j.judge(P[a], xs[a], P[b], xs[b], floor=FALSE_CROSSING_FLOOR)
         clear = ~res['sign_change'] & (res['min_abs'] > FALSE_CROSSING_FLOOR)
         if clear.any():
             # confirm with 64 times the samples before calling it false
             dense = j.judge(P[a[clear]], xs[a[clear]], P[b[clear]],
-                            xs[b[clear]], n=4096, depth=4)
+                            xs[b[clear]], n=4096, depth=4,
+                            floor=FALSE_CROSSING_FLOOR)
             clear[clear] = ~dense['sign_change'] & (
                 dense['min_abs'] > FALSE_CROSSING_FLOOR)
         for k, rec in enumerate(false_cand):
