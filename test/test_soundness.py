@@ -85,6 +85,8 @@ from soundness_common import Violations
 #: in the default run, the brief's size), 30,000 with ``FPM_GUARD_SOAK=1``
 #: (helpers.soak).
 COMMANDS_PER_GEOMETRY = soak(10000, 30000)
+#: Commands of the walk the planted defects are driven on.
+MUTANT_COMMANDS = 500
 
 
 @functools.lru_cache(maxsize=None)
@@ -467,9 +469,9 @@ def same_rotation_pose(a, p, q):
                 and abs(abs(qa @ qb) - 1.0) < 1e-12)
 
 
-def drive(mech, walk):
+def drive(mech, walk, guard_type=Guard):
     """Run the walk through a Guard; return per-step records."""
-    guard = Guard(mech, GuardConfig())
+    guard = guard_type(mech, GuardConfig())
     j = walk.j
     valid, x, dn = validity(j, walk.p, walk.q)
     recs = []
@@ -499,10 +501,10 @@ def drive(mech, walk):
     return recs, raised, valid, x, dn
 
 
-def judge_walk(name, mech, walk):
+def judge_walk(name, mech, walk, guard_type=Guard):
     """Drive a walk and return (Violations, statistics)."""
     j = walk.j
-    recs, raised, valid, xs, dn = drive(mech, walk)
+    recs, raised, valid, xs, dn = drive(mech, walk, guard_type)
     P = np.array(walk.p, dtype=float)
     out = Violations(f'{name} ({len(walk.p)} commands)')
     stats = defaultdict(int)
@@ -636,6 +638,63 @@ def test_walks_never_forward_a_crossing(name):
     assert stats['judged'] > 0.3 * COMMANDS_PER_GEOMETRY, (
         f'too few judged steps: {summary}')
     assert not violations, violations.report() + '\nstats: ' + summary
+
+
+class MutantGuard(Guard):
+    """A Guard with one planted defect in filter mode (see test below).
+
+    ``defect`` maps a verdict of the real guard to the one this guard
+    gives instead (``Guard.step`` then forwards or drops by it, and keeps
+    its own state consistent with what it forwarded), at most ``times``
+    times; a ``pass`` becomes a rejection only for a step with the
+    segment check and a previous pose.
+    """
+
+    defect = {}
+    times = math.inf
+
+    def assess(self, *args, **kwargs):
+        v = super().assess(*args, **kwargs)
+        if self.config.mode == 'filter' and v.verdict in self.defect and (
+                v.verdict != 'pass' or (self.config.check_segment
+                                        and self.last is not None)) and (
+                self.times > 0):
+            v.verdict = self.defect[v.verdict]
+            self.times -= 1
+        return v
+
+
+#: Planted defects and the violations the judge must report for each.
+#: (Each false crossing is confirmed by 4096 samples: a few of them.)
+MUTANTS = {
+    'forwards_crossings': ({'reject_crossing': 'pass'}, math.inf,
+                           ('crossing_forwarded', 'touch_forwarded')),
+    'forwards_the_band': ({'reject_band': 'pass'}, math.inf,
+                          ('inside_band_forwarded',)),
+    'escapes_into_the_band': ({'reject_band': 'escape'}, math.inf,
+                              ('escape_not_increasing',)),
+    'rejects_clear_steps': ({'pass': 'reject_crossing'}, 5,
+                            ('false_crossing',)),
+}
+
+
+@functools.lru_cache(maxsize=None)
+def mutant_walk():
+    """Return the short walk the planted defects are driven on."""
+    return Walk('demo', geometry('demo')[1], 9, MUTANT_COMMANDS)
+
+
+@pytest.mark.parametrize('mutant', list(MUTANTS))
+def test_judge_catches_a_planted_defect(mutant):
+    """A guard with a planted defect: the walk's judge reports it."""
+    defect, times, kinds = MUTANTS[mutant]
+    mech, _ = geometry('demo')
+    walk = mutant_walk()
+    guard_type = type(mutant, (MutantGuard,), {'defect': defect,
+                                               'times': times})
+    violations, stats = judge_walk('demo', mech, walk, guard_type)
+    for kind in kinds:
+        assert violations.count[kind] > 0, (kind, violations.report())
 
 
 coord = st.floats(-1.0, 1.0, allow_nan=False, allow_subnormal=False)
