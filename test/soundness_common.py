@@ -23,6 +23,7 @@ continuity); a touch where an inner ``|det J_n|`` falls below ``TOUCH`` =
 1e-12 and below 1e-3 of both ends.
 """
 
+import bisect
 from collections import defaultdict
 import math
 from pathlib import Path
@@ -529,6 +530,16 @@ def validity(judge, p, q):
     return ok, x, np.where(ok, dn, np.nan)
 
 
+def cumulative(p):
+    """Return the cumulative sum of ``p`` that ``Generator.choice`` draws by.
+
+    As numpy makes it: ``cumsum``, divided by its last element.
+    """
+    cdf = np.cumsum(np.asarray(p, dtype=float))
+    cdf /= cdf[-1]
+    return cdf.tolist()
+
+
 def fmt_config(cfg):
     """Format the settings of a :class:`GuardConfig` a step ran under."""
     return (f'metric={cfg.metric} reject_band={cfg.reject_band:.6g} '
@@ -571,11 +582,25 @@ class HostileStream:
         names = [k for k, _ in kinds]
         w = np.array([v for _, v in kinds], dtype=float)
         w /= w.sum()
+        cdf = cumulative(w)
         while len(self.p) < target:
-            kind = names[self.rng.choice(len(names), p=w)]
+            kind = self.draw(names, cdf)
             self._episode_config()
             getattr(self, 'ep_' + kind)()
         self._finish()
+
+    def draw(self, options, cdf=None):
+        """Return ``rng.choice(options, p=p)``, given ``cdf = cumulative(p)``.
+
+        The draw ``Generator.choice`` makes, from the same generator (an
+        index by ``integers(0, n)``; with ``p``, a ``random()`` looked up in
+        the cumulative sum), so the same streams, without its checks of the
+        arguments (10 us a call, thousands of calls a walk).  The option
+        itself is returned, not a numpy scalar.
+        """
+        if cdf is None:
+            return options[int(self.rng.integers(0, len(options)))]
+        return options[bisect.bisect_right(cdf, self.rng.random())]
 
     # commands and settings
     def cmd(self, t, x=None, tag='', q=None, invalid=False, mangle=True):
@@ -596,8 +621,8 @@ class HostileStream:
                     factor = 10.0 ** self.rng.uniform(-3.0, 3.0)
             self._x[i] = (np.asarray(x, dtype=float), factor)
             q = [math.nan] * 4
-        self.p.append([float(a) for a in t])
-        self.q.append([float(a) for a in q])
+        self.p.append(np.asarray(t, dtype=float).tolist())
+        self.q.append(np.asarray(q, dtype=float).tolist())
         self.tags.append(tag)
         self.expect_invalid.append(invalid)
         self.events.append(('cmd', i))
@@ -610,8 +635,8 @@ class HostileStream:
             x = np.array([self._x[i][0] for i in idx])
             f = np.array([self._x[i][1] for i in idx])
             q = self.j.quaternion(x) * f[:, None]
-            for i, qi in zip(idx, q):
-                self.q[i] = [float(a) for a in qi]
+            for i, qi in zip(idx.tolist(), q.tolist()):
+                self.q[i] = qi
 
     def setting(self, **changes):
         """Queue a change of the guard's settings."""
@@ -649,7 +674,7 @@ class HostileStream:
             elif kind == 'nan_q':
                 q[rng.integers(4)] = math.nan
             elif kind == 'inf_p':
-                t[rng.integers(3)] = math.inf * rng.choice([-1, 1])
+                t[rng.integers(3)] = math.inf * self.draw([-1, 1])
             elif kind == 'ninf_q':
                 q[rng.integers(4)] = -math.inf
             elif kind == 'big_p':

@@ -67,6 +67,7 @@ import numpy as np
 import pytest
 from soundness_common import BAND_ABS
 from soundness_common import BAND_REL
+from soundness_common import cumulative
 from soundness_common import FALSE_CROSSING_FLOOR
 from soundness_common import fmt_config
 from soundness_common import fmt_pose
@@ -107,6 +108,8 @@ METRIC_NAMES = ('det_normalized', 'det_raw', 'distance')
 VERDICTS = ('pass', 'flag', 'escape', 'reject_band', 'reject_crossing',
             'reject_invalid')
 BAND_LEVELS = (0.0, 1e-4, 0.005, 0.02, 0.05, 0.1)
+#: How often each metric is drawn for an episode (60/20/20 %).
+METRIC_CDF = cumulative([0.6, 0.2, 0.2])
 
 
 #: The episodes of :class:`Walk` and their weights.
@@ -236,15 +239,15 @@ class Walk(HostileStream):
     def _episode_config(self, metric=None, band=None):
         rng = self.rng
         if metric is None:
-            metric = METRIC_NAMES[rng.choice(3, p=[0.6, 0.2, 0.2])]
+            metric = self.draw(METRIC_NAMES, METRIC_CDF)
         if band is None:
             band = self._band(metric)
-        warn = band * float(rng.choice([1.0, 2.0, 5.0, 12.5]))
+        warn = band * self.draw([1.0, 2.0, 5.0, 12.5])
         if warn == 0.0:
-            warn = float(rng.choice([0.0, 0.01, 0.25])) * self.j.scale[metric]
+            warn = self.draw([0.0, 0.01, 0.25]) * self.j.scale[metric]
         self.setting(metric=metric, reject_band=float(band),
                      warn_band=float(max(warn, band)),
-                     leave_factor=float(rng.choice([1.0, 1.2, 2.0])),
+                     leave_factor=self.draw([1.0, 1.2, 2.0]),
                      mode='filter' if rng.random() < 0.93 else 'flag_only',
                      on_reject='drop' if rng.random() < 0.6 else 'hold',
                      check_segment=bool(rng.random() < 0.92),
@@ -301,9 +304,9 @@ class Walk(HostileStream):
         d = rng.normal(size=6) * scale
         gn = g / np.linalg.norm(g)
         d -= (d @ gn) * gn
-        d *= rng.choice([0.05, 0.15, 0.4]) / np.linalg.norm(d / scale)
-        eps = float(rng.choice([0.0, 1e-13, 1e-10, 1e-7, 1e-5, 1e-3]))
-        eps *= float(rng.choice([-1.0, 1.0]))
+        d *= self.draw([0.05, 0.15, 0.4]) / np.linalg.norm(d / scale)
+        eps = self.draw([0.0, 1e-13, 1e-10, 1e-7, 1e-5, 1e-3])
+        eps *= self.draw([-1.0, 1.0])
         c = self.root_pose[k] + eps * gn * scale
         off = float(rng.uniform(-0.5, 0.5))
         a, b = c - (1.0 + off) * d, c + (1.0 - off) * d
@@ -358,15 +361,14 @@ class Walk(HostileStream):
         """Commands at the band edge (just in, just out)."""
         rng = self.rng
         metric = self.cfg['metric']
-        band = self._band(metric, float(rng.choice([1e-4, 0.005, 0.02,
-                                                    0.05])))
+        band = self._band(metric, self.draw([1e-4, 0.005, 0.02, 0.05]))
         self.setting(reject_band=band, warn_band=band * 2.0)
         li, r0, r, r1 = self.root_list[rng.integers(len(self.root_list))]
         base = r - 0.6 * (r - r0)
         self.teleport(*self.at(li, base))
         self.strict()
         for _ in range(3):
-            delta = float(rng.choice([-1.0, 1.0])) * 10.0 ** rng.uniform(-7, -1)
+            delta = self.draw([-1.0, 1.0]) * 10.0 ** rng.uniform(-7, -1)
             self.edge_cmd(li, base, r, metric, band * (1.0 + delta),
                           f'edge {delta:+.1e}')
 
@@ -435,7 +437,7 @@ class Walk(HostileStream):
             if rng.random() < 0.5:
                 li, r0, r, r1 = self.root_list[
                     rng.integers(len(self.root_list))]
-                s = r + float(rng.choice([-1, 1])) * 10.0 ** rng.uniform(
+                s = r + self.draw([-1.0, 1.0]) * 10.0 ** rng.uniform(
                     -10, -1) * (r1 - r0)
                 self.cmd(*self.at(li, s), tag='flag_only near')
             else:
