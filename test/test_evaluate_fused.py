@@ -94,7 +94,23 @@ class _Counted:
             assert self.calls - before == handed
             assert inner == got == _outcome(mech._evaluate_reference, t,
                                             orientation)
+        if fresh is None:
+            self._floats(mech, position, orientation)
         return handed
+
+    def _floats(self, mech, position, orientation):
+        """Compare the fused loop's entry (tuples of floats, ``floats``)."""
+        try:
+            t = tuple(map(float, position))
+            q = tuple(map(float, orientation))
+        except (TypeError, ValueError, OverflowError):
+            return
+        if len(t) != 3 or len(q) != 4 or not all(map(math.isfinite, t)):
+            return
+        fused = mech._fused_evaluate or mech._compile_evaluate()
+        got = _outcome(fused, mech, t, q, True)
+        assert got == _outcome(mech._evaluate_reference, t, q), (t, q)
+        assert got == _outcome(mech.evaluate, t, q)
 
 
 @pytest.fixture

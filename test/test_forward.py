@@ -783,7 +783,7 @@ def test_fused_tracking_loop_is_the_reference_bit_for_bit():
         assert _same(result, ref), (result, ref)
         out = geo.fused()(start, target, tol, near.factors,
                           start.polynomial > 0.0, 0.01 * tol * geo.shortest,
-                          limit, mech._evaluate)
+                          limit, mech._fused_evaluate, mech)
         fused += out is not None
         handed += out is None
         failed += not result.converged

@@ -132,8 +132,9 @@ AGREEMENT = 1e4
 _CACHE = weakref.WeakKeyDictionary()
 
 #: :meth:`Mechanism.evaluate` itself: the fused loop evaluates by
-#: ``Mechanism._evaluate``, so it runs only where ``evaluate`` is this one
-#: (not overridden by a subclass or on the instance).
+#: its generated function (``Mechanism._fused_evaluate``), so it runs only
+#: where ``evaluate`` is this one (not overridden by a subclass or on the
+#: instance).
 _PLAIN_EVALUATE = Mechanism.evaluate
 
 #: The last mechanism's entry of :data:`_CACHE` (a stream calls with one
@@ -576,18 +577,20 @@ def _worst_lines(add, names, out='worst'):
 def _track_source(legs, scale2, near2, move2, turn2):
     """Source of ``track(...)``: :func:`_iterate`'s loop in one function.
 
-    ``track(start, target, tol, lu, positive, small, limit, evaluate)``
+    ``track(start, target, tol, lu, positive, small, limit, evaluate,
+    mech)``
     runs the iteration of :func:`_iterate` (chord steps allowed) from the
     start (a :class:`PoseEvaluation`, ``start.t``, ``start.q``) with the
     last factorization ``lu`` (``(factors, t, q)`` or None), on the lines
     of :func:`_step_source` and :func:`_chord_source` (so their bits), as
     long as every step is taken whole: each accepted at once (the start's
     sign of ``det``, a falling residual), none capped, the first iterate
-    within ``tol`` within it by its evaluation (``evaluate``:
-    ``Mechanism._evaluate``, :meth:`Mechanism.evaluate` of a position that
-    is a tuple of finite floats; any error it raises hands the pose back
-    to :func:`_iterate` and so to :meth:`Mechanism.evaluate`'s own
-    message), at most ``limit`` steps.  Returns
+    within ``tol`` within it by its evaluation (``evaluate(mech, t, q,
+    True)``: the mechanism's generated function, which
+    :meth:`Mechanism.evaluate` runs, given tuples of floats; any error it
+    raises hands the pose back to :func:`_iterate` and so to
+    :meth:`Mechanism.evaluate`'s own message), at most ``limit`` steps.
+    Returns
     ``(end, iterations, residual, t, q, lu, chorded)`` (``chorded``: a
     chord step was taken) as :func:`_iterate` hands them to
     :func:`_conclude`; or None wherever :func:`_iterate` would do
@@ -602,7 +605,7 @@ def _track_source(legs, scale2, near2, move2, turn2):
     turn2``: the :class:`_Geometry` bounds, as literals.
     """
     lines = ['def track(start, target, tol, lu, positive, small, limit, '
-             'evaluate):']
+             'evaluate, mech):']
 
     def emit(indent):
         return lambda line: lines.append(' ' * indent + line)
@@ -710,7 +713,7 @@ def _answer_lines(add, otherwise):
     (:func:`_worst_lines`).
     """
     add('    try:')
-    add('        end = evaluate((t1, t2, t3), (x, y, z, w))')
+    add('        end = evaluate(mech, (t1, t2, t3), (x, y, z, w), True)')
     add('    except ValueError:')
     add('        return None')
     add('    d0, d1, d2, d3, d4, d5 = end.lengths')
@@ -894,7 +897,9 @@ def forward(mechanism, lengths, near=None, tolerance=None,
         positive = start.polynomial > 0.0
         track = geo.track or geo.fused()
         out = track(start, target, tol, factors, positive,
-                    0.01 * tol * geo.shortest, limit, mechanism._evaluate)
+                    0.01 * tol * geo.shortest, limit,
+                    mechanism._fused_evaluate
+                    or mechanism._compile_evaluate(), mechanism)
         if out is not None:
             end, it, residual, t, q, lu, chorded = out
             result = _conclude(mechanism, geo, target, start, positive, end,

@@ -164,7 +164,7 @@ def _absolute(v):
 
 
 def _evaluate_source(mech):
-    """Source of ``evaluate(mech, position, orientation)`` for one mechanism.
+    """Source of ``evaluate(mech, position, orientation, floats=False)``.
 
     :meth:`Mechanism._evaluate_reference` after :func:`_floats` of the
     position, written out for this mechanism's constants: the joint
@@ -184,7 +184,11 @@ def _evaluate_source(mech):
     pivot column, a zero leg, an overflow, ``rho > 0.01``) goes to
     :func:`_reference`, which starts again and so gives its result or its
     exception.  A sequence is read twice then (its numbers converted
-    again); any other iterable goes to :func:`_reference` unread.
+    again); any other iterable goes to :func:`_reference` unread.  With
+    ``floats`` (the forward kinematics' iterates) the position and the
+    orientation must be tuples of 3 and 4 floats, the position finite:
+    they are taken without a copy (for such tuples the copy is the same
+    floats).
 
     ``|v|`` is written as ``v if v >= 0.0 else -v`` (no call): it differs
     from ``abs(v)`` only for ``v = -0.0``, where no comparison and no sum
@@ -198,31 +202,38 @@ def _evaluate_source(mech):
     hx, hy, hz = (-float(v) for v in home[:3])
     hw = float(home[3])
     model = mech._rounding_model
-    lines = ['def evaluate(mech, position, orientation):']
+    lines = ['def evaluate(mech, position, orientation, floats=False):']
 
     def add(line):
         lines.append('    ' + line)
     hand = 'return reference(mech, position, orientation)'
-    # the position as _floats copies it, or the reference
-    add('kind = type(position)')
-    add('if kind is not tuple and kind is not list and kind is not ndarray:')
-    add(f'    {hand}')
-    add('try:')
-    add('    t1, t2, t3 = map(float, position)')
-    add('except (TypeError, ValueError, OverflowError):')
-    add(f'    {hand}')
-    add('t = (t1, t2, t3)')
+    add('if floats:           # tuples of 3 and 4 floats: taken as they are')
+    add('    t = position')
+    add('    t1, t2, t3 = t')
+    add('    x, y, z, w = orientation')
+    add('else:                # the position as _floats copies it')
+    add('    kind = type(position)')
+    add('    if kind is not tuple and kind is not list and '
+        'kind is not ndarray:')
+    add(f'        {hand}')
+    add('    try:')
+    add('        t1, t2, t3 = map(float, position)')
+    add('    except (TypeError, ValueError, OverflowError):')
+    add(f'        {hand}')
+    add('    t = (t1, t2, t3)')
     add('reach = ' + ' + '.join(_absolute(v) for v in ('t1', 't2', 't3')))
     add('if not reach <= mech.position_limit:      # NaN and inf too')
     add(f'    {hand}')
     # rotations.unit_quaternion_floats without its rare paths
-    add('kind = type(orientation)')
-    add('if kind is not tuple and kind is not list and kind is not ndarray:')
-    add(f'    {hand}')
-    add('try:')
-    add('    x, y, z, w = map(float, orientation)')
-    add('except (TypeError, ValueError, OverflowError):')
-    add(f'    {hand}')
+    add('if not floats:')
+    add('    kind = type(orientation)')
+    add('    if kind is not tuple and kind is not list and '
+        'kind is not ndarray:')
+    add(f'        {hand}')
+    add('    try:')
+    add('        x, y, z, w = map(float, orientation)')
+    add('    except (TypeError, ValueError, OverflowError):')
+    add(f'        {hand}')
     add('norm = sqrt(x * x + y * y + z * z + w * w)')
     add('if not 1e-12 <= norm < 1e150:')
     add(f'    {hand}')
