@@ -590,10 +590,9 @@ def _track_source(legs, scale2, near2, move2, turn2):
     :meth:`Mechanism.evaluate` runs, given tuples of floats; any error it
     raises hands the pose back to :func:`_iterate` and so to
     :meth:`Mechanism.evaluate`'s own message), at most ``limit`` steps.
-    Returns
-    ``(end, iterations, residual, t, q, lu, chorded)`` (``chorded``: a
-    chord step was taken) as :func:`_iterate` hands them to
-    :func:`_conclude`; or None wherever :func:`_iterate` would do
+    It returns ``(end, iterations, residual, t, q, lu, chorded)``
+    (``chorded``: a chord step was taken) as :func:`_iterate` hands them
+    to :func:`_conclude`; or None wherever :func:`_iterate` would do
     anything else (halve a step, cap it, redo a chord step as a Newton
     step, give up, ...): then :func:`_iterate` runs from the start.
 
