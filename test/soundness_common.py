@@ -111,6 +111,61 @@ def quaternion_matrix(q):
         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
 
 
+def bisection(lo, hi, steps, right, points=64):
+    """Bisect the intervals ``[lo, hi]`` (arrays (m,)) ``steps`` times.
+
+    A step halves each interval at ``mid = 0.5 * (lo + hi)``: ``lo = mid``
+    where ``right(mid)`` holds, else ``hi = mid``.  ``right`` takes mids of
+    shape (m, k) (row i for interval i) and returns booleans of that shape.
+
+    Up to ``points`` mids (and at least one an interval) go to each call of
+    ``right``: with few intervals, every mid the next ``L`` steps could
+    visit (``2^L - 1`` an interval, in Python floats), and the path
+    through them is followed afterwards.  Those are the floats one step at
+    a time computes, so the same ``lo``, ``hi``: a lone interval costs 10
+    calls of ``right`` instead of 60.
+
+    Returns
+    -------
+    lo, hi : ndarray (m,)
+    """
+    lo = np.array(lo, dtype=float)
+    hi = np.array(hi, dtype=float)
+    m = len(lo)
+    levels = (points // max(m, 1) + 1).bit_length() - 1
+    if levels <= 1:
+        for _ in range(steps if m else 0):
+            mid = 0.5 * (lo + hi)
+            go = np.asarray(right(mid[:, None]), dtype=bool)[:, 0]
+            lo = np.where(go, mid, lo)
+            hi = np.where(go, hi, mid)
+        return lo, hi
+    lo, hi = lo.tolist(), hi.tolist()
+    done = 0
+    while done < steps:
+        depth = min(levels, steps - done)
+        # per interval, the ends of its 2^depth parts and the mids found on
+        # the way, level by level: 2^l at level l from 2^l - 1 on (part j
+        # of a level is parts 2j and 2j + 1 of the next)
+        ends, mids = [], []
+        for a, b in zip(lo, hi):
+            e, row = [a, b], []
+            for _ in range(depth):
+                half = [0.5 * (u + v) for u, v in zip(e[:-1], e[1:])]
+                row += half
+                e = [c for pair in zip(e, half) for c in pair] + e[-1:]
+            ends.append(e)
+            mids.append(row)
+        go = np.asarray(right(np.array(mids)), dtype=bool).tolist()
+        for i, (e, g) in enumerate(zip(ends, go)):
+            node = 0
+            for level in range(depth):
+                node = 2 * node + g[2 ** level - 1 + node]
+            lo[i], hi[i] = e[node], e[node + 1]
+        done += depth
+    return np.array(lo), np.array(hi)
+
+
 def curvature(s, v):
     """Return the widths ``h`` of the sample intervals and ``|f''|`` there.
 
@@ -445,15 +500,12 @@ class Judge:
     def _locate(self, out, ta, xa, tb, xb):
         """Bisect the first sign change of each crossing segment."""
         seg = np.flatnonzero(out['sign_change'])
-        lo, hi, vlo = out['c_lo'][seg], out['c_hi'][seg], out['c_v'][seg]
-        for _ in range(60):
-            if len(seg) == 0:
-                break
-            mid = 0.5 * (lo + hi)
-            vm = self._line(seg, mid[:, None], ta, xa, tb, xb)[:, 0]
-            same = np.sign(vm) * np.sign(vlo) > 0.0
-            lo = np.where(same, mid, lo)
-            hi = np.where(same, hi, mid)
+        sign = np.sign(out['c_v'][seg])[:, None]
+
+        def same(mid):
+            return np.sign(self._line(seg, mid, ta, xa, tb, xb)) * sign > 0.0
+
+        lo, hi = bisection(out['c_lo'][seg], out['c_hi'][seg], 60, same)
         out['s_cross'][seg] = 0.5 * (lo + hi)
 
 

@@ -67,6 +67,7 @@ import numpy as np
 import pytest
 from soundness_common import BAND_ABS
 from soundness_common import BAND_REL
+from soundness_common import bisection
 from soundness_common import cumulative
 from soundness_common import FALSE_CROSSING_FLOOR
 from soundness_common import fmt_config
@@ -145,15 +146,14 @@ class Walk(HostileStream):
         ok = np.all(np.isfinite(v), axis=1)
         sg = np.sign(v)
         r, k = np.nonzero((sg[:, :-1] * sg[:, 1:] < 0.0) & ok[:, None])
-        lo, hi = s[k].copy(), s[k + 1].copy()
-        vlo = v[r, k]
-        for _ in range(60):
-            mid = 0.5 * (lo + hi)
-            vm = j.det_n(t0[r] + mid[:, None] * dt[r],
-                         x0[r] + mid[:, None] * dx[r])
-            same = np.sign(vm) == np.sign(vlo)
-            lo = np.where(same, mid, lo)
-            hi = np.where(same, hi, mid)
+        sign = np.sign(v[r, k])[:, None]
+
+        def same(mid):
+            return np.sign(j.det_n(
+                t0[r][:, None] + mid[..., None] * dt[r][:, None],
+                x0[r][:, None] + mid[..., None] * dx[r][:, None])) == sign
+
+        lo, hi = bisection(s[k], s[k + 1], 60, same)
         roots = 0.5 * (lo + hi)
         self.line = (t0, x0, dt, dx)
         self.roots = defaultdict(list)
@@ -215,11 +215,12 @@ class Walk(HostileStream):
             f_lo = j.metric(metric, *self.at(line, lo[:, None]))
             f_hi = j.metric(metric, *self.at(line, hi[:, None]))
             ok = (f_lo > target) & (target > f_hi)
-            for _ in range(52):
-                mid = 0.5 * (lo + hi)
-                above = j.metric(metric, *self.at(line, mid[:, None])) > target
-                lo = np.where(above, mid, lo)
-                hi = np.where(above, hi, mid)
+
+            def above(mid):
+                return j.metric(metric, *self.at(
+                    line[:, None], mid[..., None])) > target[:, None]
+
+            lo, hi = bisection(lo, hi, 52, above)
             pick = self.rng.random(len(idx)) < 0.5
             s = np.where(pick, lo, hi)
             t, x = self.at(line, s[:, None])
@@ -728,12 +729,11 @@ def test_step_across_a_locus_point_is_never_forwarded(
     assume(len(ks) > (1 if double else 0))
 
     def root(k):
-        lo, hi = s[k], s[k + 1]
-        for _ in range(60):
-            mid = 0.5 * (lo + hi)
-            vm = j.det_n((t0 + mid * dt)[None], (x0 + mid * dx)[None])[0]
-            lo, hi = (mid, hi) if vm * v[k] > 0 else (lo, mid)
-        return lo                # on the side of s[k]
+        def same(mid):
+            return j.det_n(t0 + mid[..., None] * dt,
+                           x0 + mid[..., None] * dx) * v[k] > 0
+
+        return bisection([s[k]], [s[k + 1]], 60, same)[0][0]  # s[k]'s side
 
     r1 = root(ks[0])
     s_a = r1 - 10.0 ** -near * r1
