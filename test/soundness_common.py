@@ -188,7 +188,8 @@ def curvature(s, v):
 class Judge:
     """Independent ``det J`` of one geometry, and the segment judge."""
 
-    chunk = 8192
+    #: Poses per block of ``det`` (its temporaries stay in the heap).
+    chunk = 2048
 
     def __init__(self, mech):
         self.B = np.array(mech.base_points, dtype=float)
@@ -196,6 +197,9 @@ class Judge:
         qh = np.array(mech.home_orientation, dtype=float)
         self.qh = qh / np.linalg.norm(qh)
         self.Rh = quaternion_matrix(self.qh)
+        # R_h R with R_h = I exactly is R (its products by 1 and sums with
+        # 0 are exact): not computed then
+        self.rotated = not np.array_equal(self.Rh, np.eye(3))
         self.L = float(mech.characteristic_length)
         self.home_t = np.array(mech.home_position, dtype=float)
         t0 = self.home_t[None]
@@ -235,7 +239,9 @@ class Judge:
         with np.errstate(all='ignore'):
             for i in range(0, len(t), self.chunk):
                 ti, xi = t[i:i + self.chunk], x[i:i + self.chunk]
-                r = self.Rh @ rodrigues_matrix(xi)
+                r = rodrigues_matrix(xi)
+                if self.rotated:
+                    r = self.Rh @ r
                 ra = np.matmul(self.A, r.transpose(0, 2, 1))     # R a_i
                 u = np.add(ti[:, None, :], ra)
                 u -= self.B                                 # u_i = P_i - B_i
