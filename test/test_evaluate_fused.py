@@ -498,3 +498,34 @@ def test_zero_coordinates_at_exact_rotations():
                 got = [det] + got
                 assert [struct.pack('<d', v) for v in got] == \
                     [struct.pack('<d', v) for v in want], (legs, q, t)
+
+
+class _ReadOnce:
+    """A number whose conversion works once (a second read is an error)."""
+
+    def __init__(self, v):
+        self.v, self.reads = v, 0
+
+    def __float__(self):
+        self.reads += 1
+        if self.reads > 1:
+            raise TypeError('read twice')
+        return self.v
+
+
+def test_numbers_read_once_on_the_rare_paths():
+    # a hand-over after the position (and the orientation) was read passes
+    # the floats read: no number is converted twice
+    mech = GEOMETRIES[0]
+    t = [0.01, 0.02, 0.3]
+    for q in ([0.0, 0.0, 0.0, 1e200], [0.0, 0.0, 1.0, 0.0],
+              [0.0, 0.0, 0.0, 1e-13], [0.05, 0.02, 0.1, 1.0]):
+        for far in (False, True):
+            tt = [1e300, 0.0, 0.0] if far else t
+            want = _outcome(mm._reference, mech, tt, q)
+            position = [_ReadOnce(v) for v in tt]
+            orientation = [_ReadOnce(v) for v in q]
+            got = _outcome(mech.evaluate, position, orientation)
+            assert got == want, (tt, q, got, want)
+            assert [v.reads for v in position] == [1, 1, 1]
+            assert [v.reads for v in orientation] == [0 if far else 1] * 4

@@ -175,6 +175,9 @@ class _Geometry:
         home = mech.evaluate(mech.home_position, mech.home_orientation)
         #: Shortest leg at home (the scale of the legs' curvature).
         self.shortest = min(home.lengths)
+        #: ``small`` of :func:`_iterate` for the default tolerance (its
+        #: expression, computed once).
+        self.small = 0.01 * self.tolerance * self.shortest
         self.limit = mech.position_limit
         c = mech.polynomial.coefficients
         e = mech.polynomial.error
@@ -878,9 +881,13 @@ def forward(mechanism, lengths, near=None, tolerance=None,
     target = _check(geo, lengths,
                     None if limits is None else _limits(limits))
     tol = geo.tolerance if tolerance is None else _tolerance(geo, tolerance)
+    # tracking: _own_evaluation written out (one call fewer a pose)
     if type(near) is ForwardResult and near.converged and \
-            _own_evaluation(mechanism, near):
-        start, factors = near.evaluation, near.factors      # tracking
+            near.mechanism is mechanism and \
+            (start := near.evaluation) is not None and \
+            start.mechanism is mechanism and start.t is near.position and \
+            start.q is near.orientation:
+        factors = near.factors
     else:
         start = _start(mechanism, near)
         factors = near.factors if isinstance(near, ForwardResult) and \
@@ -896,7 +903,8 @@ def forward(mechanism, lengths, near=None, tolerance=None,
         positive = start.polynomial > 0.0
         track = geo.track or geo.fused()
         out = track(start, target, tol, factors, positive,
-                    0.01 * tol * geo.shortest, limit,
+                    geo.small if tol == geo.tolerance
+                    else 0.01 * tol * geo.shortest, limit,
                     mechanism._fused_evaluate
                     or mechanism._compile_evaluate(), mechanism)
         if out is not None:
@@ -1103,7 +1111,11 @@ def _conclude(mech, geo, target, start, positive, end, it, residual, last,
     (within ``tol``).
     """
     t1, t2, t3 = end.t
-    rounding = LEG_ROUNDING * (abs(t1) + abs(t2) + abs(t3) + geo.joint_reach)
+    # |t_i| written out: -0.0 for -0.0, the same sum with joint_reach > 0
+    rounding = LEG_ROUNDING * ((t1 if t1 >= 0.0 else -t1)
+                               + (t2 if t2 >= 0.0 else -t2)
+                               + (t3 if t3 >= 0.0 else -t3)
+                               + geo.joint_reach)
     if not residual + rounding <= tol:
         return _failure(mech, it, f'the residual ({residual:.3g} m) is within '
                         f'the tolerance ({tol:.3g} m) only to the rounding of '
@@ -1116,7 +1128,7 @@ def _conclude(mech, geo, target, start, positive, end, it, residual, last,
         return _failure(mech, it, 'the solution lies across det J = 0 from '
                         'the start (another assembly mode)', residual,
                         end.det_normalized, last)
-    check = mech.check_step(start, end, certificate=geo.certificate)
+    check = mech.check_step(start, end, True, geo.certificate)
     if not check.clear:
         return _failure(mech, it, 'the segment from the start to the '
                         f'solution is not proved clear of det J = 0 '

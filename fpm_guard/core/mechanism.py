@@ -183,8 +183,13 @@ def _evaluate_source(mech):
     finite, a half turn, a position out of range or not finite, a zero
     pivot column, a zero leg, an overflow, ``rho > 0.01``) goes to
     :func:`_reference`, which starts again and so gives its result or its
-    exception.  A sequence is read twice then (its numbers converted
-    again); any other iterable goes to :func:`_reference` unread.  With
+    exception: with the position and the orientation as they came where
+    they were not read yet, else as the floats read (for which
+    :func:`_reference` reads the same floats, with the same checks and
+    messages), so that no number is converted twice, except the numbers
+    of a sequence whose conversion fails (read again by
+    :func:`_reference`, for its message); any other iterable goes to
+    :func:`_reference` unread.  With
     ``floats`` (the forward kinematics' iterates) the position and the
     orientation must be tuples of 3 and 4 floats, the position finite:
     they are taken without a copy (for such tuples the copy is the same
@@ -206,38 +211,44 @@ def _evaluate_source(mech):
 
     def add(line):
         lines.append('    ' + line)
-    hand = 'return reference(mech, position, orientation)'
+    # A pose handed over before the position is read is handed as it came;
+    # after, as the floats read (their _floats is the same floats, checks
+    # and messages), so no number is read twice; so is the orientation
+    # once read (unit_quaternion_floats of them: the same floats).
+    unread = 'return reference(mech, position, orientation)'
+    read = 'return reference(mech, t, orientation)'
+    hand = 'return reference(mech, t, (ox, oy, oz, ow))'
     add('if floats:           # tuples of 3 and 4 floats: taken as they are')
     add('    t = position')
     add('    t1, t2, t3 = t')
-    add('    x, y, z, w = orientation')
+    add('    ox, oy, oz, ow = orientation')
     add('else:                # the position as _floats copies it')
     add('    kind = type(position)')
     add('    if kind is not tuple and kind is not list and '
         'kind is not ndarray:')
-    add(f'        {hand}')
+    add(f'        {unread}')
     add('    try:')
     add('        t1, t2, t3 = map(float, position)')
     add('    except (TypeError, ValueError, OverflowError):')
-    add(f'        {hand}')
+    add(f'        {unread}')
     add('    t = (t1, t2, t3)')
     add('reach = ' + ' + '.join(_absolute(v) for v in ('t1', 't2', 't3')))
     add('if not reach <= mech.position_limit:      # NaN and inf too')
-    add(f'    {hand}')
+    add(f'    {read}')
     # rotations.unit_quaternion_floats without its rare paths
     add('if not floats:')
     add('    kind = type(orientation)')
     add('    if kind is not tuple and kind is not list and '
         'kind is not ndarray:')
-    add(f'        {hand}')
+    add(f'        {read}')
     add('    try:')
-    add('        x, y, z, w = map(float, orientation)')
+    add('        ox, oy, oz, ow = map(float, orientation)')
     add('    except (TypeError, ValueError, OverflowError):')
-    add(f'        {hand}')
-    add('norm = sqrt(x * x + y * y + z * z + w * w)')
+    add(f'        {read}')
+    add('norm = sqrt(ox * ox + oy * oy + oz * oz + ow * ow)')
     add('if not 1e-12 <= norm < 1e150:')
     add(f'    {hand}')
-    add('x, y, z, w = x / norm, y / norm, z / norm, w / norm')
+    add('x, y, z, w = ox / norm, oy / norm, oz / norm, ow / norm')
     # rotations.rodrigues_from_quaternion_floats, home's literals
     # (identity home: rw = w and rx = x ... where not zero, sum_lines)
     _sum_lines(add, 'rw', [('+', (hw, 'w')), ('-', (hx, 'x')),
