@@ -481,11 +481,14 @@ def drive(mech, walk, guard_type=Guard):
     prev = -1
     cfg = guard.config
     raised = []
+    changes = {}
     for ev in walk.events:
         if ev[0] == 'cfg':
-            guard.config = guard.config.updated(**ev[1])
-            cfg = guard.config
+            changes.update(ev[1])     # all of them before the next command
             continue
+        if changes:
+            guard.config = cfg = guard.config.updated(**changes)
+            changes = {}
         i = ev[1]
         p, q = walk.p[i], walk.q[i]
         try:
