@@ -252,7 +252,7 @@ def sum_lines(add, name, terms):
         add(f'    {name} = {full}')
 
 
-def leg_lines(add, leg):
+def leg_lines(add, leg, u=('ux', 'uy', 'uz')):
     """Emit ``p = R a`` (``px, py, pz``) and ``u = t + p - B`` of one leg.
 
     ``leg`` is ``(a_i, B_i)``, the joint centres written as literals
@@ -263,15 +263,16 @@ def leg_lines(add, leg):
     the same leg vectors bit for bit.  Each sum by :func:`sum_lines`: the
     bits of ``r00 * ax + r01 * ay + r02 * az`` and ``t1 + px - bx``, with
     the terms of zero coordinates left out (a planar platform or base).
+    ``u``: the names of ``u``'s three locals.
     """
     a, b = ((float(v) for v in point) for point in leg)
     a, b = tuple(a), tuple(b)
     for c, row in zip('xyz', range(3)):
         sum_lines(add, f'p{c}', [('+', (f'r{row}{j}', a[j]))
                                  for j in range(3)])
-    for c, j in zip('xyz', range(3)):
-        sum_lines(add, f'u{c}', [('+', (f't{j + 1}',)), ('+', (f'p{c}',)),
-                                 ('-', (b[j],))])
+    for name, c, j in zip(u, 'xyz', range(3)):
+        sum_lines(add, name, [('+', (f't{j + 1}',)), ('+', (f'p{c}',)),
+                              ('-', (b[j],))])
 
 
 def column_lines(add, legs):
@@ -284,14 +285,12 @@ def column_lines(add, legs):
     evaluation (:meth:`fpm_guard.core.mechanism.Mechanism.evaluate`).
     """
     for i, leg in enumerate(legs):
-        leg_lines(add, leg)
-        add(f'a{i}0 = ux')
-        add(f'a{i}1 = uy')
-        add(f'a{i}2 = uz')
-        add(f'a{i}3 = py * uz - pz * uy')
-        add(f'a{i}4 = pz * ux - px * uz')
-        add(f'a{i}5 = px * uy - py * ux')
-        add(f'd{i} = sqrt(ux * ux + uy * uy + uz * uz)')
+        ux, uy, uz = f'a{i}0', f'a{i}1', f'a{i}2'       # u_i in place
+        leg_lines(add, leg, (ux, uy, uz))
+        add(f'a{i}3 = py * {uz} - pz * {uy}')
+        add(f'a{i}4 = pz * {ux} - px * {uz}')
+        add(f'a{i}5 = px * {uy} - py * {ux}')
+        add(f'd{i} = sqrt({ux} * {ux} + {uy} * {uy} + {uz} * {uz})')
 
 
 def rotation_lines(add):
