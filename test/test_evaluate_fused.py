@@ -529,3 +529,16 @@ def test_numbers_read_once_on_the_rare_paths():
             assert got == want, (tt, q, got, want)
             assert [v.reads for v in position] == [1, 1, 1]
             assert [v.reads for v in orientation] == [0 if far else 1] * 4
+
+
+def test_one_geometry_shares_its_compiled_code():
+    # two mechanisms of one geometry: one generated function (compiled
+    # once), each evaluation its own mechanism's; another geometry, its own
+    a, b = (Mechanism.from_file(GEOMETRY_FILES[0]) for _ in range(2))
+    c = Mechanism.from_file(GEOMETRY_FILES[1])
+    t, q = [0.01, 0.02, 0.3], [0.05, 0.02, 0.1, 1.0]
+    ea, eb, ec = (m.evaluate(t, q) for m in (a, b, c))
+    assert a._fused_evaluate is b._fused_evaluate is not c._fused_evaluate
+    assert ea.mechanism is a and eb.mechanism is b and ec.mechanism is c
+    assert _bits(ea.polynomial) == _bits(eb.polynomial)
+    assert _bits(ea.polynomial) != _bits(ec.polynomial)

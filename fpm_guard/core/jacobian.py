@@ -503,12 +503,41 @@ def resolve_lines(add):
         add(f'x{k} = s / a{k}{k}')
 
 
+#: Functions compiled by :func:`compile_source`, by source, name and
+#: namespace: mechanisms of one geometry (a file loaded again, a test's
+#: many copies of the demo hexapod) share their generated code, compiled
+#: once (3-10 ms a function).  Cleared whole when it holds
+#: :data:`COMPILED_LIMIT` functions.
+_COMPILED = {}
+
+#: At most this many functions are kept in :data:`_COMPILED`.
+COMPILED_LIMIT = 64
+
+
 def compile_source(source, name, namespace=None):
-    """Compile generated ``source`` and return its function ``name``."""
-    namespace = dict(namespace or {})
-    exec(compile(source, f'<fpm_guard.generated.{name}>', 'exec'),
-         namespace)
-    return namespace[name]
+    """Compile generated ``source`` and return its function ``name``.
+
+    The same source, name and namespace give the same function, compiled
+    once (:data:`_COMPILED`): generated functions keep no state (their
+    literals are all they know of a geometry, and they assign no
+    globals), so sharing one is calling the same code.
+    """
+    items = tuple((namespace or {}).items())
+    try:
+        key = (source, name, items)
+        fn = _COMPILED.get(key)
+    except TypeError:                   # an unhashable namespace value
+        key = fn = None
+    if fn is None:
+        space = dict(items)
+        exec(compile(source, f'<fpm_guard.generated.{name}>', 'exec'),
+             space)
+        fn = space[name]
+        if key is not None:
+            if len(_COMPILED) >= COMPILED_LIMIT:
+                _COMPILED.clear()
+            _COMPILED[key] = fn
+    return fn
 
 
 def _det6_source():
