@@ -563,6 +563,9 @@ def same_pose(a, b):
     """Tell whether two poses are equal (NaN equal to NaN)."""
     if a is None or b is None:
         return a is b
+    if type(a) is tuple and len(a) == 2 and type(a[0]) is tuple and type(
+            a[1]) is tuple and a == (tuple(b[0]), tuple(b[1])):
+        return True       # the guard's tuples, equal element by element
     fa = [float(v) for v in (*a[0], *a[1])]
     fb = [float(v) for v in (*b[0], *b[1])]
     return len(fa) == len(fb) and all(

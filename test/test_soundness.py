@@ -527,6 +527,7 @@ def judge_walk(name, mech, walk, guard_type=Guard):
     for i, prev, cfg, msg in raised:
         add('step_raised', i, prev, cfg, 'raised', f'; {msg}')
     judged, false_cand, band_cand = [], [], []
+    valid_list = valid.tolist()
     for rec in recs:
         i, prev, cfg, verdict, metric, fwd, fwded, reason = rec
         stats['verdict ' + verdict] += 1
@@ -537,8 +538,10 @@ def judge_walk(name, mech, walk, guard_type=Guard):
         if fwd == 2:
             # hold: the last forwarded pose again; in flag_only only an
             # invalid command is held (every other one goes out)
-            if prev < 0 or not same_rotation_pose(
-                    fwded, walk.p[prev], walk.q[prev]) or (
+            # (the previous pose is valid: the very pose is the pose)
+            if prev < 0 or not (same_pose(fwded, (walk.p[prev], walk.q[prev]))
+                                or same_rotation_pose(
+                                    fwded, walk.p[prev], walk.q[prev])) or (
                     cfg.mode == 'flag_only' and verdict != 'reject_invalid'):
                 add('held_pose_wrong', i, prev, cfg, verdict, f'; forwarded={fwded!r}')
         if fwd == 1 and verdict == 'reject_invalid':
@@ -547,10 +550,10 @@ def judge_walk(name, mech, walk, guard_type=Guard):
             add('invalid_not_rejected', i, prev, cfg, verdict)
         if cfg.mode != 'filter' or fwd != 1:
             if verdict == 'reject_crossing' and cfg.check_segment and \
-                    prev >= 0 and valid[i]:
+                    prev >= 0 and valid_list[i]:
                 false_cand.append(rec)
             continue
-        if not valid[i]:
+        if not valid_list[i]:
             add('invalid_forwarded', i, prev, cfg, verdict)
             continue
         band_cand.append(rec)
@@ -571,18 +574,19 @@ def judge_walk(name, mech, walk, guard_type=Guard):
                 has = sel & (prv >= 0)
                 if has.any():
                     mprev[has] = j.metric(name_m, P[prv[has]], xs[prv[has]])
-        for k, rec in enumerate(band_cand):
+        for rec, m_i, m_prev in zip(band_cand, mine.tolist(), mprev.tolist()):
             i, prev, cfg, verdict, metric = rec[:5]
             tol = BAND_REL * cfg.reject_band + BAND_ABS * j.scale[cfg.metric]
-            extra = (f'; guard metric={metric!r}, independent '
-                     f'{cfg.metric}={mine[k]!r}')
             if verdict == 'escape':
-                if prev < 0 or not (mine[k] > mprev[k] * (1.0 - BAND_REL)
+                if prev < 0 or not (m_i > m_prev * (1.0 - BAND_REL)
                                     - BAND_ABS * j.scale[cfg.metric]):
                     add('escape_not_increasing', i, prev, cfg, verdict,
-                        extra + f', previous pose {mprev[k]!r}')
-            elif not mine[k] > cfg.reject_band - tol:
-                add('inside_band_forwarded', i, prev, cfg, verdict, extra)
+                        f'; guard metric={metric!r}, independent '
+                        f'{cfg.metric}={m_i!r}, previous pose {m_prev!r}')
+            elif not m_i > cfg.reject_band - tol:
+                add('inside_band_forwarded', i, prev, cfg, verdict,
+                    f'; guard metric={metric!r}, independent '
+                    f'{cfg.metric}={m_i!r}')
 
     # (2) the segment keeps one strict sign of det J
     if judged:
@@ -590,8 +594,8 @@ def judge_walk(name, mech, walk, guard_type=Guard):
         b = np.array([r[0] for r in judged])
         res = j.judge(P[a], xs[a], P[b], xs[b])
         stats['refinement_capped'] += res['capped']
-        for k, rec in enumerate(judged):
-            i, prev, cfg, verdict, metric = rec[:5]
+        for k in np.flatnonzero(res['cross'] | res['touch']):
+            i, prev, cfg, verdict, metric = judged[k][:5]
             if res['cross'][k]:
                 add('crossing_forwarded', i, prev, cfg, verdict,
                     f'; det J changes sign near s={res["s_cross"][k]:.6g} '
@@ -647,17 +651,21 @@ def test_walks_never_forward_a_crossing(name):
 
 
 class MutantGuard(Guard):
-    """A Guard with one planted defect in filter mode (see test below).
+    """A Guard with planted defects (see the test below).
 
-    ``defect`` maps a verdict of the real guard to the one this guard
-    gives instead (``Guard.step`` then forwards or drops by it, and keeps
-    its own state consistent with what it forwarded), at most ``times``
-    times; a ``pass`` becomes a rejection only for a step with the
-    segment check and a previous pose.
+    ``defect`` maps a verdict of the real guard in filter mode to the one
+    this guard gives instead (``Guard.step`` then forwards or drops by it,
+    and keeps its own state consistent with what it forwarded), at most
+    ``times`` times; a ``pass`` becomes a rejection only for a step with
+    the segment check and a previous pose.  With ``nudge`` every pose that
+    goes out (forwarded or held) is moved by 1 um from the one decided; the
+    step numbered ``raises`` raises.
     """
 
     defect = {}
     times = math.inf
+    nudge = False
+    raises = 0
 
     def assess(self, *args, **kwargs):
         v = super().assess(*args, **kwargs)
@@ -669,18 +677,34 @@ class MutantGuard(Guard):
             self.times -= 1
         return v
 
+    def step(self, *args, **kwargs):
+        self.raises -= 1
+        if self.raises == 0:
+            raise RuntimeError('planted')
+        v = super().step(*args, **kwargs)
+        if self.nudge and v.forwarded is not None:
+            t, q = v.forwarded
+            v.forwarded = ((t[0] + 1e-6,) + tuple(t[1:]), q)
+        return v
 
-#: Planted defects and the violations the judge must report for each.
-#: (Each false crossing is confirmed by 4096 samples: a few of them.)
+
+#: Planted defects (MutantGuard's settings) and the violations the judge
+#: must report for each.  (A false crossing is confirmed by 4096 samples:
+#: a few of them.)
 MUTANTS = {
-    'forwards_crossings': ({'reject_crossing': 'pass'}, math.inf,
+    'forwards_crossings': ({'defect': {'reject_crossing': 'pass'}},
                            ('crossing_forwarded', 'touch_forwarded')),
-    'forwards_the_band': ({'reject_band': 'pass'}, math.inf,
+    'forwards_the_band': ({'defect': {'reject_band': 'pass'}},
                           ('inside_band_forwarded',)),
-    'escapes_into_the_band': ({'reject_band': 'escape'}, math.inf,
+    'escapes_into_the_band': ({'defect': {'reject_band': 'escape'}},
                               ('escape_not_increasing',)),
-    'rejects_clear_steps': ({'pass': 'reject_crossing'}, 5,
-                            ('false_crossing',)),
+    'rejects_clear_steps': ({'defect': {'pass': 'reject_crossing'},
+                             'times': 5}, ('false_crossing',)),
+    'misreports': ({'defect': {'reject_invalid': 'pass', 'flag': 'maybe'},
+                    'nudge': True, 'raises': 100},
+                   ('forwarded_not_the_command', 'held_pose_wrong',
+                    'invalid_forwarded', 'invalid_not_rejected',
+                    'unknown_verdict', 'step_raised')),
 }
 
 
@@ -692,13 +716,11 @@ def mutant_walk():
 
 @pytest.mark.parametrize('mutant', list(MUTANTS))
 def test_judge_catches_a_planted_defect(mutant):
-    """A guard with a planted defect: the walk's judge reports it."""
-    defect, times, kinds = MUTANTS[mutant]
+    """A guard with planted defects: the walk's judge reports each."""
+    settings_, kinds = MUTANTS[mutant]
     mech, _ = geometry('demo')
-    walk = mutant_walk()
-    guard_type = type(mutant, (MutantGuard,), {'defect': defect,
-                                               'times': times})
-    violations, stats = judge_walk('demo', mech, walk, guard_type)
+    guard_type = type(mutant, (MutantGuard,), settings_)
+    violations, stats = judge_walk('demo', mech, mutant_walk(), guard_type)
     for kind in kinds:
         assert violations.count[kind] > 0, (kind, violations.report())
 
