@@ -58,10 +58,14 @@ EXAMPLES = 3
 
 def qmul(p, q):
     """Return the Hamilton product ``p * q`` of ``(x, y, z, w)`` quaternions."""
-    pv, pw = p[..., :3], p[..., 3:]
-    qv, qw = q[..., :3], q[..., 3:]
-    v = pw * qv + qw * pv + np.cross(pv, qv)
-    w = pw * qw - np.sum(pv * qv, axis=-1, keepdims=True)
+    p0, p1, p2, pw = (p[..., k:k + 1] for k in range(4))
+    q0, q1, q2, qw = (q[..., k:k + 1] for k in range(4))
+    pv, qv = p[..., :3], q[..., :3]
+    # the cross product pv x qv by its components (as np.cross computes it)
+    cross = np.concatenate([p1 * q2 - p2 * q1, p2 * q0 - p0 * q2,
+                            p0 * q1 - p1 * q0], axis=-1)
+    v = pw * qv + qw * pv + cross
+    w = pw * qw - (p0 * q0 + p1 * q1 + p2 * q2)
     return np.concatenate([v, w], axis=-1)
 
 
@@ -681,9 +685,10 @@ class HostileStream:
                 elif r < 0.24:
                     factor = 10.0 ** self.rng.uniform(-3.0, 3.0)
             self._x[i] = (np.asarray(x, dtype=float), factor)
-            q = [math.nan] * 4
+            self.q.append([math.nan] * 4)
+        else:
+            self.q.append(np.asarray(q, dtype=float).tolist())
         self.p.append(np.asarray(t, dtype=float).tolist())
-        self.q.append(np.asarray(q, dtype=float).tolist())
         self.tags.append(tag)
         self.expect_invalid.append(invalid)
         self.events.append(('cmd', i))
