@@ -136,9 +136,11 @@ def bisection(lo, hi, steps, right, points=64):
     lo = np.array(lo, dtype=float)
     hi = np.array(hi, dtype=float)
     m = len(lo)
-    levels = (points // max(m, 1) + 1).bit_length() - 1
+    if m == 0:
+        return lo, hi
+    levels = (points // m + 1).bit_length() - 1
     if levels <= 1:
-        for _ in range(steps if m else 0):
+        for _ in range(steps):
             mid = 0.5 * (lo + hi)
             go = np.asarray(right(mid[:, None]), dtype=bool)[:, 0]
             lo = np.where(go, mid, lo)

@@ -827,6 +827,42 @@ def test_independent_det_is_the_definition():
         assert abs(d) > 0.0
 
 
+def test_walk_helpers_are_their_plain_forms():
+    """bisection, draw and rodrigues_matrix: the plain forms' very floats."""
+    rng = np.random.default_rng(11)
+    for m in (1, 2, 5, 30, 200):
+        lo0, hi0 = rng.uniform(-1.0, 0.0, m), rng.uniform(0.0, 1.0, m)
+        root = rng.uniform(lo0, hi0)
+        lo, hi = lo0.copy(), hi0.copy()
+        for _ in range(57):                     # one step at a time
+            mid = 0.5 * (lo + hi)
+            right = np.sin(mid - root) < 0.0
+            lo, hi = np.where(right, mid, lo), np.where(right, hi, mid)
+        got = bisection(lo0, hi0, 57,
+                        lambda mid: np.sin(mid - root[:, None]) < 0.0)
+        assert np.array_equal(got[0], lo) and np.array_equal(got[1], hi)
+    assert bisection([], [], 60, None)[0].shape == (0,)
+    # draw: Generator.choice's draws, from the same stream
+    walk, choice = HostileStream('', None, 5), np.random.default_rng(5)
+    options, p = [0.5, 1.0, 2.0, 4.0], [0.1, 0.6, 0.2, 0.1]
+    cdf = cumulative(p)
+    for k in range(300):
+        if k % 2:
+            assert walk.draw(options, cdf) == choice.choice(options, p=p)
+        else:
+            assert walk.draw(options) == choice.choice(options)
+    # the matrix expression of Eq. 20, as it reads
+    x = rng.normal(size=(500, 3)) * 10.0 ** rng.uniform(-8, 3, (500, 1))
+    x[:2] = 0.0
+    xx = np.sum(x * x, axis=-1)[:, None, None]
+    skew = np.zeros((500, 3, 3))
+    skew[:, [0, 0, 1, 1, 2, 2], [1, 2, 0, 2, 0, 1]] = x[:, [2, 1, 2, 0, 1, 0]] * [
+        -1.0, 1.0, 1.0, -1.0, -1.0, 1.0]
+    plain = (2.0 * (x[:, :, None] * x[:, None, :] + skew)
+             + (1.0 - xx) * np.eye(3)) / (1.0 + xx)
+    assert np.array_equal(rodrigues_matrix(x), plain)
+
+
 def test_judge_finds_double_and_narrow_crossings():
     """The sampler sees two crossings in one step, and grazing dips."""
     _, j = geometry('demo')
