@@ -44,7 +44,9 @@ crossings between safe ends, grazing segments, near-locus starts, band
 edges, near half turns, ``q`` and ``-q``, non-unit quaternions, invalid
 commands, settings changed mid-stream); 10,000 commands for each of
 three geometries (30,000 with ``FPM_GUARD_SOAK=1``).  Failures are
-reported with counts and reproducers.
+reported with counts and reproducers.  The judge of the walks is itself
+driven against guards with planted defects (:class:`MutantGuard`): each
+kind of violation above is reported.
 """
 
 from collections import defaultdict
