@@ -404,6 +404,17 @@ def test_zero_leg_at_home_refused():
         Mechanism(demo.base_points, a, home)
 
 
+def test_architecture_probes_are_the_seeded_draws():
+    """The check's 32 probe poses are default_rng(12345)'s, bit for bit."""
+    from fpm_guard.core import _probes
+    rng = np.random.default_rng(12345)
+    for draw, table in ((rng.uniform(-0.3, 0.3, (32, 3)), _probes.OFFSETS),
+                        (rng.normal(size=(32, 3)), _probes.AXES),
+                        (rng.uniform(0.0, 0.25, (32, 1)),
+                         _probes.HALF_ANGLES)):
+        assert np.array(table).tobytes() == draw.tobytes()
+
+
 def test_architecture_singularities_refused():
     demo = Mechanism.from_file()
     b = demo.base_points

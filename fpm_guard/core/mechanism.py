@@ -8,6 +8,7 @@ guard's cheap step certificate is :mod:`fpm_guard.core.certificate`.
 import math
 from typing import NamedTuple
 
+from fpm_guard.core import _probes
 from fpm_guard.core import loading as _loading
 from fpm_guard.core import rotations as _rot
 from fpm_guard.core import segment as _seg
@@ -487,13 +488,13 @@ class Mechanism:
         return cls.from_dict(*_loading.read_geometry(path))
 
     def _check_architecture(self):
-        rng = np.random.default_rng(12345)
-        n = 32
+        # 32 poses near home, drawn once from default_rng(12345)
         length = self.characteristic_length
-        pos = self.home_position + rng.uniform(-0.3, 0.3, (n, 3)) * length
-        axis = rng.normal(size=(n, 3))
+        pos = self.home_position + np.array(_probes.OFFSETS) * length
+        axis = np.array(_probes.AXES)
+        n = len(axis)
         axis /= np.linalg.norm(axis, axis=1, keepdims=True)
-        half = rng.uniform(0.0, 0.25, (n, 1))
+        half = np.array(_probes.HALF_ANGLES)
         rel = np.concatenate([axis * np.sin(half), np.cos(half)], axis=1)
         quat = _rot.quaternion_multiply(self.home_orientation, rel)
         batch = self.evaluate_batch(pos, quat)
