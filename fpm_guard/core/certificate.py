@@ -74,10 +74,21 @@ class StepCertificate:
         a3, a4, a5 = xa
         b0, b1, b2 = tb
         b3, b4, b5 = xb
-        c0, c1, c2 = max(abs(a0), abs(b0)), max(abs(a1), abs(b1)), \
-            max(abs(a2), abs(b2))
-        c3, c4, c5 = max(abs(a3), abs(b3)), max(abs(a4), abs(b4)), \
-            max(abs(a5), abs(b5))
+        # max(|a_k|, |b_k|) as comparisons, in max's order (it keeps the
+        # first unless the second is larger), |v| as v or -v (-0.0 for
+        # -0.0, which no comparison and no sum here tells from 0.0)
+        u, v = a0 if a0 >= 0.0 else -a0, b0 if b0 >= 0.0 else -b0
+        c0 = v if v > u else u
+        u, v = a1 if a1 >= 0.0 else -a1, b1 if b1 >= 0.0 else -b1
+        c1 = v if v > u else u
+        u, v = a2 if a2 >= 0.0 else -a2, b2 if b2 >= 0.0 else -b2
+        c2 = v if v > u else u
+        u, v = a3 if a3 >= 0.0 else -a3, b3 if b3 >= 0.0 else -b3
+        c3 = v if v > u else u
+        u, v = a4 if a4 >= 0.0 else -a4, b4 if b4 >= 0.0 else -b4
+        c4 = v if v > u else u
+        u, v = a5 if a5 >= 0.0 else -a5, b5 if b5 >= 0.0 else -b5
+        c5 = v if v > u else u
         box = self._box
         # Reused while it holds the step's corner and is not too loose
         # (positions padded by p, orientations by q).
@@ -102,6 +113,12 @@ class StepCertificate:
                 return False        # never cache a useless box
             box = self._box = (outer, value, partials)
         g0, g1, g2, g3, g4, g5 = box[2]
-        slope = (abs(b0 - a0) * g0 + abs(b1 - a1) * g1 + abs(b2 - a2) * g2
-                 + abs(b3 - a3) * g3 + abs(b4 - a4) * g4 + abs(b5 - a5) * g5)
+        d0, d1, d2, d3, d4, d5 = (b0 - a0, b1 - a1, b2 - a2, b3 - a3,
+                                  b4 - a4, b5 - a5)
+        slope = ((d0 if d0 >= 0.0 else -d0) * g0
+                 + (d1 if d1 >= 0.0 else -d1) * g1
+                 + (d2 if d2 >= 0.0 else -d2) * g2
+                 + (d3 if d3 >= 0.0 else -d3) * g3
+                 + (d4 if d4 >= 0.0 else -d4) * g4
+                 + (d5 if d5 >= 0.0 else -d5) * g5)
         return anchor > SLOPE_MARGIN * slope
