@@ -890,16 +890,9 @@ def _far_frame(height):
     return Mechanism(B0, P0 - [0.0, 0.0, height], [0.0, 0.0, height + 0.3])
 
 
-@pytest.mark.xfail(strict=True, raises=OverflowError, reason=(
-    'Mechanism._evaluate_reference (mechanism.py, "error = '
-    '(self._error_scale * prod * math.expm1(2.02 * rho)") computes '
-    'expm1(2.02 rho) before it tests rho > 0.01: where rho > 351 '
-    'math.expm1 raises OverflowError("math range error"), not a '
-    'PoseEvaluation with polynomial_error inf (nor an InvalidPoseError); '
-    'the generated function hands rho > 0.01 to it. Reached with the '
-    'default L on the demo hexapod whose platform frame is 20 km above '
-    'the platform, at a leg 1.01 times the short-leg tolerance'))
-def test_rho_beyond_351_overflows_expm1():
+# fixed (was a strict xfail): expm1(2.02 rho) was computed before the
+# rho > 0.01 test and raised OverflowError past rho ~ 351
+def test_rho_beyond_351_gives_an_infinite_bound():
     mech = _far_frame(2e4)
     t = (mech.base_points[0] - mech.platform_points[0]
          + [0.0, 1.01 * mech.coincidence_tolerance, 0.0]).tolist()
@@ -947,17 +940,8 @@ def test_a_rare_path_reads_each_number_once():
         DEMO.evaluate([_OneShot(0.01), 0.02, 1e300], [0.0, 0.0, 0.0, 1.0])
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    'a position sequence of the wrong length is read twice: the generated '
-    'evaluate (mechanism._evaluate_source, "t1, t2, t3 = map(float, '
-    'position)" then "except (TypeError, ValueError, OverflowError): '
-    'return reference(mech, position, orientation)") converts four '
-    'numbers before the unpacking fails, then _reference converts them '
-    'again; with a number that converts once the message is "position: '
-    'expected 3 numbers" where the reference alone (and the former '
-    'evaluate) says "Expected `position` to have shape (3,), got (4,)." '
-    '(documented in _evaluate_source: a sequence whose conversion fails '
-    'is read again)'))
+# fixed (was a strict xfail): a sequence of the wrong length was converted
+# by the generated function, then again by the reference
 def test_a_position_of_the_wrong_length_is_read_once():
     position = [_OneShot(0.01), 0.02, 0.3, 0.4]
     with pytest.raises(InvalidPoseError) as e:
@@ -966,26 +950,18 @@ def test_a_position_of_the_wrong_length_is_read_once():
                             '(4,).')
 
 
-@pytest.mark.xfail(strict=True, raises=pickle.PicklingError, reason=(
-    'a Mechanism cannot be pickled once evaluated: _fused_evaluate (and '
-    '_columns_det, already before 234761e) hold functions compiled by '
-    'jacobian.compile_source, which pickle cannot name; Mechanism has no '
-    '__getstate__ dropping the compiled caches (mechanism.py, '
-    '_compile_evaluate)'))
+# fixed (was a strict xfail): the compiled functions could not be pickled
 def test_an_evaluated_mechanism_pickles():
     mech = Mechanism(B0, P0, [0.0, 0.0, 0.3])
     mech.evaluate([0.0, 0.0, 0.3], [0.0, 0.0, 0.0, 1.0])
     other = pickle.loads(pickle.dumps(mech))
-    assert other.evaluate([0.0, 0.0, 0.3], [0, 0, 0, 1.0]).certain
+    a = mech.evaluate([0.01, 0.0, 0.3], [0.0, 0.0, 0.1, 1.0])
+    b = other.evaluate([0.01, 0.0, 0.3], [0.0, 0.0, 0.1, 1.0])
+    assert b.certain and (b.polynomial, b.polynomial_error, b.lengths) == (
+        a.polynomial, a.polynomial_error, a.lengths)
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    'copy.deepcopy and a pickle round trip of a Mechanism give joint '
-    'centres that are writeable again (numpy copies arrays writeable), so '
-    'an in-place change goes unseen by the generated evaluate, _legs, '
-    "the polynomial and the forward kinematics' caches: the read-only "
-    'guarantee of 797e795 does not survive a copy (Mechanism has no '
-    '__setstate__/__deepcopy__ re-freezing them)'))
+# fixed (was a strict xfail): copies had writeable joint centres
 def test_copies_keep_the_joint_centres_read_only():
     mech = Mechanism(B0, P0, [0.0, 0.0, 0.3])
     for other in (copy.deepcopy(mech), pickle.loads(pickle.dumps(mech))):
@@ -995,12 +971,8 @@ def test_copies_keep_the_joint_centres_read_only():
             assert not array.flags.writeable
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "Mechanism.__init__ keeps the caller's home_position array itself "
-    '(loading._vector is np.asarray: no copy) and sets it read-only: the '
-    "caller's own array is frozen, and stays aliased to "
-    'mech.home_position (mechanism.py, "self.home_position = ... '
-    '_vector(home_position, 3, \'home.position\')")'))
+# fixed (was a strict xfail): the caller's home_position array was kept
+# and frozen
 def test_the_callers_home_position_array_is_left_alone():
     home = np.array([0.0, 0.0, 0.3])
     mech = Mechanism(B0, P0, home)

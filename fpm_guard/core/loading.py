@@ -243,7 +243,7 @@ def _name(value):
 
 def _vector(value, size, name):
     try:
-        arr = np.asarray(value, dtype=float)
+        arr = np.array(value, dtype=float)      # a copy: the caller's own
     except (TypeError, ValueError, OverflowError):
         raise ValueError(f'{name}: expected {size} numbers') from None
     if arr.shape != (size,):

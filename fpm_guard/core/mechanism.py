@@ -189,8 +189,8 @@ def _evaluate_source(mech):
     :func:`_reference` reads the same floats, with the same checks and
     messages), so that no number is converted twice, except the numbers
     of a sequence whose conversion fails (read again by
-    :func:`_reference`, for its message); any other iterable goes to
-    :func:`_reference` unread.  With
+    :func:`_reference`, for its message); a sequence of the wrong length
+    and any other iterable go to :func:`_reference` unread.  With
     ``floats`` (the forward kinematics' iterates) the position and the
     orientation must be tuples of 3 and 4 floats, the position finite:
     they are taken without a copy (for such tuples the copy is the same
@@ -228,6 +228,9 @@ def _evaluate_source(mech):
     add('    if kind is not tuple and kind is not list and '
         'kind is not ndarray:')
     add(f'        {unread}')
+    add('    if (kind is ndarray and position.shape != (3,)) or (')
+    add('            kind is not ndarray and len(position) != 3):')
+    add(f'        {unread}')                # a wrong shape: unread
     add('    try:')
     add('        t1, t2, t3 = map(float, position)')
     add('    except (TypeError, ValueError, OverflowError):')
@@ -242,6 +245,9 @@ def _evaluate_source(mech):
     add('    if kind is not tuple and kind is not list and '
         'kind is not ndarray:')
     add(f'        {read}')
+    add('    if (kind is ndarray and orientation.shape != (4,)) or (')
+    add('            kind is not ndarray and len(orientation) != 4):')
+    add(f'        {read}')                # a wrong shape: unread
     add('    try:')
     add('        ox, oy, oz, ow = map(float, orientation)')
     add('    except (TypeError, ValueError, OverflowError):')
@@ -378,10 +384,8 @@ class Mechanism:
         # Read-only: the caches built from them (the polynomial, the leg
         # kernels, the forward kinematics' constants) would otherwise go
         # on answering for the old joint centres after an in-place change.
-        for array in (self.base_points, self.platform_points,
-                      self.home_position, self.home_orientation,
-                      self.home_rotation):
-            array.setflags(write=False)
+        for name in self._FROZEN:
+            getattr(self, name).setflags(write=False)
         self._home = tuple(float(v) for v in self.home_orientation)
         if characteristic_length is None:
             radius = np.max(np.linalg.norm(
@@ -454,6 +458,27 @@ class Mechanism:
                                 'singularity polynomial overflows floating '
                                 'point (coordinates too large)')
         self._check_architecture()
+
+    #: What :meth:`__getstate__` leaves out: compiled code, rebuilt on
+    #: first use (functions cannot be pickled).
+    _COMPILED = ('_columns_det', '_fused_evaluate')
+
+    #: The arrays kept read-only (see :meth:`__init__`).
+    _FROZEN = ('base_points', 'platform_points', 'home_position',
+               'home_orientation', 'home_rotation')
+
+    def __getstate__(self):
+        """Return the state to pickle or copy: without compiled code."""
+        state = self.__dict__.copy()
+        for name in self._COMPILED:
+            state[name] = None
+        return state
+
+    def __setstate__(self, state):
+        """Restore a pickled or copied mechanism; its arrays read-only."""
+        self.__dict__.update(state)
+        for name in self._FROZEN:
+            getattr(self, name).setflags(write=False)
 
     @property
     def rounding_model(self):
@@ -641,15 +666,19 @@ class Mechanism:
         rho = self._error_base + (self._error_elimination * max(lengths)
                                   + self._error_per_metre * reach
                                   + self._error_per_leg) / short
-        error = (self._error_scale * prod * math.expm1(2.02 * rho)
-                 + 1.1e-15 * abs(det)) * s3
         polynomial = det * s3
-        if not abs(det_n) + abs(polynomial) + error < math.inf:  # NaN too
+        if rho > 0.01:
+            # Rounding could be anything here: no bound (and expm1 would
+            # overflow once rho exceeds about 351).
+            error, bounded = math.inf, 0.0
+        else:
+            error = bounded = (self._error_scale * prod
+                               * math.expm1(2.02 * rho)
+                               + 1.1e-15 * abs(det)) * s3
+        if not abs(det_n) + abs(polynomial) + bounded < math.inf:  # NaN too
             raise InvalidPoseError(
                 'overflow', 'the pose overflows floating point (det J = '
                 f'{det:.3g}, N = {polynomial:.3g})')
-        if rho > 0.01:
-            error = math.inf            # rounding could be anything here
         return PoseEvaluation(self, t, q, x, polynomial, det, det_n,
                               tuple(lengths), error, abs(polynomial) > error)
 
