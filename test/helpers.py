@@ -193,3 +193,20 @@ def soak_settings(examples, factor=20):
                     derandomize=scale == 1, database=None,
                     suppress_health_check=[HealthCheck.too_slow,
                                            HealthCheck.data_too_large])
+
+
+class ReadOnce:
+    """A number whose conversion works once (a second read is an error).
+
+    For the tests that a number handed to ``Mechanism.evaluate`` is
+    converted to a float once, on every path.
+    """
+
+    def __init__(self, v):
+        self.v, self.reads = v, 0
+
+    def __float__(self):
+        self.reads += 1
+        if self.reads > 1:
+            raise TypeError('read twice')
+        return self.v

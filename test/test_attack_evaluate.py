@@ -60,6 +60,7 @@ from fpm_guard.core.jacobian import rotation_lines
 from fpm_guard.core.rotations import InvalidPoseError
 from helpers import DEMO_GEOMETRY
 from helpers import GEOMETRY_FILES
+from helpers import ReadOnce
 from helpers import soak_settings
 from hypothesis import given
 from hypothesis import strategies as st
@@ -910,40 +911,27 @@ def test_rho_beyond_the_cut_below_351_is_infinite():
     _check(mech, t, [0.0, 0.0, 0.0, 1.0])
 
 
-class _OneShot:
-    """A number that converts once (a value read twice is an error)."""
-
-    def __init__(self, v):
-        self.v, self.read = v, 0
-
-    def __float__(self):
-        self.read += 1
-        if self.read > 1:
-            raise TypeError('read twice')
-        return self.v
-
-
 def test_a_rare_path_reads_each_number_once():
     # since 8fde888 a pose handed over after its numbers were read goes
     # with the floats read: a number that converts once is read once, as
     # by the former evaluate
     for position, orientation in (
-            ([_OneShot(0.01), 0.02, 0.3], [0.0, 0.0, 0.0, 1e200]),
-            ([0.01, 0.02, 0.3], [_OneShot(0.0), 0.0, 0.0, 1e200]),
-            ([_OneShot(0.01), 0.02, 0.3], [0.0, 0.0, 0.0, 1e-300]),
-            ([_OneShot(0.01), 0.02, 0.3], [1.0, 0.0, 0.0, 0.0])):
+            ([ReadOnce(0.01), 0.02, 0.3], [0.0, 0.0, 0.0, 1e200]),
+            ([0.01, 0.02, 0.3], [ReadOnce(0.0), 0.0, 0.0, 1e200]),
+            ([ReadOnce(0.01), 0.02, 0.3], [0.0, 0.0, 0.0, 1e-300]),
+            ([ReadOnce(0.01), 0.02, 0.3], [1.0, 0.0, 0.0, 0.0])):
         a = _outcome(DEMO.evaluate, position, orientation)
         assert a[0] in ('evaluated', 'raised') and 'numbers' not in a[-1]
-    e = DEMO.evaluate([_OneShot(0.01), 0.02, 0.3], [0.0, 0.0, 0.0, 1e200])
+    e = DEMO.evaluate([ReadOnce(0.01), 0.02, 0.3], [0.0, 0.0, 0.0, 1e200])
     assert e.t == (0.01, 0.02, 0.3)
     with pytest.raises(InvalidPoseError, match='out of range'):
-        DEMO.evaluate([_OneShot(0.01), 0.02, 1e300], [0.0, 0.0, 0.0, 1.0])
+        DEMO.evaluate([ReadOnce(0.01), 0.02, 1e300], [0.0, 0.0, 0.0, 1.0])
 
 
 # fixed (was a strict xfail): a sequence of the wrong length was converted
 # by the generated function, then again by the reference
 def test_a_position_of_the_wrong_length_is_read_once():
-    position = [_OneShot(0.01), 0.02, 0.3, 0.4]
+    position = [ReadOnce(0.01), 0.02, 0.3, 0.4]
     with pytest.raises(InvalidPoseError) as e:
         DEMO.evaluate(position, [0.0, 0.0, 0.0, 1.0])
     assert str(e.value) == ('Expected `position` to have shape (3,), got '

@@ -31,6 +31,7 @@ from helpers import quaternion_product
 from helpers import random_mechanism
 from helpers import random_pose
 from helpers import random_quaternion
+from helpers import ReadOnce
 from helpers import twist
 import numpy as np
 import pytest
@@ -500,19 +501,6 @@ def test_zero_coordinates_at_exact_rotations():
                     [struct.pack('<d', v) for v in want], (legs, q, t)
 
 
-class _ReadOnce:
-    """A number whose conversion works once (a second read is an error)."""
-
-    def __init__(self, v):
-        self.v, self.reads = v, 0
-
-    def __float__(self):
-        self.reads += 1
-        if self.reads > 1:
-            raise TypeError('read twice')
-        return self.v
-
-
 def test_numbers_read_once_on_the_rare_paths():
     # a hand-over after the position (and the orientation) was read passes
     # the floats read: no number is converted twice
@@ -523,8 +511,8 @@ def test_numbers_read_once_on_the_rare_paths():
         for far in (False, True):
             tt = [1e300, 0.0, 0.0] if far else t
             want = _outcome(mm._reference, mech, tt, q)
-            position = [_ReadOnce(v) for v in tt]
-            orientation = [_ReadOnce(v) for v in q]
+            position = [ReadOnce(v) for v in tt]
+            orientation = [ReadOnce(v) for v in q]
             got = _outcome(mech.evaluate, position, orientation)
             assert got == want, (tt, q, got, want)
             assert [v.reads for v in position] == [1, 1, 1]
