@@ -184,6 +184,26 @@ def test_python_dash_m_runs_in_a_fresh_process(tmp_path):
     assert json.loads(proc.stdout)['name'] == 'demo-hexapod'
 
 
+@pytest.mark.parametrize('module', ['fpm_guard.cli', 'fpm_guard.ros.start'])
+def test_entry_points_run_one_blas_thread_unless_asked(module):
+    """The command line and the node set OPENBLAS_NUM_THREADS before numpy."""
+    code = (f'import {module}, os, sys; '
+            "print(os.environ.get('OPENBLAS_NUM_THREADS'), "
+            "'numpy' in sys.modules)")
+    for given, want in ((None, '1'), ('2', '2')):
+        env = _env()
+        env.pop('OPENBLAS_NUM_THREADS', None)
+        if given is not None:
+            env['OPENBLAS_NUM_THREADS'] = given
+        out = subprocess.run([sys.executable, '-c', code], env=env,
+                             capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0, out.stderr
+        threads, numpy_loaded = out.stdout.split()
+        assert threads == want
+        if module == 'fpm_guard.ros.start':
+            assert numpy_loaded == 'False'     # set before numpy loads
+
+
 def test_installed_console_script():
     script = _script()
     proc = subprocess.run([script,

@@ -7,8 +7,16 @@ and a SIGTERM would kill the process before rclpy installs its handlers.
 Here both end the start-up quietly with status 0, as they do later.
 """
 
+import os
 import signal
 import sys
+
+# One BLAS thread unless the user asks for more (before numpy is loaded),
+# as the command line: the node's linear algebra is a few small products
+# a message, and OpenBLAS's threads cost more than they give (they spin
+# after each product). A start that ends at a bad parameter took 0.72 s of
+# CPU with them on this 2-core machine, 0.39 s without.
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
 
 def _interrupt(signum, frame):
