@@ -20,9 +20,9 @@ for bit, on tracking chains towards the twist with modified, copied,
 pickled and foreign ``near`` results, copied and pickled mechanisms,
 tolerances other than the default and ``-0.0`` positions.
 
-One defect (strict xfail): a certificate built with a characteristic
-length of ``-0.0`` caches a box whose corner holds ``-0.0`` where the old
-code cached ``0.0`` (the decisions agree).  Skipped where git or the old
+One defect, fixed: a certificate built with a characteristic length of
+``-0.0`` cached a box whose corner held ``-0.0`` where the old code cached
+``0.0`` (the decisions agreed).  Skipped where git or the old
 commits are not at hand.
 """
 
@@ -157,8 +157,7 @@ def test_certificate_is_the_previous_code(old_cert, demo, length):
     _compare_walks(old_cert.StepCertificate, demo.polynomial, length, 7)
 
 
-@pytest.mark.xfail(strict=True, reason='L = -0.0: the cached corner holds '
-                   '-0.0 where the previous code cached 0.0')
+# fixed (was a strict xfail): the pad of a length -0.0 is 0.0 again
 def test_certificate_box_with_negative_zero_length(old_cert, demo):
     """``StepCertificate(poly, -0.0)``, a step from ``t_1 = -0.0`` to ``0.0``.
 

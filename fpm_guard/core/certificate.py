@@ -47,7 +47,8 @@ class StepCertificate:
 
     def __init__(self, polynomial, characteristic_length):
         self.polynomial = polynomial
-        self._pad = [PAD * characteristic_length] * 3 + [PAD] * 3
+        # (+ 0.0: a length of -0.0 pads by 0.0, as abs() made it before)
+        self._pad = [PAD * characteristic_length + 0.0] * 3 + [PAD] * 3
         self._box = None            # (outer corner, value, partials)
 
     def __call__(self, ta, xa, tb, xb, anchor):
