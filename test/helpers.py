@@ -11,6 +11,7 @@ from fractions import Fraction
 import math
 import os
 from pathlib import Path
+import struct
 
 from fpm_guard.core import Mechanism
 import numpy as np
@@ -210,3 +211,27 @@ class ReadOnce:
         if self.reads > 1:
             raise TypeError('read twice')
         return self.v
+
+
+def unit_quaternion_matrix(q):
+    """Return the rotation matrix of a unit quaternion ``(x, y, z, w)``.
+
+    The usual formula as it is (not normalized here: a rotation only for a
+    unit quaternion), written in the tests, independently of the package.
+    """
+    x, y, z, w = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w),
+                      2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z),
+                      2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w),
+                      1 - 2 * (x * x + y * y)]])
+
+
+def float_bits(v):
+    """Return a float's 8 bytes (signed zeros, NaN payloads), tuples too."""
+    if type(v) is float:
+        return struct.pack('<d', v)
+    if type(v) is tuple:
+        return ('tuple',) + tuple(float_bits(e) for e in v)
+    return (type(v).__name__, v)

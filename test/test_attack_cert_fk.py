@@ -43,6 +43,7 @@ from fpm_guard.core import Mechanism
 from fpm_guard.core.certificate import StepCertificate
 from helpers import fraction_det
 from helpers import twist
+from helpers import unit_quaternion_matrix
 import numpy as np
 import pytest
 
@@ -299,12 +300,7 @@ def _record(r):
 
 def _ik(mech, t, q):
     x, y, z, w = q
-    r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w),
-                   2 * (x * z + y * w)],
-                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z),
-                   2 * (y * z - x * w)],
-                  [2 * (x * z - y * w), 2 * (y * z + x * w),
-                   1 - 2 * (x * x + y * y)]])
+    r = unit_quaternion_matrix((x, y, z, w))
     return np.linalg.norm(np.asarray(t) + mech.platform_points @ r.T
                           - mech.base_points, axis=1)
 

@@ -43,7 +43,6 @@ import gc
 import itertools
 import math
 import pickle
-import struct
 import sys
 import threading
 import warnings
@@ -59,6 +58,7 @@ from fpm_guard.core.jacobian import det_floats_loop
 from fpm_guard.core.jacobian import rotation_lines
 from fpm_guard.core.rotations import InvalidPoseError
 from helpers import DEMO_GEOMETRY
+from helpers import float_bits
 from helpers import GEOMETRY_FILES
 from helpers import ReadOnce
 from helpers import soak_settings
@@ -74,17 +74,8 @@ FIELDS = ('t', 'q', 'x', 'polynomial', 'det_j', 'det_normalized',
           'lengths', 'polynomial_error', 'certain')
 
 
-def _bits(v):
-    """Return a float's 8 bytes (signed zeros, NaN payloads), tuples too."""
-    if type(v) is float:
-        return struct.pack('<d', v)
-    if type(v) is tuple:
-        return ('tuple',) + tuple(_bits(e) for e in v)
-    return (type(v).__name__, v)
-
-
 def _fields(e):
-    return tuple(_bits(getattr(e, name)) for name in FIELDS)
+    return tuple(float_bits(getattr(e, name)) for name in FIELDS)
 
 
 def _outcome(fn, *args):
@@ -132,7 +123,7 @@ def _former(mech, t, orientation):
     polynomial = det * s3
     values = (t, q, x, polynomial, det, det / (prod * model.length_cubed),
               tuple(lengths), error, abs(polynomial) > error)
-    return tuple(_bits(v) for v in values)
+    return tuple(float_bits(v) for v in values)
 
 
 def _check(mech, position, orientation, fresh=None):
@@ -612,11 +603,11 @@ def test_columns_det_is_columns_floats_and_the_loop(legs, t, q):
     r = rot.matrix_from_quaternion_floats(q)
     legs = tuple(legs)
     columns, want = columns_floats(t, r, legs)
-    assert _bits(tuple(map(tuple, columns))) == \
-        _bits(tuple(map(tuple, _column_function(legs)(t, r)[0])))
+    assert float_bits(tuple(map(tuple, columns))) == \
+        float_bits(tuple(map(tuple, _column_function(legs)(t, r)[0])))
     want = [det_floats_loop([c[:] for c in columns])] + want
     det, got = columns_det(legs)(t, r)
-    assert [_bits(v) for v in [det] + got] == [_bits(v) for v in want]
+    assert [float_bits(v) for v in [det] + got] == [float_bits(v) for v in want]
 
 
 @soak_settings(200)
@@ -629,8 +620,8 @@ def test_rotation_lines_are_the_matrix_of_the_quaternion(q):
                  '(r20, r21, r22))')
     space = {}
     exec('\n'.join(lines) + '\n', space)
-    assert _bits(space['f'](*q)) == \
-        _bits(rot.matrix_from_quaternion_floats(q))
+    assert float_bits(space['f'](*q)) == \
+        float_bits(rot.matrix_from_quaternion_floats(q))
 
 
 def _column_function(legs):
@@ -664,12 +655,12 @@ def test_column_lines_at_signed_zero_sums():
             r = rot.matrix_from_quaternion_floats(q)
             for t in positions:
                 columns, lengths = columns_floats(t, r, legs)
-                assert _bits(tuple(map(tuple, columns))) == _bits(tuple(
+                assert float_bits(tuple(map(tuple, columns))) == float_bits(tuple(
                     map(tuple, lined(t, r)[0]))), (legs, q, t)
                 det, got = fused(t, r)
                 want = det_floats_loop([c[:] for c in columns])
-                assert _bits(tuple([det] + got)) == \
-                    _bits(tuple([want] + lengths))
+                assert float_bits(tuple([det] + got)) == \
+                    float_bits(tuple([want] + lengths))
 
 
 # -- the proof, judged by the exact det J --------------------------------------

@@ -10,6 +10,7 @@ import sys
 
 from fpm_guard.cli import main
 from fpm_guard.core import geometry_dir
+from helpers import unit_quaternion_matrix
 import numpy as np
 import pytest
 
@@ -316,12 +317,7 @@ def _legs(t, q):
     """Leg vectors u_i = t + R a_i - B_i, R from the unit quaternion."""
     base, plat = _demo_points()
     x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w),
-                   2 * (x * z + y * w)],
-                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z),
-                   2 * (y * z - x * w)],
-                  [2 * (x * z - y * w), 2 * (y * z + x * w),
-                   1 - 2 * (x * x + y * y)]])
+    r = unit_quaternion_matrix((x, y, z, w))
     return np.asarray(t, dtype=float) + plat @ r.T - base, r, w
 
 

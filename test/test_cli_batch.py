@@ -18,6 +18,7 @@ from fpm_guard.core import batch
 from fpm_guard.core import Guard
 from fpm_guard.core import GuardConfig
 from fpm_guard.core import Mechanism
+from helpers import unit_quaternion_matrix
 import numpy as np
 import pytest
 
@@ -56,12 +57,7 @@ def _random(n, seed=1):
 def _det_numpy(mech, t, q):
     """Return det J from numpy: rotation from the quaternion, J = [u; (P - t) x u]."""
     x, y, z, w = np.asarray(q) / np.linalg.norm(q)
-    r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w),
-                   2 * (x * z + y * w)],
-                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z),
-                   2 * (y * z - x * w)],
-                  [2 * (x * z - y * w), 2 * (y * z + x * w),
-                   1 - 2 * (x * x + y * y)]])
+    r = unit_quaternion_matrix((x, y, z, w))
     p = np.asarray(t) + mech.platform_points @ r.T
     u = p - mech.base_points
     return np.linalg.det(np.c_[u, np.cross(p - t, u)].T)
@@ -568,12 +564,7 @@ def test_segment_clear_many_implies_the_poses_at_its_ends():
 def _jn_numpy(mech, t, q):
     """Return J_n from numpy: unit leg vectors and their moments over L."""
     x, y, z, w = np.asarray(q) / np.linalg.norm(q)
-    r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w),
-                   2 * (x * z + y * w)],
-                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z),
-                   2 * (y * z - x * w)],
-                  [2 * (x * z - y * w), 2 * (y * z + x * w),
-                   1 - 2 * (x * x + y * y)]])
+    r = unit_quaternion_matrix((x, y, z, w))
     p = np.asarray(t) + mech.platform_points @ r.T
     u = p - mech.base_points
     n = u / np.linalg.norm(u, axis=1)[:, None]

@@ -26,6 +26,7 @@ from fpm_guard.core.jacobian import columns_det
 from fpm_guard.core.jacobian import columns_floats
 from fpm_guard.core.jacobian import det_floats_loop
 from fpm_guard.core.jacobian import sum_lines as _sum_lines
+from helpers import float_bits
 from helpers import GEOMETRY_FILES
 from helpers import quaternion_product
 from helpers import random_mechanism
@@ -37,22 +38,13 @@ import numpy as np
 import pytest
 
 
-def _bits(v):
-    """Return a float's 8 bytes, each float's of a tuple, or the value."""
-    if type(v) is float:
-        return struct.pack('<d', v)
-    if type(v) is tuple:
-        return ('tuple',) + tuple(_bits(e) for e in v)
-    return (type(v).__name__, v)
-
-
 def _outcome(fn, *args):
     try:
         e = fn(*args)
     except Exception as exc:        # any type: it must be the same
         return ('raised', type(exc), getattr(exc, 'code', None), str(exc))
     return ('evaluated', id(e.mechanism), type(e).__name__) + tuple(
-        _bits(getattr(e, name)) for name in (
+        float_bits(getattr(e, name)) for name in (
             't', 'q', 'x', 'polynomial', 'det_j', 'det_normalized',
             'lengths', 'polynomial_error', 'certain'))
 
@@ -528,5 +520,5 @@ def test_one_geometry_shares_its_compiled_code():
     ea, eb, ec = (m.evaluate(t, q) for m in (a, b, c))
     assert a._fused_evaluate is b._fused_evaluate is not c._fused_evaluate
     assert ea.mechanism is a and eb.mechanism is b and ec.mechanism is c
-    assert _bits(ea.polynomial) == _bits(eb.polynomial)
-    assert _bits(ea.polynomial) != _bits(ec.polynomial)
+    assert float_bits(ea.polynomial) == float_bits(eb.polynomial)
+    assert float_bits(ea.polynomial) != float_bits(ec.polynomial)

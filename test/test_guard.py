@@ -6,6 +6,7 @@ from fpm_guard.core import Mechanism
 from fpm_guard.core.guard import Guard
 from fpm_guard.core.guard import GuardConfig
 from helpers import twist
+from helpers import unit_quaternion_matrix
 import numpy as np
 import pytest
 
@@ -214,12 +215,7 @@ def _legs(mech, position, orientation):
     """Leg lengths from the quaternion, written here (not the core's)."""
     x, y, z, w = np.asarray(orientation, dtype=float) / np.linalg.norm(
         orientation)
-    r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w),
-                   2 * (x * z + y * w)],
-                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z),
-                   2 * (y * z - x * w)],
-                  [2 * (x * z - y * w), 2 * (y * z + x * w),
-                   1 - 2 * (x * x + y * y)]])
+    r = unit_quaternion_matrix((x, y, z, w))
     p = np.asarray(position) + mech.platform_points @ r.T
     return np.linalg.norm(p - mech.base_points, axis=1)
 

@@ -8,6 +8,7 @@ from fpm_guard.cli import main
 from fpm_guard.core import Mechanism
 from fpm_guard.core.locus import slice_grid
 from fpm_guard.core.locus import slice_segments
+from helpers import unit_quaternion_matrix
 import numpy as np
 import pytest
 
@@ -79,12 +80,7 @@ def _own_det_n(mech, position, q):
     quaternion ``(x, y, z, w)``, numpy's LU for the determinant.
     """
     x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w),
-                   2 * (x * z + y * w)],
-                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z),
-                   2 * (y * z - x * w)],
-                  [2 * (x * z - y * w), 2 * (y * z + x * w),
-                   1 - 2 * (x * x + y * y)]])
+    r = unit_quaternion_matrix((x, y, z, w))
     a = np.asarray(mech.platform_points) @ r.T
     u = np.asarray(position, dtype=float) + a - np.asarray(mech.base_points)
     d = np.linalg.norm(u, axis=1)[:, None]
