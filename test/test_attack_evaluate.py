@@ -31,8 +31,9 @@ from the float inputs, with the rotation of the quaternion as given
 det J| <= polynomial_error`` and the sign whenever ``certain``, on
 near-singular poses found by bisection to the last bit.
 
-What holds is a test; each defect found is a strict xfail with a minimal
-reproducer (see the reasons).
+What holds is a test; the six defects it found were strict xfails with
+minimal reproducers, and are tests now that they are fixed (see the
+comments above them).
 """
 
 import contextlib
@@ -958,15 +959,8 @@ def test_the_callers_home_position_array_is_left_alone():
     assert home.flags.writeable and mech.home_position is not home
 
 
-@pytest.mark.xfail(strict=True, raises=mm.GeometryError, reason=(
-    'Mechanism._check_architecture refuses the demo hexapod as '
-    'architecture-singular once characteristic_length is 1e3 times its '
-    'size (LENGTH_FACTORS allow 1e6): det J_n = det J / (prod d_i L^3) '
-    'falls as 1 / L^3 (the moments divided by L), below '
-    'ARCHITECTURE_TOLERANCE = 1e-10 at every probe pose, and the probe '
-    'poses lie 0.3 L from home (75 m here). Fix: probe at offsets of the '
-    'size, and compare |det J| / (prod d_i max(size, L)^3) (or scale the '
-    'tolerance by (size / L)^3)'))
+# fixed (was a strict xfail): the check measured det J_n, which falls as
+# 1 / L^3, at probes 0.3 L from home
 def test_a_large_characteristic_length_is_not_an_architecture_singularity():
     mech = Mechanism(B0, P0, [0.0, 0.0, 0.3],
                      characteristic_length=DEMO.size * 1e3)

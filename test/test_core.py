@@ -427,6 +427,20 @@ def test_architecture_singularities_refused():
         Mechanism(line, demo.platform_points, [0, 0, 0.3])
 
 
+@pytest.mark.parametrize('factor', [1e-6, 1e-3, 1.0, 1e3, 1e5])
+def test_architecture_check_is_the_same_for_any_characteristic_length(
+        factor):
+    """The check scales by the platform's radius, not by the given L."""
+    demo = Mechanism.from_file()
+    b, length = demo.base_points, factor * demo.size
+    Mechanism(b, demo.platform_points, [0, 0, 0.3],
+              characteristic_length=length)           # sound: accepted
+    line = np.array([[x, 0.0, 0.0] for x in np.linspace(-0.2, 0.2, 6)])
+    for base, plat in ((b, 0.6 * b), (line, demo.platform_points)):
+        with pytest.raises(GeometryError, match='architecture singularity'):
+            Mechanism(base, plat, [0, 0, 0.3], characteristic_length=length)
+
+
 def test_geometry_file_errors(tmp_path):
     with pytest.raises(GeometryError, match='cannot read'):
         Mechanism.from_file(tmp_path / 'missing.yaml')

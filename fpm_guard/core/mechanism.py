@@ -54,8 +54,9 @@ _vector = _loading._vector
 #: Joint centres closer than this fraction of the mechanism's size coincide.
 COINCIDENCE_TOLERANCE = 1e-6
 
-#: A geometry whose ``|det J_n|`` stays below this at every one of the
-#: seeded probe poses is refused as architecture-singular.
+#: A geometry whose ``|det J_n|`` (with the default characteristic length,
+#: the platform's radius) stays below this at every one of the seeded probe
+#: poses is refused as architecture-singular.
 ARCHITECTURE_TOLERANCE = 1e-10
 
 #: Positions farther than this many mechanism sizes from the base frame's
@@ -387,10 +388,14 @@ class Mechanism:
         for name in self._FROZEN:
             getattr(self, name).setflags(write=False)
         self._home = tuple(float(v) for v in self.home_orientation)
+        radius = np.max(np.linalg.norm(
+            self.platform_points - self.platform_points.mean(0), axis=1))
+        #: The default characteristic length (the platform's radius, or the
+        #: size where the platform joints coincide): the architecture
+        #: check's scale, whatever ``characteristic_length`` is given.
+        self._default_length = float(radius if radius > tol else size)
         if characteristic_length is None:
-            radius = np.max(np.linalg.norm(
-                self.platform_points - self.platform_points.mean(0), axis=1))
-            characteristic_length = radius if radius > tol else size
+            characteristic_length = self._default_length
         try:
             length = float(characteristic_length)
         except (TypeError, ValueError):
@@ -513,9 +518,12 @@ class Mechanism:
         return cls.from_dict(*_loading.read_geometry(path))
 
     def _check_architecture(self):
-        # 32 poses near home, drawn once from default_rng(12345)
+        # 32 poses near home, drawn once from default_rng(12345), within
+        # 0.3 default lengths of it (not L: an L far from the geometry's
+        # scale put them at home, or where every leg is long)
         length = self.characteristic_length
-        pos = self.home_position + np.array(_probes.OFFSETS) * length
+        scale = self._default_length
+        pos = self.home_position + np.array(_probes.OFFSETS) * scale
         axis = np.array(_probes.AXES)
         n = len(axis)
         axis /= np.linalg.norm(axis, axis=1, keepdims=True)
@@ -523,12 +531,18 @@ class Mechanism:
         rel = np.concatenate([axis * np.sin(half), np.cos(half)], axis=1)
         quat = _rot.quaternion_multiply(self.home_orientation, rel)
         batch = self.evaluate_batch(pos, quat)
-        if np.all(~(np.abs(batch['det_normalized'])
-                    > ARCHITECTURE_TOLERANCE)):
+        # det J_n with the default length for L (det J / (prod d_i
+        # scale^3)), the same for any L given: det J_n over L^3 itself
+        # passed the rounding noise of a singular geometry for an L far
+        # below the default and refused a sound one far above it.  With
+        # the default L, (L / scale)^3 is 1.0 and this is det J_n.
+        measure = np.abs(batch['det_normalized']) * (length / scale) ** 3
+        if np.all(~(measure > ARCHITECTURE_TOLERANCE)):
             raise GeometryError(
                 'architecture singularity: det J vanishes at every pose of '
                 f'this {self.mechanism_type} geometry (|det J_n| < '
-                f'{ARCHITECTURE_TOLERANCE:g} at {n} probe poses)')
+                f'{ARCHITECTURE_TOLERANCE:g} at {n} probe poses, L the '
+                "platform's radius)")
 
     # -- evaluation -------------------------------------------------------
     def rodrigues(self, orientation):
