@@ -883,12 +883,17 @@ def _far_frame(height):
     return Mechanism(B0, P0 - [0.0, 0.0, height], [0.0, 0.0, height + 0.3])
 
 
+def _short_first_leg(mech, factor):
+    """Return a position whose leg 1 is ``factor`` tolerances long (q home)."""
+    return (mech.base_points[0] - mech.platform_points[0]
+            + [0.0, factor * mech.coincidence_tolerance, 0.0]).tolist()
+
+
 # fixed (was a strict xfail): expm1(2.02 rho) was computed before the
 # rho > 0.01 test and raised OverflowError past rho ~ 351
 def test_rho_beyond_351_gives_an_infinite_bound():
     mech = _far_frame(2e4)
-    t = (mech.base_points[0] - mech.platform_points[0]
-         + [0.0, 1.01 * mech.coincidence_tolerance, 0.0]).tolist()
+    t = _short_first_leg(mech, 1.01)
     e = mech.evaluate(t, [0.0, 0.0, 0.0, 1.0])
     assert e.polynomial_error == math.inf and not e.certain
 
@@ -896,8 +901,7 @@ def test_rho_beyond_351_gives_an_infinite_bound():
 def test_rho_beyond_the_cut_below_351_is_infinite():
     # what holds: 0.01 < rho < 351 gives an infinite bound, not certain
     mech = _far_frame(1e3)
-    t = (mech.base_points[0] - mech.platform_points[0]
-         + [0.0, 2 * mech.coincidence_tolerance, 0.0]).tolist()
+    t = _short_first_leg(mech, 2)
     e = mech.evaluate(t, [0.0, 0.0, 0.0, 1.0])
     assert e.polynomial_error == math.inf and not e.certain
     _check(mech, t, [0.0, 0.0, 0.0, 1.0])

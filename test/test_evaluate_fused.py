@@ -173,15 +173,19 @@ def _hostile_positions(rng, t):
     yield t * (1.0 + rng.normal(scale=1e-15, size=3))
 
 
+def _near_home(mech, rng):
+    """Return a random pose about home, scaled to the mechanism (arrays)."""
+    t, q = random_pose(rng)
+    return (mech.home_position + (t - [0.0, 0.0, 0.4]) * mech.size,
+            quaternion_product(mech.home_orientation, q))
+
+
 def test_random_poses_all_geometries(counted):
     rng = np.random.default_rng(7)
     handed = compared = 0
     for mech in GEOMETRIES:
-        home, size = mech.home_position, mech.size
         for _ in range(60):
-            t, q = random_pose(rng)
-            t = home + (t - [0.0, 0.0, 0.4]) * size
-            q = quaternion_product(mech.home_orientation, q)
+            t, q = _near_home(mech, rng)
             handed += counted.compare(mech, t.tolist(), q.tolist())
             handed += counted.compare(mech, tuple(t.tolist()), tuple(q))
             handed += counted.compare(mech, t, q)
@@ -194,18 +198,15 @@ def test_hostile_scales_and_zeros(counted):
     rng = np.random.default_rng(8)
     handed = evaluated = 0
     for mech in GEOMETRIES:
-        home, size = mech.home_position, mech.size
         for _ in range(8):
-            t, q = random_pose(rng)
-            t = home + (t - [0.0, 0.0, 0.4]) * size
-            q = quaternion_product(mech.home_orientation, q)
+            t, q = _near_home(mech, rng)
             for tt, qq in itertools.product(_hostile_positions(rng, t),
                                             _hostile_quaternions(rng, q)):
                 out = counted.compare(mech, tt.tolist(), qq.tolist())
                 handed += out
                 evaluated += out == 0
         # the home pose itself, in its own and in negated components
-        counted.compare(mech, home.tolist(),
+        counted.compare(mech, mech.home_position.tolist(),
                         (-mech.home_orientation).tolist())
     # the huge quaternions are rescaled by the reference, the tiny ones
     # refused there; the others are the generated function's
