@@ -7,6 +7,7 @@ on ``sys.path``.  The node client, and the demo's own ``z_twist``, are in
 :func:`twist`.
 """
 
+from collections.abc import Mapping
 from fractions import Fraction
 import math
 import os
@@ -235,3 +236,27 @@ def float_bits(v):
     if type(v) is tuple:
         return ('tuple',) + tuple(float_bits(e) for e in v)
     return (type(v).__name__, v)
+
+
+class Lazy(Mapping):
+    """Named objects, each built on first use and kept.
+
+    A module that builds its geometries when it is imported builds them in
+    every pytest process that collects it, whether or not its tests run:
+    this builds them in the tests that use them.
+    """
+
+    def __init__(self, builders):
+        self._builders = dict(builders)
+        self._built = {}
+
+    def __getitem__(self, name):
+        if name not in self._built:
+            self._built[name] = self._builders[name]()
+        return self._built[name]
+
+    def __iter__(self):
+        return iter(self._builders)
+
+    def __len__(self):
+        return len(self._builders)

@@ -61,6 +61,7 @@ from fpm_guard.core.rotations import InvalidPoseError
 from helpers import DEMO_GEOMETRY
 from helpers import float_bits
 from helpers import GEOMETRY_FILES
+from helpers import Lazy
 from helpers import ReadOnce
 from helpers import soak_settings
 from hypothesis import given
@@ -271,46 +272,56 @@ def _home_turned(q):
     return Mechanism(B0, P0 @ r, [0.0, 0.0, 0.3], q)
 
 
-def _awkward():
-    rng = np.random.default_rng(77)
-    out = {'demo': DEMO}
-    out.update({f'file{k}': Mechanism.from_file(p)
-                for k, p in enumerate(GEOMETRY_FILES[1:])})
+def _long_repr():
     # every coordinate 17 significant digits
+    rng = np.random.default_rng(77)
     long = B0 * (1.0 + rng.uniform(-1e-9, 1e-9, B0.shape)) + 1.0 / 3e7
-    out['long_repr'] = Mechanism(long, P0 + math.pi * 1e-9, [0.0, 0.0, 0.3])
+    return Mechanism(long, P0 + math.pi * 1e-9, [0.0, 0.0, 0.3])
+
+
+def _signed_zeros():
     zeros = B0.copy()
     plat = P0.copy()
     zeros[0, 2], zeros[1, 2] = -0.0, 5e-324
     zeros[2, 2], plat[3, 2] = -5e-324, 1e-310
     plat[0, 2], plat[1, 2] = -0.0, -2.2250738585072014e-308
-    out['signed_zeros'] = Mechanism(zeros, plat, [0.0, 0.0, 0.3])
-    out['huge'] = Mechanism(B0 * 1e5, P0 * 1e5, [0.0, 0.0, 3e4])
-    out['tiny'] = Mechanism(B0 * 1e-5, P0 * 1e-5, [0.0, 0.0, 3e-6])
+    return Mechanism(zeros, plat, [0.0, 0.0, 0.3])
+
+
+def _awkward():
+    """Builders of the awkward geometries, by name (built on first use)."""
+    out = {'demo': lambda: DEMO}
+    out.update({f'file{k}': (lambda p=p: Mechanism.from_file(p))
+                for k, p in enumerate(GEOMETRY_FILES[1:])})
+    out['long_repr'] = _long_repr
+    out['signed_zeros'] = _signed_zeros
+    out['huge'] = lambda: Mechanism(B0 * 1e5, P0 * 1e5, [0.0, 0.0, 3e4])
+    out['tiny'] = lambda: Mechanism(B0 * 1e-5, P0 * 1e-5, [0.0, 0.0, 3e-6])
     # the smallest size allowed (SIZE_LIMIT, 1e-6 m), a hair above it
-    out['tiniest'] = Mechanism(B0 * 4.0001e-6, P0 * 4.0001e-6,
-                               [0.0, 0.0, 1.2e-6])
-    out['L_small'] = Mechanism(B0, P0, [0.0, 0.0, 0.3],
-                               characteristic_length=DEMO.size * 1.0001e-6)
-    out['L_large'] = Mechanism(B0, P0, [0.0, 0.0, 0.3],
-                               characteristic_length=DEMO.size * 100.0)
-    out['home_w_-1'] = Mechanism(B0, P0, [0.0, 0.0, 0.3], [0, 0, 0, -1.0])
-    out['home_signed'] = Mechanism(B0, P0, [0.0, 0.0, 0.3],
-                                   [-0.0, 0.0, -0.0, 2.0])
-    out['home_half_x'] = _home_turned([1.0, 0.0, 0.0, 0.0])
-    out['home_quarter_z'] = _home_turned(_quarter(2, 90.0))
-    out['home_odd'] = _home_turned([0.3, -0.2, 0.7, 0.1])
-    out['home_subnormal'] = Mechanism(B0, P0, [0.0, 0.0, 0.3],
-                                      [5e-324, -0.0, 1e-300, 1.0])
-    out['far_frame'] = Mechanism(B0, P0 - [0.0, 0.0, 1e3],
-                                 [0.0, 0.0, 1e3 + 0.3])
-    out['km_off'] = Mechanism(B0 + [2e3, -1e3, 5e2], P0,
-                              [2e3, -1e3, 5e2 + 0.3])
-    out['subclass'] = Sub(B0, P0, [0.0, 0.0, 0.3])
+    out['tiniest'] = lambda: Mechanism(B0 * 4.0001e-6, P0 * 4.0001e-6,
+                                       [0.0, 0.0, 1.2e-6])
+    out['L_small'] = lambda: Mechanism(
+        B0, P0, [0.0, 0.0, 0.3], characteristic_length=DEMO.size * 1.0001e-6)
+    out['L_large'] = lambda: Mechanism(
+        B0, P0, [0.0, 0.0, 0.3], characteristic_length=DEMO.size * 100.0)
+    out['home_w_-1'] = lambda: Mechanism(B0, P0, [0.0, 0.0, 0.3],
+                                         [0, 0, 0, -1.0])
+    out['home_signed'] = lambda: Mechanism(B0, P0, [0.0, 0.0, 0.3],
+                                           [-0.0, 0.0, -0.0, 2.0])
+    out['home_half_x'] = lambda: _home_turned([1.0, 0.0, 0.0, 0.0])
+    out['home_quarter_z'] = lambda: _home_turned(_quarter(2, 90.0))
+    out['home_odd'] = lambda: _home_turned([0.3, -0.2, 0.7, 0.1])
+    out['home_subnormal'] = lambda: Mechanism(B0, P0, [0.0, 0.0, 0.3],
+                                              [5e-324, -0.0, 1e-300, 1.0])
+    out['far_frame'] = lambda: Mechanism(B0, P0 - [0.0, 0.0, 1e3],
+                                         [0.0, 0.0, 1e3 + 0.3])
+    out['km_off'] = lambda: Mechanism(B0 + [2e3, -1e3, 5e2], P0,
+                                      [2e3, -1e3, 5e2 + 0.3])
+    out['subclass'] = lambda: Sub(B0, P0, [0.0, 0.0, 0.3])
     return out
 
 
-GEOMETRIES = _awkward()
+GEOMETRIES = Lazy(_awkward())
 NAMES = sorted(GEOMETRIES)
 
 

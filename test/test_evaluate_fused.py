@@ -15,6 +15,7 @@ own (else the comparison would test the reference against itself), and
 each rare path must reach the reference.
 """
 
+import functools
 import itertools
 import math
 import struct
@@ -131,7 +132,9 @@ def _planar_mechanism(rng):
     return Mechanism(base, plat, [0.0, 0.0, 0.4])
 
 
-def _geometries():
+@functools.cache
+def geometries():
+    """Return the geometries of these tests (built at first use)."""
     rng = np.random.default_rng(2024)
     out = [Mechanism.from_file(path) for path in GEOMETRY_FILES]
     out += [random_mechanism(rng) for _ in range(3)]
@@ -141,9 +144,6 @@ def _geometries():
             _offset_mechanism(rng, [0.0, 0.0, 0.0], 1e-3),
             _planar_mechanism(rng)]
     return out
-
-
-GEOMETRIES = _geometries()
 
 
 def _hostile_quaternions(rng, q):
@@ -183,7 +183,7 @@ def _near_home(mech, rng):
 def test_random_poses_all_geometries(counted):
     rng = np.random.default_rng(7)
     handed = compared = 0
-    for mech in GEOMETRIES:
+    for mech in geometries():
         for _ in range(60):
             t, q = _near_home(mech, rng)
             handed += counted.compare(mech, t.tolist(), q.tolist())
@@ -197,7 +197,7 @@ def test_random_poses_all_geometries(counted):
 def test_hostile_scales_and_zeros(counted):
     rng = np.random.default_rng(8)
     handed = evaluated = 0
-    for mech in GEOMETRIES:
+    for mech in geometries():
         for _ in range(8):
             t, q = _near_home(mech, rng)
             for tt, qq in itertools.product(_hostile_positions(rng, t),
@@ -217,7 +217,7 @@ def test_near_a_half_turn(counted):
     rng = np.random.default_rng(9)
     tol = rot.REPRESENTATION_TOLERANCE
     handed = evaluated = 0
-    for mech in GEOMETRIES[:6]:
+    for mech in geometries()[:6]:
         for _ in range(20):
             axis = rng.normal(size=3)
             axis /= np.linalg.norm(axis)
@@ -233,7 +233,7 @@ def test_near_a_half_turn(counted):
 
 
 def test_near_singular_poses(counted):
-    demo = GEOMETRIES[0]
+    demo = geometries()[0]
     handed = 0
     for degrees in np.concatenate([90.0 + np.geomspace(1e-9, 1.0, 60),
                                    90.0 - np.geomspace(1e-9, 1.0, 60),
@@ -265,7 +265,7 @@ def test_an_exactly_singular_pose_hands_over(counted):
 
 def test_positions_at_the_range_and_tiny(counted):
     handed = expected = 0
-    for mech in GEOMETRIES:
+    for mech in geometries():
         # 6: out of range or not finite; 4 more where the joint centres
         # lie in z = 0 (u_z = 0 for every leg at t_z = 0: a zero pivot
         # column)
@@ -287,7 +287,7 @@ def test_positions_at_the_range_and_tiny(counted):
 def test_zero_legs_and_short_legs(counted):
     handed = evaluated = 0
     rng = np.random.default_rng(10)
-    for mech in GEOMETRIES:
+    for mech in geometries():
         for _ in range(4):
             q = quaternion_product(mech.home_orientation,
                                    random_quaternion(rng, 0.3))
@@ -371,7 +371,7 @@ class _Floaty:
 
 @pytest.mark.parametrize('kind', range(24))
 def test_input_types_and_errors(counted, kind):
-    mech = GEOMETRIES[0]
+    mech = geometries()[0]
     t, q = [0.01, 0.02, 0.3], [0.05, 0.02, 0.1, 1.0]
     cases = [
         (np.array(t), np.array(q)), (np.array(t, np.float32), q),
@@ -392,7 +392,7 @@ def test_input_types_and_errors(counted, kind):
 
 
 def test_one_shot_iterables_go_to_the_reference_unread(counted):
-    mech = GEOMETRIES[0]
+    mech = geometries()[0]
     t, q = [0.01, 0.02, 0.3], [0.05, 0.02, 0.1, 1.0]
     for make in (lambda: (iter(t), q), lambda: (t, iter(q)),
                  lambda: ((v for v in t), (v for v in q)),
@@ -406,7 +406,7 @@ def test_one_shot_iterables_go_to_the_reference_unread(counted):
 
 def test_the_constants_are_read_back_exactly():
     # the literals of the generated source are the mechanism's own floats
-    for mech in GEOMETRIES:
+    for mech in geometries():
         source = mm._evaluate_source(mech)
         model = mech.rounding_model
         for value in (model.error_base, model.error_elimination,
@@ -475,7 +475,7 @@ def test_zero_coordinates_at_exact_rotations():
                    (-0.5, 0.5, -0.5, 0.5)]
     positions = [(0.0, 0.0, 0.0), (-0.0, -0.0, -0.0), (0.0, -0.0, 0.3),
                  (0.246202, 0.0, -0.0), (-0.0, 0.043412, 0.0)]
-    pairs = [mech._legs for mech in GEOMETRIES if not np.all(
+    pairs = [mech._legs for mech in geometries() if not np.all(
         mech.platform_points[:, 2]) or not np.all(mech.base_points[:, 2])]
     pairs.append(tuple(((0.0, -0.0, 0.0), (-0.0, 0.0, -0.0))
                        for _ in range(6)))
@@ -497,7 +497,7 @@ def test_zero_coordinates_at_exact_rotations():
 def test_numbers_read_once_on_the_rare_paths():
     # a hand-over after the position (and the orientation) was read passes
     # the floats read: no number is converted twice
-    mech = GEOMETRIES[0]
+    mech = geometries()[0]
     t = [0.01, 0.02, 0.3]
     for q in ([0.0, 0.0, 0.0, 1e200], [0.0, 0.0, 1.0, 0.0],
               [0.0, 0.0, 0.0, 1e-13], [0.05, 0.02, 0.1, 1.0]):
