@@ -393,6 +393,24 @@ def test_distance_is_a_length():
 
 # -- the monomials ------------------------------------------------------------
 
+def test_cross_is_numpys_bit_for_bit():
+    # the polynomial's construction writes a x b out (np.cross's axis
+    # handling was half the time of building a mechanism): the same
+    # rounded products and differences, signed zeros and subnormals too
+    rng = np.random.default_rng(5)
+    edge = [0.0, -0.0, 5e-324, -5e-324, 2.2250738585072014e-308, 1e-300,
+            1e300, -1e300, 1.0, -1.0, 1.0 + 2.0 ** -52, 3.0]
+    pairs = [(rng.normal(size=3) * 10.0 ** rng.uniform(-200, 200, 3),
+              rng.normal(size=3) * 10.0 ** rng.uniform(-200, 200, 3))
+             for _ in range(2000)]
+    pairs += [(np.array(a), np.array(b)) for a, b in zip(
+        product(edge, repeat=3), product(edge[::-1], repeat=3))]
+    with np.errstate(all='ignore'):
+        for a, b in pairs:
+            assert _bits(poly._cross(a, b)).tolist() == _bits(
+                np.cross(a, b)).tolist(), (a, b)
+
+
 def test_degrees_and_monomial_counts():
     assert (poly.POSITION_DEGREE, poly.ROTATION_DEGREE,
             poly.TOTAL_DEGREE) == (3, 6, 9)

@@ -348,10 +348,19 @@ def _skew(d, absolute=False):
 
 
 def _cross(a, b, absolute=False):
+    """Return ``a x b`` of two 3-vectors (``np.cross``'s operations).
+
+    ``np.cross`` computes ``a1 b2 - a2 b1`` (and so on) as two rounded
+    products and a rounded difference: the same numbers, without its
+    axis handling (half the time of building a mechanism went there).
+    With ``absolute``, the differences are sums (the absolute values'
+    computation of :func:`_factors`).
+    """
     if absolute:
         return np.array([a[1] * b[2] + a[2] * b[1], a[2] * b[0] + a[0] * b[2],
                          a[0] * b[1] + a[1] * b[0]])
-    return np.cross(a, b)
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
 
 
 def _w(b, absolute=False):
@@ -364,7 +373,7 @@ def _cross_ww(bj, bk, absolute=False):
     if absolute:
         return np.hstack([_cross(bj, bk, True)[:, None],
                           _skew(bj + bk, True)])
-    return np.hstack([np.cross(bj, bk)[:, None], -_skew(bj - bk)])
+    return np.hstack([_cross(bj, bk)[:, None], -_skew(bj - bk)])
 
 
 def _dot_w(bi, a, absolute=False):
@@ -377,7 +386,8 @@ def _dot_w(bi, a, absolute=False):
 def _dot_rot(k, a, b, home):
     """Add ``(A tau) . (R_home R(x) b)`` to the scalar ``k`` (4x10)."""
     g = home.T @ a                                          # (3, 4)
-    k[:, 1:] += np.einsum('pa,q->apq', g, b).reshape(_TAU, _RHO - 1)
+    # the outer product g[p, a] b[q], one rounded product each
+    k[:, 1:] += (g.T[:, :, None] * b).reshape(_TAU, _RHO - 1)
 
 
 def _factors(base, plat, home, absolute=False):
