@@ -10,6 +10,11 @@ SIGKILL, params files, start-up parameters (QoS overrides, the read-only
 ``qos_depth``) and of the log start a node of their own (:func:`own`); two
 run the node in this process (:func:`node_here`).
 
+The nodes of their own are forked from a server that has imported
+numpy, rclpy and the package (:mod:`forkserver`), but for the tests of
+the start itself (signals during and after it), which run
+``python -m fpm_guard.ros`` as users do.
+
 No test sleeps for things to settle: :meth:`GuardClient.wait_ready` sends
 commands until every topic has answered, and :meth:`GuardClient.sync`
 publishes a sentinel command whose answers mark the end of everything
@@ -26,11 +31,12 @@ import threading
 import time
 from types import SimpleNamespace
 
+from forkserver import start_node
 from fpm_guard.core.guard import Verdict
 from fpm_guard.ros import wire
 from fpm_guard.ros.client import GuardClient
 from fpm_guard.ros.client import pose_msg
-from fpm_guard.ros.client import start_node
+from fpm_guard.ros.client import start_node as start_fresh_node
 from fpm_guard.ros.client import status_values
 from fpm_guard.ros.client import stop_node
 from fpm_guard.ros.node import GuardNode
@@ -498,7 +504,8 @@ def test_diagnostics_summary(guard):
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_signals_end_the_node_cleanly(ros, sig):
-    proc = start_node()
+    # as users start it: python -m fpm_guard.ros, its imports included
+    proc = start_fresh_node()
     client = GuardClient()
     try:
         client.wait_ready(proc=proc)
@@ -572,7 +579,7 @@ def _wait_loaded(proc, library, timeout=30.0):
 def test_signal_during_start_up_exits_cleanly(ros, sig, library):
     # while the node imports numpy and rclpy (a few tenths of a second):
     # no traceback, status 0, as later
-    proc = start_node()
+    proc = start_fresh_node()
     _wait_loaded(proc, library)
     rc, _, err = stop_node(proc, sig)
     assert rc == 0, err

@@ -35,9 +35,9 @@ import struct
 import threading
 import time
 
+from forkserver import start_node
 from fpm_guard.ros.client import GuardClient
 from fpm_guard.ros.client import pose_msg
-from fpm_guard.ros.client import start_node
 from fpm_guard.ros.client import status_values
 from fpm_guard.ros.client import stop_node
 from fpm_guard.ros.wire import write_pose_stamped

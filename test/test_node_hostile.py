@@ -26,9 +26,9 @@ import random
 import struct
 import time
 
+from forkserver import start_node
 from fpm_guard.ros import wire
 from fpm_guard.ros.client import GuardClient
-from fpm_guard.ros.client import start_node
 from fpm_guard.ros.client import status_values
 from fpm_guard.ros.client import stop_node
 from geometry_msgs.msg import PoseStamped

@@ -13,8 +13,8 @@ import math
 import threading
 import time
 
+from forkserver import start_node
 from fpm_guard.ros.client import GuardClient
-from fpm_guard.ros.client import start_node
 from fpm_guard.ros.client import status_values
 from fpm_guard.ros.client import stop_node
 from geometry_msgs.msg import PoseStamped
