@@ -27,6 +27,7 @@ import os
 import re
 import signal
 import subprocess
+import sys
 import threading
 import time
 from types import SimpleNamespace
@@ -584,6 +585,46 @@ def test_signal_during_start_up_exits_cleanly(ros, sig, library):
     rc, _, err = stop_node(proc, sig)
     assert rc == 0, err
     assert 'Traceback' not in err
+
+
+#: A guard started with a finder in front that signals its own process
+#: as the start-up imports ``sys.argv[2]`` and then writes ``survived``:
+#: a handler that raised there would raise inside whatever extension's
+#: initialisation imported the module, which turns it into an ImportError.
+_SIGNAL_INSIDE_AN_IMPORT = """
+import os, signal, sys
+sig, name = getattr(signal, sys.argv[1]), sys.argv[2]
+class Finder:
+    @staticmethod
+    def find_spec(fullname, path=None, target=None):
+        if fullname == name:
+            sys.meta_path.remove(Finder)
+            os.kill(os.getpid(), sig)
+            sys.stderr.write('survived\\n')
+        return None
+sys.meta_path.insert(0, Finder)
+del sys.argv[1:]
+from fpm_guard.ros.start import main
+sys.exit(main())
+"""
+
+
+@pytest.mark.parametrize('sig', ['SIGINT', 'SIGTERM'])
+@pytest.mark.parametrize('name', ['numpy', 'rclpy._rclpy_pybind11'])
+def test_a_signal_inside_an_import_is_noted_not_raised(ros, tmp_path, sig,
+                                                       name):
+    # deterministic, where test_signal_during_start_up_exits_cleanly
+    # lands wherever the maps say: the handler of the start-up must not
+    # raise, as an extension's init would report any exception as a
+    # failed import (seen: 'numpy._core.multiarray failed to import')
+    from fpm_guard.ros.client import ros_environment
+    script = tmp_path / 'signal_inside_an_import.py'
+    script.write_text(_SIGNAL_INSIDE_AN_IMPORT)
+    done = subprocess.run([sys.executable, str(script), sig, name],
+                          env=ros_environment(), capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stderr == 'survived\n'
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])

@@ -5,6 +5,11 @@ Importing rclpy, the messages and numpy takes a few tenths of a second;
 a SIGINT then would print a ``KeyboardInterrupt`` traceback (exit 130)
 and a SIGTERM would kill the process before rclpy installs its handlers.
 Here both end the start-up quietly with status 0, as they do later.
+
+While the imports run, a signal is only noted and acted on once they
+are done: an exception raised inside a C extension's initialisation
+(numpy's, rclpy's pybind11 module) comes out as an ``ImportError`` with
+a traceback, whatever it was, so none may be raised there.
 """
 
 import os
@@ -19,16 +24,35 @@ import sys
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
 
+_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
 def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
-def main(args=None):
-    """Start the node; returns the exit status (0 after SIGINT or SIGTERM)."""
-    # rclpy.init() installs its own handlers of both, which replace this.
-    signal.signal(signal.SIGTERM, _interrupt)
+def _load(noted):
+    """Import the node with SIGINT and SIGTERM noted in ``noted``, not raised."""
+    def note(signum, frame):
+        noted.append(signum)
+    for s in _SIGNALS:
+        signal.signal(s, note)
     try:
         from fpm_guard.ros.node import main as run
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, _interrupt)
+    return run
+
+
+def main(args=None):
+    """Start the node; returns the exit status (0 after SIGINT or SIGTERM)."""
+    noted = []
+    run = _load(noted)
+    if noted:
+        return 0
+    # rclpy.init() installs its own handlers of both, which replace these.
+    try:
         return run(args)
     except KeyboardInterrupt:
         return 0
