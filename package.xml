@@ -25,7 +25,9 @@
   <!-- optional, not declared: fpm-guard bag reads bags with rosbags (pip
        install rosbags), fpm-guard locus png draws with matplotlib
        (python3-matplotlib); each command says so when its library is
-       missing -->
+       missing. fpm-guard check writes its JSON lines faster with orjson
+       and shows a progress bar with tqdm where they are installed, and
+       the same output without them -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

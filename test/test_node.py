@@ -501,6 +501,13 @@ def test_diagnostics_summary(guard):
     assert float(vals['warn_band']) == 0.25
     assert float(vals['min_metric']) == pytest.approx(0.1216, abs=1e-3)
     assert vals['min_metric'] == v['metric']
+    # a period without commands has no smallest metric: no min_metric
+    # (it showed 'inf'), its counts 0, level OK
+    st, idle = c.wait_diagnostics(lambda d: not any(
+        int(n) for k, n in d.items() if k.startswith('count_')))
+    assert 'min_metric' not in idle, idle
+    assert st.message == 'no pose commands in the last period'
+    assert level(st) == 0
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])

@@ -1,5 +1,8 @@
 """``fpm-guard``: check poses and segments, export the polynomial.
 
+No ROS here: the command line stands on the core (numpy only) and reads
+bags with rosbags, a pure-Python reader, where it is installed.
+
 Every command takes ``--geometry FILE`` (default: the bundled demo hexapod)
 and ``--json``.  Errors print one line ``fpm-guard: error: ...`` on stderr
 and exit with status 2; there is never a traceback, whatever the input

@@ -95,8 +95,8 @@ def default_bands(mechanism):
 
     ``det_normalized`` gets :data:`NORMALIZED_BANDS`; ``det_raw`` and
     ``distance``, whose units depend on the geometry, the same fraction of
-    their own value at the geometry's home pose (rounded to 3 significant
-    digits, outward: the reject band up, the warn band up), so the home
+    their own value at the geometry's home pose (rounded to the nearest 3
+    significant digits, which moves a band by at most 0.5 %), so the home
     pose gets the same verdict whichever metric is chosen.
 
     Returns
