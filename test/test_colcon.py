@@ -6,11 +6,11 @@ import shutil
 import subprocess
 import sys
 
-from fpm_guard.ros.client import GuardClient
 from fpm_guard.ros.client import stop_node
 from helpers import twist
 import pytest
 import rclpy
+from rosclient import SyncClient
 
 ROOT = Path(__file__).resolve().parents[1]
 COLCON = Path(sys.executable).parent / 'colcon'
@@ -66,7 +66,7 @@ def test_installed_guard_runs_from_the_install(workspace):
         env=env, cwd=workspace, stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True)
     rclpy.init()
-    client = GuardClient()
+    client = SyncClient()
     try:
         client.wait_matched(proc=proc)
         client.send(*twist(90))

@@ -15,8 +15,8 @@ numpy, rclpy and the package (:mod:`forkserver`), but for the tests of
 the start itself (signals during and after it), which run
 ``python -m fpm_guard.ros`` as users do.
 
-No test sleeps for things to settle: :meth:`GuardClient.wait_ready` sends
-commands until every topic has answered, and :meth:`GuardClient.sync`
+No test sleeps for things to settle: :meth:`SyncClient.wait_ready` sends
+commands until every topic has answered, and :meth:`SyncClient.sync`
 publishes a sentinel command whose answers mark the end of everything
 before it (so "nothing more came" is checked, not waited for).
 """
@@ -35,7 +35,6 @@ from types import SimpleNamespace
 from forkserver import start_node
 from fpm_guard.core.guard import Verdict
 from fpm_guard.ros import wire
-from fpm_guard.ros.client import GuardClient
 from fpm_guard.ros.client import pose_msg
 from fpm_guard.ros.client import start_node as start_fresh_node
 from fpm_guard.ros.client import status_values
@@ -51,6 +50,7 @@ from rclpy.qos import HistoryPolicy
 from rclpy.qos import qos_profile_sensor_data
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
+from rosclient import SyncClient
 
 GENERIC = ((0.01, -0.005, 0.31), (0.0, 0.0, 0.0871557, 0.9961947))
 GENERIC_VALUES = (*GENERIC[0], *GENERIC[1])
@@ -88,7 +88,7 @@ def shared(ros, tmp_path_factory):
         proc = start_node(['-r', f'__ns:={NS}',
                            '-r', f'/diagnostics:={NS}/diagnostics'],
                           stdout=subprocess.DEVNULL, stderr=err)
-    client = GuardClient(namespace=NS, diagnostics=f'{NS}/diagnostics')
+    client = SyncClient(namespace=NS, diagnostics=f'{NS}/diagnostics')
     try:
         client.wait_ready(proc=proc)
         values = client.get_parameters(*client.list_parameters())
@@ -138,7 +138,7 @@ def own(ros):
 
     ``own(*ros_args, ready=True, **params)`` starts a node with ``-p``
     parameters and returns ``(proc, client)``, the client ready
-    (:meth:`GuardClient.wait_ready`) unless ``ready`` is false.
+    (:meth:`SyncClient.wait_ready`) unless ``ready`` is false.
     """
     started = []
 
@@ -148,7 +148,7 @@ def own(ros):
             v = str(v).lower() if isinstance(v, bool) else v
             args += ['-p', f'{k}:={v}']
         proc = start_node(args)
-        client = GuardClient()
+        client = SyncClient()
         started.append((proc, client))
         if ready:
             client.wait_ready(proc=proc)
@@ -514,7 +514,7 @@ def test_diagnostics_summary(guard):
 def test_signals_end_the_node_cleanly(ros, sig):
     # as users start it: python -m fpm_guard.ros, its imports included
     proc = start_fresh_node()
-    client = GuardClient()
+    client = SyncClient()
     try:
         client.wait_ready(proc=proc)
     finally:
@@ -646,7 +646,7 @@ def test_signal_right_after_start_up_exits_cleanly(ros, sig):
 
 def test_warnings_are_throttled_per_reason(ros):
     proc = start_node()
-    client = GuardClient()
+    client = SyncClient()
     try:
         client.wait_ready(proc=proc)
         for _ in range(20):
@@ -759,7 +759,7 @@ def node_here(ros):
 def test_an_empty_sample_that_arrives_is_rejected(node_here):
     # In one process Fast DDS delivers the empty sample (intra-process):
     # the node's own handling of 0-byte and truncated input.
-    c = GuardClient()
+    c = SyncClient()
     try:
         c.wait_ready()
         good = wire.write_pose_stamped(1, 2, 'base', GENERIC_VALUES)
@@ -787,7 +787,7 @@ def test_figures_that_cannot_be_formatted_still_give_one_status(node_here):
     def step(position, orientation, frame_id=None):
         return Verdict('pass', math.nan, evaluation=Broken(),
                        forwarded=(tuple(position), tuple(orientation)))
-    c = GuardClient()
+    c = SyncClient()
     try:
         c.wait_ready()
         node_here.guard.step = step
@@ -861,7 +861,7 @@ def test_sigkill_mid_stream_then_a_new_node_serves(ros):
     """
     before = shm_segments()
     proc = start_node()
-    client = GuardClient()
+    client = SyncClient()
     new = None
     try:
         client.wait_ready(proc=proc)
@@ -903,7 +903,7 @@ def test_sigkill_mid_stream_then_a_new_node_serves(ros):
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
 def test_signal_during_a_burst_exits_cleanly(ros, sig):
     proc = start_node(['-p', 'on_reject:=hold'])
-    client = GuardClient()
+    client = SyncClient()
     stop = threading.Event()
     good = wire.write_pose_stamped(1, 2, 'base', GENERIC_VALUES)
     singular = wire.write_pose_stamped(
@@ -958,7 +958,7 @@ def test_params_file_in_dump_order_loads(ros, tmp_path):
                       '    det_normalized:\n      reject_band: 0.3\n'
                       '      warn_band: 0.5\n    metric: det_normalized\n')
     proc = start_node(['--params-file', str(params)])
-    client = GuardClient()
+    client = SyncClient()
     try:
         client.wait_ready(proc=proc)
         client.send(*twist(80))                        # metric ~0.27

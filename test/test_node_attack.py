@@ -36,7 +36,6 @@ import threading
 import time
 
 from forkserver import start_node
-from fpm_guard.ros.client import GuardClient
 from fpm_guard.ros.client import pose_msg
 from fpm_guard.ros.client import status_values
 from fpm_guard.ros.client import stop_node
@@ -52,6 +51,7 @@ from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rclpy.serialization import serialize_message
+from rosclient import SyncClient
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 import yaml
@@ -257,7 +257,7 @@ class Session:
                               if k in self.settings})
         self.judge = Judge(data)
         self.proc = start_node(args)
-        self.client = GuardClient()
+        self.client = SyncClient()
         node = self.client.node
         self.lock = threading.Lock()
         self.raw = []               # pose_safe, serialized, in arrival order
@@ -307,7 +307,7 @@ class Session:
     def _ready(self, timeout=30.0, period=0.25):
         """Probe until this session's own readers have answers.
 
-        :meth:`GuardClient.wait_ready` proves the client's legs; these
+        :meth:`SyncClient.wait_ready` proves the client's legs; these
         readers and the JointState writer are proved the same way, with no
         settle time: the home pose is commanded and measured every
         ``period`` (stamps kept as sentinels, not commands) until one

@@ -28,7 +28,6 @@ import time
 
 from forkserver import start_node
 from fpm_guard.ros import wire
-from fpm_guard.ros.client import GuardClient
 from fpm_guard.ros.client import status_values
 from fpm_guard.ros.client import stop_node
 from geometry_msgs.msg import PoseStamped
@@ -38,6 +37,7 @@ from rclpy.qos import HistoryPolicy
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from rclpy.serialization import deserialize_message
+from rosclient import SyncClient
 
 #: The stream is a module fixture: with pytest-xdist's ``--dist
 #: loadgroup`` (``make test``) these tests go to one worker, which runs it
@@ -329,7 +329,7 @@ def collect(client, count, timeout=20.0):
 @pytest.fixture(scope='module')
 def run(ros):
     proc = start_node(['-p', 'qos_depth:=1000'])
-    client = GuardClient()
+    client = SyncClient()
     result = Run()
     try:
         client.wait_ready(proc=proc)

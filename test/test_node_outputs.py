@@ -14,7 +14,6 @@ import threading
 import time
 
 from forkserver import start_node
-from fpm_guard.ros.client import GuardClient
 from fpm_guard.ros.client import status_values
 from fpm_guard.ros.client import stop_node
 from geometry_msgs.msg import PoseStamped
@@ -23,6 +22,7 @@ import numpy as np
 import pytest
 from rclpy.qos import qos_profile_sensor_data
 from rclpy.qos import QoSProfile
+from rosclient import SyncClient
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
@@ -124,7 +124,7 @@ def _start(tmp_path_factory, data, *params):
     for p in params:
         args += ['-p', p]
     proc = start_node(args)
-    client = GuardClient()
+    client = SyncClient()
     listen = Listener(client.node, [
         ('/fpm_guard/leg_lengths', JointState, QoSProfile(depth=100)),
         ('/fpm_guard/markers', MarkerArray, QoSProfile(depth=100)),

@@ -1,22 +1,18 @@
-"""A small rclpy client of the guard node, for the demo, tests and bench.
+"""A small rclpy client of the guard node, for the demo and the tests.
 
 :func:`start_node` runs the real node in its own process (with this
 interpreter and a copy of the environment); :class:`GuardClient` publishes
 ``pose_cmd``, collects ``pose_safe``, ``~/status``, ``~/margin`` and
-``/diagnostics`` in a background executor thread, and calls the node's
-parameter and ``~/reset`` services.
-
-It knows when the node has answered, without sleeping:
-:meth:`GuardClient.wait_ready` (every leg matched both ways and the node
-serving) and :meth:`GuardClient.sync` (a sentinel command whose answers
-mark the end of everything the node sent before it).
+``/diagnostics`` in a background executor thread, and sets the node's
+parameters.
 
 This module ships in the package because ``python -m fpm_guard.ros.demo``
-(:mod:`fpm_guard.ros.demo`) uses it; the tests and ``bench/`` use it too.
-Code that only tests need lives in ``test/`` and is not installed.
+(:mod:`fpm_guard.ros.demo`) uses it.  What only the tests need (a
+readiness handshake and sentinels that prove the node has answered, the
+other parameter services, ``~/reset``) is ``test/rosclient.py``, not
+installed.
 """
 
-from collections import namedtuple
 import math
 import os
 import signal
@@ -26,42 +22,18 @@ import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
-from fpm_guard.core.guard import ACCEPTED
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import Parameter
 from rcl_interfaces.msg import ParameterType
 from rcl_interfaces.msg import ParameterValue
-from rcl_interfaces.srv import GetParameters
-from rcl_interfaces.srv import ListParameters
 from rcl_interfaces.srv import SetParameters
-from rcl_interfaces.srv import SetParametersAtomically
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import HistoryPolicy
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from std_msgs.msg import Float64
-from std_srvs.srv import Trigger
-
-#: The demo hexapod's home pose: the readiness probes of
-#: :meth:`GuardClient.wait_ready`.
-HOME = ((0.0, 0.0, 0.3), (0.0, 0.0, 0.0, 1.0))
-#: The sentinel of :meth:`GuardClient.sync`: near the demo hexapod's home
-#: (``|det J_n|`` ~3.68, far above any band), 1 degree about z and a few
-#: millimetres off, so that its metric is none of the usual test poses'.
-#: Sentinel ``k`` is raised by ``k % 1000`` micrometres, so that its metric
-#: (on ``~/status``, ``~/margin`` and ``/diagnostics``) is its own.
-PROBE = ((0.004, -0.003, 0.302), (0.0, 0.0, 0.00872654, 0.99996192))
-#: ``header.stamp.sec`` of the readiness probes and of the sentinels (the
-#: ``nanosec`` counts them); no real command is stamped before 1970.
-READY_SEC, SYNC_SEC = -1, -2
-
-#: What :meth:`GuardClient.sync` hands back: the messages that came before
-#: its sentinel on each topic (``~/status`` and ``pose_safe`` messages,
-#: ``~/margin`` values), and the sentinel's own ``{key: value}`` status.
-Received = namedtuple('Received', 'status safe margin probe')
 
 
 def ros_environment(domain_id=None):
@@ -150,13 +122,6 @@ def _param_value(value):
     return v
 
 
-def _stamped(sec, nanosec):
-    """Return a test of a message's ``header.stamp``."""
-    def test(msg):
-        return msg.header.stamp.sec == sec and msg.header.stamp.nanosec == nanosec
-    return test
-
-
 def _exited(proc):
     err = proc.stderr.read() if proc.stderr is not None else ''
     return RuntimeError(f'guard node exited ({proc.returncode}): {err}')
@@ -174,6 +139,7 @@ class GuardClient:
                  pose_safe='pose_safe', depth=1000, context=None,
                  watch_status=True, namespace='', diagnostics='/diagnostics'):
         namespace = namespace.rstrip('/')
+        self.namespace = namespace
         self.node = Node('fpm_guard_client', namespace=namespace or '/',
                          context=context)
         base = f'{namespace}/{node_name}'
@@ -198,18 +164,8 @@ class GuardClient:
                 QoSProfile(depth=100))
         self.set_client = self.node.create_client(
             SetParameters, f'{base}/set_parameters')
-        self.atomic_client = self.node.create_client(
-            SetParametersAtomically, f'{base}/set_parameters_atomically')
-        self.get_client = self.node.create_client(
-            GetParameters, f'{base}/get_parameters')
-        self.list_client = self.node.create_client(
-            ListParameters, f'{base}/list_parameters')
-        self.reset_client = self.node.create_client(Trigger, f'{base}/reset')
         #: Exceptions of the spin thread (it goes on spinning).
         self.spin_errors = []
-        self._probes = 0                # probes and sentinels sent
-        #: ``{key: value}`` status of the last :meth:`sync` sentinel.
-        self.last_probe = None
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)
@@ -241,8 +197,9 @@ class GuardClient:
         A reader that sees the node's writer does not prove that the writer
         has matched the reader yet (discovery runs on both sides, and the
         guard skips ``~/status`` while it has no subscriber), so a short
-        ``settle`` time follows.  :meth:`wait_ready` proves it instead,
-        with commands; after a node was killed, use that.
+        ``settle`` time follows.  The tests' ``SyncClient.wait_ready``
+        (``test/rosclient.py``) proves it instead, with commands; after a
+        node was killed, use that.
         """
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -260,194 +217,6 @@ class GuardClient:
             time.sleep(0.05)
         raise RuntimeError('guard node did not match within '
                            f'{timeout:.0f} s')
-
-    def wait_ready(self, timeout=30.0, proc=None, period=0.25):
-        """Wait until the node serves every leg; raises RuntimeError if not.
-
-        Matching proves nothing about the other side (discovery runs on
-        both), and a node killed with SIGKILL stays matched until its lease
-        runs out (20 s with Fast DDS's defaults).  So this publishes a
-        probe (:data:`HOME`, stamp ``(-1, k)``) every ``period`` until a
-        probe's ``~/status``, a probe on ``pose_safe`` and a ``~/margin``
-        have come back: each topic is then matched both ways and the node
-        serves.  Then :meth:`sync` marks the end of the probes' answers,
-        each service is called once (until it answers: a service can be
-        ready before its reply can reach this client), ``~/reset`` makes
-        the guard forget the probes, and the queues are cleared.  The node
-        is then as after start-up, but for its ``/diagnostics`` totals.
-
-        Returns
-        -------
-        dict
-            ``{key: value}`` of the :meth:`sync` sentinel's ``~/status``
-            (its ``metric`` also ends up as the ``metric`` of
-            ``/diagnostics`` until another command comes).
-        """
-        if self.status_sub is None:
-            raise ValueError('wait_ready needs watch_status=True')
-        deadline = time.monotonic() + timeout
-        first = self._probes + 1
-        with self.lock:
-            margins = len(self.margin)
-
-        def probe(msg):
-            return (msg.header.stamp.sec == READY_SEC
-                    and msg.header.stamp.nanosec >= first)
-        while True:
-            if proc is not None and proc.poll() is not None:
-                raise _exited(proc)
-            self._probes += 1
-            self.send(*HOME, stamp_ns=self._probes
-                      + READY_SEC * 1_000_000_000)
-            until = min(deadline, time.monotonic() + period)
-            while True:
-                with self.lock:
-                    answers = [m for _, m in self.status if probe(m)]
-                    served = (any(probe(m) for _, m in self.safe)
-                              and len(self.margin) > margins)
-                for m in answers:
-                    v = status_values(m)
-                    if v['verdict'] not in ACCEPTED:
-                        raise RuntimeError(f'readiness probe refused: {v}')
-                if answers and served:
-                    break
-                if time.monotonic() >= until:
-                    break
-                time.sleep(0.01)
-            if answers and served:
-                break
-            if time.monotonic() >= deadline:
-                raise RuntimeError('guard node did not answer within '
-                                   f'{timeout:.0f} s')
-        left = max(1.0, deadline - time.monotonic())
-        probe_status = self.sync(timeout=left).probe
-        for client, request in (
-                (self.list_client, ListParameters.Request()),
-                (self.get_client, GetParameters.Request(names=['mode'])),
-                (self.set_client, SetParameters.Request()),
-                (self.atomic_client, SetParametersAtomically.Request()),
-                (self.reset_client, None)):
-            while not client.service_is_ready():
-                if time.monotonic() > deadline:
-                    raise RuntimeError(f'service {client.srv_name} not '
-                                       f'ready within {timeout:.0f} s')
-                time.sleep(0.005)
-            left = max(1.0, deadline - time.monotonic())
-            if request is None:
-                self.reset(timeout=left, retry=period * 4)
-            else:
-                self._call(client, request, left, retry=period * 4)
-        self.clear()
-        return probe_status
-
-    def wait_serving(self, timeout=30.0, proc=None, period=0.25):
-        """Wait until the node answers; raises RuntimeError on timeout.
-
-        A node killed with SIGKILL stays matched until its lease runs out
-        (20 s with Fast DDS's defaults), so after a restart
-        :meth:`wait_matched` cannot tell the new node from the dead one.
-        This publishes a probe (the demo's home pose, stamp ``(-1, k)``)
-        every ``period`` until the ``~/status`` of the latest one comes
-        back, whatever its verdict: by then every earlier probe that
-        reached the node has been answered (one writer, in order), and
-        :meth:`clear` forgets them.  The probes are commands like any
-        other: the last one is the guard's last accepted pose.  It proves
-        the ``~/status`` leg only; :meth:`wait_ready` proves every leg.
-        """
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if proc is not None and proc.poll() is not None:
-                raise _exited(proc)
-            self._probes += 1
-            k = self._probes
-            self.send(*HOME, stamp_ns=k + READY_SEC * 1_000_000_000)
-            mine = _stamped(READY_SEC, k)
-            until = min(deadline, time.monotonic() + period)
-            while time.monotonic() < until:
-                with self.lock:
-                    done = any(mine(m) for _, m in self.status)
-                if done:
-                    self.clear()
-                    return
-                time.sleep(0.01)
-        raise RuntimeError('guard node did not answer within '
-                           f'{timeout:.0f} s')
-
-    def sync(self, timeout=30.0, frame_id='base'):
-        """Mark the end of what the node has sent, with a sentinel command.
-
-        Publishes :data:`PROBE` (stamp ``(-2, k)``) and waits for its
-        ``~/status``, its ``pose_safe`` and its ``~/margin`` (told apart
-        by its metric).  The node answers commands in order, one writer
-        per topic, so everything it sent for the commands before the
-        sentinel has arrived by then: what came before it on each topic is
-        all there is, with no settle time.  The sentinel is a command
-        like any other (the guard's last accepted pose afterwards), judged
-        with the node's settings: it must be accepted, or this raises
-        RuntimeError (a rejected sentinel would not mark ``pose_safe``).
-
-        Returns
-        -------
-        Received
-            The ``~/status`` and ``pose_safe`` messages and the ``~/margin``
-            values that came before the sentinel, and the sentinel's
-            ``{key: value}`` status; those and the sentinel are forgotten.
-        """
-        if self.status_sub is None:
-            raise ValueError('sync needs watch_status=True')
-        self._probes += 1
-        k = self._probes
-        (x, y, z), orientation = PROBE
-        self.send((x, y, z + 1e-6 * (k % 1000)), orientation,
-                  frame_id=frame_id, stamp_ns=k + SYNC_SEC * 1_000_000_000)
-        deadline = time.monotonic() + timeout
-        mine = _stamped(SYNC_SEC, k)
-        at_status = self._wait_for(self.status, mine, deadline, 'its ~/status')
-        with self.lock:
-            values = status_values(self.status[at_status][1])
-        if values['verdict'] not in ACCEPTED:
-            raise RuntimeError(f'sync sentinel refused: {values}')
-        metric = float(values['metric'])
-        if not math.isfinite(metric):
-            raise RuntimeError(f'sync sentinel without a finite metric '
-                               f'(its ~/margin cannot be told): {values}')
-        at_safe = self._wait_for(self.safe, mine, deadline, 'its pose_safe')
-
-        def last_is_mine(margins):
-            # the sentinel's margin is the last the node sends
-            return bool(margins) and math.isclose(
-                margins[-1][1].data, metric, rel_tol=1e-7)
-        while True:
-            with self.lock:
-                if last_is_mine(self.margin):
-                    at_margin = len(self.margin) - 1
-                    break
-            if time.monotonic() > deadline:
-                raise RuntimeError('sync: no ~/margin of the sentinel')
-            time.sleep(0.002)
-        with self.lock:
-            got = Received([m for _, m in self.status[:at_status]],
-                           [m for _, m in self.safe[:at_safe]],
-                           [m.data for _, m in self.margin[:at_margin]],
-                           values)
-            del self.status[:at_status + 1]
-            del self.safe[:at_safe + 1]
-            del self.margin[:at_margin + 1]
-        self.last_probe = values
-        return got
-
-    def _wait_for(self, store, test, deadline, what):
-        """Return the index in ``store`` of the first message that passes."""
-        seen = 0
-        while True:
-            with self.lock:
-                for i in range(seen, len(store)):
-                    if test(store[i][1]):
-                        return i
-                seen = len(store)
-            if time.monotonic() > deadline:
-                raise RuntimeError(f'sync: {what} did not come')
-            time.sleep(0.002)
 
     def send(self, position, orientation, frame_id='base', stamp_ns=None):
         """Publish one command; returns the message."""
@@ -468,35 +237,11 @@ class GuardClient:
         with self.lock:
             return [m for _, m in self.status]
 
-    def wait_diagnostics(self, test, timeout=10.0):
-        """Wait for a ``/diagnostics`` summary whose ``{key: value}`` passes.
-
-        Returns the first such (in arrival order) as ``(DiagnosticStatus,
-        {key: value})``; raises RuntimeError after ``timeout``.  The node
-        sends its summary about once a second; its ``metric`` is that of
-        the last command before it, so a summary that shows a
-        :meth:`sync` sentinel's metric (each has its own) left after that
-        sentinel was answered.
-        """
-        deadline = time.monotonic() + timeout
-        seen = 0
-        while True:
-            with self.lock:
-                arrived = [m for _, m in self.diagnostics[seen:]]
-            seen += len(arrived)
-            for m in arrived:
-                values = {kv.key: kv.value for kv in m.status[0].values}
-                if test(values):
-                    return m.status[0], values
-            if time.monotonic() > deadline:
-                raise RuntimeError('no such /diagnostics within '
-                                   f'{timeout:.0f} s')
-            time.sleep(0.02)
-
     def drain_safe(self, settle=0.3):
         """All ``pose_safe`` messages so far, after a short settle time.
 
-        :meth:`sync` knows when they have all come, without the wait.
+        The tests' ``SyncClient.sync`` knows when they have all come,
+        without the wait.
         """
         time.sleep(settle)
         with self.lock:
@@ -534,35 +279,6 @@ class GuardClient:
             for k, v in values.items()])
         res = self._call(self.set_client, req, timeout)
         return [(r.successful, r.reason) for r in res.results]
-
-    def set_parameters_atomically(self, timeout=10.0, **values):
-        """``set_parameters_atomically``: one ``(successful, reason)``."""
-        req = SetParametersAtomically.Request(parameters=[
-            Parameter(name=k, value=_param_value(v))
-            for k, v in values.items()])
-        r = self._call(self.atomic_client, req, timeout).result
-        return r.successful, r.reason
-
-    def get_parameters(self, *names, timeout=10.0):
-        """``get_parameters``: ``{name: value}`` (None if undeclared)."""
-        res = self._call(self.get_client,
-                         GetParameters.Request(names=list(names)), timeout)
-        return {n: parameter_value_to_python(v)
-                for n, v in zip(names, res.values)}
-
-    def list_parameters(self, timeout=10.0):
-        """``list_parameters``: the names of every declared parameter."""
-        res = self._call(self.list_client, ListParameters.Request(), timeout)
-        return list(res.result.names)
-
-    def reset(self, timeout=10.0, retry=None):
-        """Call ``~/reset``: the guard forgets its last forwarded pose.
-
-        Returns ``(success, message)``.
-        """
-        res = self._call(self.reset_client, Trigger.Request(), timeout,
-                         retry=retry)
-        return res.success, res.message
 
     def close(self):
         """Stop the spin thread and destroy the node."""
