@@ -1,9 +1,9 @@
 """Attack on the generated ``Mechanism.evaluate`` (fresh eyes, own ``det J``).
 
 ``Mechanism.evaluate`` runs one function generated per mechanism
-(``mechanism._evaluate_source``), meant to give the bits and the
-exceptions of its definition (``mechanism._reference``: ``_floats`` of the
-position, then ``Mechanism._evaluate_reference``) and handing it every
+(``evaluation._evaluate_source``), meant to give the bits and the
+exceptions of its definition (``evaluation._reference``: ``_floats`` of the
+position, then ``evaluation.evaluate_reference``) and handing it every
 rare path.  Here, on geometries built to be awkward (coordinates whose
 ``repr`` is long, negative zeros and subnormals among them, 1e5 m and
 2.5e-6 m and 1e-6 m mechanisms, ``L`` at both ends of its range, homes that are not
@@ -49,8 +49,8 @@ import threading
 import warnings
 import weakref
 
+from fpm_guard.core import evaluation as ev
 from fpm_guard.core import Mechanism
-from fpm_guard.core import mechanism as mm
 from fpm_guard.core import rotations as rot
 from fpm_guard.core.jacobian import column_lines
 from fpm_guard.core.jacobian import columns_det
@@ -137,7 +137,7 @@ def _check(mech, position, orientation, fresh=None):
     def args():
         return fresh() if fresh else (position, orientation)
     got = _outcome(mech.evaluate, *args())
-    want = _outcome(mm._reference, mech, *args())
+    want = _outcome(ev._reference, mech, *args())
     assert got == want, (position, orientation, got, want)
     if got[0] == 'evaluated':
         assert got[3:] == _former(mech, tuple(map(float, args()[0])),
@@ -167,7 +167,7 @@ def _check_floats(mech, position, orientation):
     if len(t) == 3 and len(o) == 4 and all(map(math.isfinite, t)):
         fused = mech._fused_evaluate or mech._compile_evaluate()
         got = _outcome(fused, mech, t, o, True)
-        assert got == _outcome(mm._reference, mech, t, o), (t, o)
+        assert got == _outcome(ev._reference, mech, t, o), (t, o)
 
 
 # -- this file's own det J, in rationals --------------------------------------
@@ -347,8 +347,8 @@ def test_ordinary_poses_are_the_generated_functions_own(name, monkeypatch):
     # the comparisons below test the generated function, not the
     # reference against itself
     calls = []
-    plain = mm._floats
-    monkeypatch.setattr(mm, '_floats', lambda *a: calls.append(a) or
+    plain = ev._floats
+    monkeypatch.setattr(ev, '_floats', lambda *a: calls.append(a) or
                         plain(*a))
     mech = GEOMETRIES[name]
     rng = np.random.default_rng(17)
@@ -864,7 +864,7 @@ def test_threads_while_the_function_is_generated():
     assert mech._fused_evaluate is None
     rng = np.random.default_rng(8)
     poses = [[_pose(mech, rng) for _ in range(30)] for _ in range(6)]
-    want = [[_outcome(mm._reference, mech, t.tolist(), q.tolist())
+    want = [[_outcome(ev._reference, mech, t.tolist(), q.tolist())
              for t, q in chunk] for chunk in poses]
     got = [None] * 6
     barrier = threading.Barrier(6)

@@ -1,8 +1,8 @@
 """``Mechanism.evaluate``'s generated function equals its definition, bit for bit.
 
 ``Mechanism.evaluate`` runs one function generated per mechanism
-(``mechanism._evaluate_source``); ``Mechanism._evaluate_reference`` after
-``_floats`` of the position (``mechanism._reference``) is the definition,
+(``evaluation._evaluate_source``); ``evaluation.evaluate_reference`` after
+``_floats`` of the position (``evaluation._reference``) is the definition,
 and the generated function hands it every pose it does not finish.  Here
 both run on the same input, on the bundled geometries, random ones (some
 with a home orientation other than the identity) and hostile ones (km off
@@ -20,8 +20,8 @@ import itertools
 import math
 import struct
 
+from fpm_guard.core import evaluation as ev
 from fpm_guard.core import Mechanism
-from fpm_guard.core import mechanism as mm
 from fpm_guard.core import rotations as rot
 from fpm_guard.core.jacobian import columns_det
 from fpm_guard.core.jacobian import columns_floats
@@ -51,20 +51,20 @@ def _outcome(fn, *args):
 
 
 class _Counted:
-    """Count the hand-overs: the calls of ``mechanism._floats``.
+    """Count the hand-overs: the calls of ``evaluation._floats``.
 
-    Only ``mechanism._reference`` calls it (its first step), and every
+    Only ``evaluation._reference`` calls it (its first step), and every
     hand-over of the generated function is a call of ``_reference``.
     """
 
     def __init__(self, monkeypatch):
         self.calls = 0
-        plain = mm._floats
+        plain = ev._floats
 
         def counted(value, size, name):
             self.calls += 1
             return plain(value, size, name)
-        monkeypatch.setattr(mm, '_floats', counted)
+        monkeypatch.setattr(ev, '_floats', counted)
 
     def compare(self, mech, position, orientation, fresh=None):
         """Compare ``evaluate`` with its definition; return hand-overs.
@@ -78,7 +78,7 @@ class _Counted:
         before = self.calls
         got = _outcome(mech.evaluate, *args())
         handed = self.calls - before
-        want = _outcome(mm._reference, mech, *args())
+        want = _outcome(ev._reference, mech, *args())
         assert got == want, (position, orientation, got, want)
         if got[0] == 'evaluated' and fresh is None:
             t = tuple(map(float, position))
@@ -407,7 +407,7 @@ def test_one_shot_iterables_go_to_the_reference_unread(counted):
 def test_the_constants_are_read_back_exactly():
     # the literals of the generated source are the mechanism's own floats
     for mech in geometries():
-        source = mm._evaluate_source(mech)
+        source = ev._evaluate_source(mech)
         model = mech.rounding_model
         for value in (model.error_base, model.error_elimination,
                       model.error_per_metre, model.error_per_leg,
@@ -503,7 +503,7 @@ def test_numbers_read_once_on_the_rare_paths():
               [0.0, 0.0, 0.0, 1e-13], [0.05, 0.02, 0.1, 1.0]):
         for far in (False, True):
             tt = [1e300, 0.0, 0.0] if far else t
-            want = _outcome(mm._reference, mech, tt, q)
+            want = _outcome(ev._reference, mech, tt, q)
             position = [ReadOnce(v) for v in tt]
             orientation = [ReadOnce(v) for v in q]
             got = _outcome(mech.evaluate, position, orientation)

@@ -20,11 +20,11 @@ from fpm_guard.core import rotations as rot
 from fpm_guard.core import RoundingModel
 from fpm_guard.core.certify import _pose_dict
 from fpm_guard.core.certify import _sample
+from fpm_guard.core.evaluation import _POINT_ROUNDING
 from fpm_guard.core.jacobian import columns_floats
 from fpm_guard.core.jacobian import det_floats
 from fpm_guard.core.jacobian import det_normalized
 from fpm_guard.core.jacobian import det_normalized_floats
-from fpm_guard.core.mechanism import _POINT_ROUNDING
 from helpers import random_mechanism
 from helpers import random_pose
 import numpy as np

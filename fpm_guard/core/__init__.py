@@ -18,6 +18,7 @@ from fpm_guard.core.classify import classify
 from fpm_guard.core.classify import DEFAULT_TOLERANCE
 from fpm_guard.core.classify import normalized_jacobian
 from fpm_guard.core.evaluation import PoseEvaluation
+from fpm_guard.core.evaluation import RoundingModel
 from fpm_guard.core.evaluation import SegmentCheck
 from fpm_guard.core.forward import forward_batch
 from fpm_guard.core.forward import ForwardBatch
@@ -35,7 +36,6 @@ from fpm_guard.core.loading import default_geometry_path
 from fpm_guard.core.loading import geometry_dir
 from fpm_guard.core.loading import GeometryError
 from fpm_guard.core.mechanism import Mechanism
-from fpm_guard.core.mechanism import RoundingModel
 from fpm_guard.core.polynomial import build_coefficients
 from fpm_guard.core.polynomial import distance
 from fpm_guard.core.polynomial import POSITION_DEGREE
