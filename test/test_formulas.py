@@ -24,6 +24,7 @@ from fpm_guard.core.evaluation import _POINT_ROUNDING
 from fpm_guard.core.jacobian import columns_floats
 from fpm_guard.core.jacobian import det_floats
 from fpm_guard.core.jacobian import det_normalized
+from fpm_guard.core.jacobian import det_normalized_expression
 from fpm_guard.core.jacobian import det_normalized_floats
 from helpers import random_mechanism
 from helpers import random_pose
@@ -274,6 +275,40 @@ def test_pose_floats_is_unit_rodrigues_and_matrix():
     assert rot.pose_terms is rot.pose_floats      # the former name
 
 
+def _sum(terms, values):
+    """Evaluate ``(op, (a, b))`` terms left to right, as ``sum_lines``."""
+    total = None
+    for op, (a, b) in terms:
+        term = values.get(a, a) * values.get(b, b)
+        total = term if total is None else (
+            total + term if op == '+' else total - term)
+    return total
+
+
+def test_relative_quaternion_terms_are_the_rodrigues_twins():
+    # the terms that evaluation's generated code writes out with the
+    # home's literals are the product of rodrigues_from_quaternion_floats
+    rng = np.random.default_rng(41)
+    q = np.concatenate([_unit_quaternions(rng, 2000),
+                        np.array(_edge_quaternions())])
+    for home in HOMES:
+        hx, hy, hz, hw = home
+        for qi in q.tolist():
+            values = dict(zip('xyzw', qi), hx=-hx, hy=-hy, hz=-hz, hw=hw)
+            r = {name: _sum(terms, values)
+                 for name, terms in rot.RELATIVE_QUATERNION_TERMS}
+            rx, ry, rz, rw = r['rx'], r['ry'], r['rz'], r['rw']
+            if rw < 0.0:
+                rx, ry, rz, rw = -rx, -ry, -rz, -rw
+            if not rw >= rot.REPRESENTATION_TOLERANCE:
+                with pytest.raises(rot.RepresentationSingularityError):
+                    rot.rodrigues_from_quaternion_floats(qi, home)
+                continue
+            want = rot.rodrigues_from_quaternion_floats(qi, home)
+            assert np.array_equal(_bits((rx / rw, ry / rw, rz / rw)),
+                                  _bits(want))
+
+
 @pytest.mark.parametrize('bad,code', [
     ((0.0, 0.0, 0.0, 0.0), 'zero_quaternion'),
     ((0.0, math.nan, 0.0, 1.0), 'non_finite'),
@@ -311,6 +346,21 @@ def test_det_normalized_twins_agree_bit_for_bit():
     one = [det_normalized_floats(a, math.prod(b), 0.25 ** 3)
            for a, b in zip(det.tolist(), d.tolist())]
     assert np.array_equal(_bits(one), _bits(same_length))
+
+
+def test_det_normalized_expression_is_the_floats_twin():
+    # the expression evaluation's generated code writes out
+    rng = np.random.default_rng(42)
+    source = det_normalized_expression('det', 'prod', 'cubed')
+    formula = eval(f'lambda det, prod, cubed: {source}')
+    for _ in range(2000):
+        det, prod, cubed = (float(v) for v in rng.normal(size=3)
+                            * 10.0 ** rng.uniform(-30, 30, 3))
+        assert np.array_equal(_bits(formula(det, prod, cubed)), _bits(
+            det_normalized_floats(det, prod, cubed)))
+    literal = det_normalized_expression('det', 'prod', repr(0.1 ** 3))
+    assert eval(f'lambda det, prod: {literal}')(2.0, 3.0) == \
+        det_normalized_floats(2.0, 3.0, 0.1 ** 3)
 
 
 @pytest.mark.parametrize('seed', range(3))
@@ -627,3 +677,17 @@ def test_math_doc_cites_only_files_in_the_repository():
         assert re.search(r'Eqs?\. \(?' + number, text) or \
             re.search(r'\(' + number + r'\)', text), \
             f'docs/math.md does not name Eq. ({eq})'
+
+
+def test_math_doc_table_names_what_the_core_defines():
+    # "Where each formula lives": every `module.name` is there
+    import importlib
+    text = (ROOT / 'docs' / 'math.md').read_text()
+    table = text[text.index('## Where each formula lives'):]
+    named = re.findall(r'`(\w+)\.(\w+)`', table)
+    assert len(named) >= 15, named
+    for module, name in named:
+        if module == 'np':
+            continue
+        where = importlib.import_module(f'fpm_guard.core.{module}')
+        assert hasattr(where, name), f'{module}.{name}'

@@ -29,6 +29,8 @@ from fpm_guard.core import rotations as _rot
 from fpm_guard.core.classify import DEFAULT_TOLERANCE
 from fpm_guard.core.evaluation import PoseEvaluation
 from fpm_guard.core.guard import Guard
+from fpm_guard.core.jacobian import det_normalized_floats as \
+    _det_normalized_floats
 from fpm_guard.core.rotations import REPRESENTATION_TOLERANCE
 from fpm_guard.core.segment import CLEAR_NEGATIVE
 from fpm_guard.core.segment import CLEAR_POSITIVE
@@ -220,7 +222,7 @@ def evaluate(mech, positions, orientations):
         prod = lengths[:, 0] * lengths[:, 1] * lengths[:, 2] * \
             lengths[:, 3] * lengths[:, 4] * lengths[:, 5]
         base, elim, per_metre, per_leg, scale, cubed = _model(mech)
-        det_n = det / (prod * cubed)
+        det_n = _det_normalized_floats(det, prod, cubed)     # elementwise
         rho = base + (elim * lengths.max(axis=1) + per_metre * reach
                       + per_leg) / short
         rho2 = 2.02 * rho

@@ -20,6 +20,8 @@ from fpm_guard.core.jacobian import column_lines as _column_lines
 from fpm_guard.core.jacobian import columns_det as _columns_det
 from fpm_guard.core.jacobian import compile_source as _compile_source
 from fpm_guard.core.jacobian import det_normalized as _det_normalized
+from fpm_guard.core.jacobian import det_normalized_expression as \
+    _det_normalized_expression
 from fpm_guard.core.jacobian import det_normalized_floats as \
     _det_normalized_floats
 from fpm_guard.core.jacobian import elimination_lines as _elimination_lines
@@ -247,14 +249,10 @@ def _evaluate_source(mech):
     add('x, y, z, w = ox / norm, oy / norm, oz / norm, ow / norm')
     # rotations.rodrigues_from_quaternion_floats, home's literals
     # (identity home: rw = w and rx = x ... where not zero, sum_lines)
-    _sum_lines(add, 'rw', [('+', (hw, 'w')), ('-', (hx, 'x')),
-                           ('-', (hy, 'y')), ('-', (hz, 'z'))])
-    _sum_lines(add, 'rx', [('+', (hw, 'x')), ('+', ('w', hx)),
-                           ('+', (hy, 'z')), ('-', (hz, 'y'))])
-    _sum_lines(add, 'ry', [('+', (hw, 'y')), ('+', ('w', hy)),
-                           ('+', (hz, 'x')), ('-', (hx, 'z'))])
-    _sum_lines(add, 'rz', [('+', (hw, 'z')), ('+', ('w', hz)),
-                           ('+', (hx, 'y')), ('-', (hy, 'x'))])
+    literals = {'hx': hx, 'hy': hy, 'hz': hz, 'hw': hw}
+    for name, terms in _rot.RELATIVE_QUATERNION_TERMS:
+        _sum_lines(add, name, [(op, tuple(literals.get(f, f) for f in pair))
+                               for op, pair in terms])
     add('if rw < 0.0:')
     add('    rx, ry, rz, rw = -rx, -ry, -rz, -rw')
     add(f'if not rw >= {float(_rot.REPRESENTATION_TOLERANCE)!r}:')
@@ -276,7 +274,8 @@ def _evaluate_source(mech):
     add('sq = 1.0 + g0 * g0 + g1 * g1 + g2 * g2')
     add('s3 = sq * sq * sq')
     add('prod = d0 * d1 * d2 * d3 * d4 * d5')
-    add(f'det_n = det / (prod * {float(model.length_cubed)!r})')
+    add('det_n = ' + _det_normalized_expression(
+        'det', 'prod', repr(float(model.length_cubed))))
     add(f'rho = {float(model.error_base)!r} + ('
         f'{float(model.error_elimination)!r} * big + '
         f'{float(model.error_per_metre)!r} * reach + '

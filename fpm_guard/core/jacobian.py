@@ -408,6 +408,15 @@ def det_normalized_floats(det, leg_product, length_cubed):
     return det / (leg_product * length_cubed)
 
 
+def det_normalized_expression(det, leg_product, length_cubed):
+    """Return :func:`det_normalized_floats` as source, for code generators.
+
+    Each argument is a local's name or a literal; the expression computes
+    the same operations, so the same bits (tested).
+    """
+    return f'{det} / ({leg_product} * {length_cubed})'
+
+
 def elimination_lines(add, fail, width=7, record=False):
     """Emit the pivoted elimination of locals ``a{i}{j}`` (6 rows), unrolled.
 

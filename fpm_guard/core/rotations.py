@@ -272,6 +272,25 @@ def rodrigues_from_quaternion_floats(q, home=IDENTITY,
     return rx / rw, ry / rw, rz / rw
 
 
+#: The relative rotation ``conj(home) * q`` of
+#: :func:`rodrigues_from_quaternion_floats`, for code generators
+#: (:func:`fpm_guard.core.jacobian.sum_lines`, which
+#: :mod:`fpm_guard.core.evaluation` gives the home's literals): ``(name,
+#: terms)`` with ``terms`` ``(op, (factor, factor))`` over ``hx, hy, hz``
+#: (the home's vector part, negated), ``hw`` and ``x, y, z, w``; the same
+#: operations in the same order as the two functions above (tested).
+RELATIVE_QUATERNION_TERMS = (
+    ('rw', (('+', ('hw', 'w')), ('-', ('hx', 'x')), ('-', ('hy', 'y')),
+            ('-', ('hz', 'z')))),
+    ('rx', (('+', ('hw', 'x')), ('+', ('w', 'hx')), ('+', ('hy', 'z')),
+            ('-', ('hz', 'y')))),
+    ('ry', (('+', ('hw', 'y')), ('+', ('w', 'hy')), ('+', ('hz', 'x')),
+            ('-', ('hx', 'z')))),
+    ('rz', (('+', ('hw', 'z')), ('+', ('w', 'hz')), ('+', ('hx', 'y')),
+            ('-', ('hy', 'x')))),
+)
+
+
 def quaternion_from_rodrigues(x, home=IDENTITY):
     """Return unit quaternions of Rodrigues parameters measured from home.
 
