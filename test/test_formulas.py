@@ -272,7 +272,6 @@ def test_pose_floats_is_unit_rodrigues_and_matrix():
             assert r == rot.matrix_from_quaternion_floats(q)
             assert np.allclose(q, raw / np.linalg.norm(raw), rtol=0,
                                atol=1e-15)
-    assert rot.pose_terms is rot.pose_floats      # the former name
 
 
 def _sum(terms, values):
@@ -578,7 +577,9 @@ def test_terms_are_coefficients_times_monomials():
     assert mech.info()['degrees'] == {'position': 3, 'rodrigues': 6,
                                       'total': 9}
     e = mech.evaluate(t, [0.0, 0.0, 0.0, 1.0])
-    assert e.terms is e.monomials                     # the former name
+    # one meaning of "terms" (coefficient times monomial): a pose has
+    # monomials, and the former aliases are gone
+    assert not hasattr(e, 'terms') and not hasattr(rot, 'pose_terms')
     assert len(e.monomials[0]) == 20 and len(e.monomials[1]) == 84
 
 

@@ -482,15 +482,6 @@ class PoseEvaluation:
         """
         return self.mechanism.polynomial._single_monomials(self.t, self.x)
 
-    @property
-    def terms(self):
-        """Return :attr:`monomials` (the former name, kept working).
-
-        "Terms" elsewhere means coefficient times monomial
-        (:meth:`SingularityPolynomial.terms`); these are monomials.
-        """
-        return self.monomials
-
     @cached_property
     def gradient(self):
         """``(dN/dt, dN/dx)``, shape (6,)."""

@@ -391,7 +391,3 @@ def pose_floats(quaternion, home=IDENTITY,
     q = unit_quaternion_floats(quaternion)
     return (q, rodrigues_from_quaternion_floats(q, home, tolerance),
             matrix_from_quaternion_floats(q))
-
-
-#: The former name of :func:`pose_floats` (kept working).
-pose_terms = pose_floats
