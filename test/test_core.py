@@ -511,3 +511,20 @@ def test_bundled_geometries_load():
 def test_malformed_arguments_raise_value_errors(position, orientation, match):
     with pytest.raises(ValueError, match=match):
         Mechanism.from_file().evaluate(position, orientation)
+
+
+def test_ament_index_lookup_reads_the_markers(tmp_path, monkeypatch):
+    # what ament_index_python finds, read without importing it (no ROS in
+    # the core): a prefix counts only with the package's marker
+    from fpm_guard.core import loading
+    with_marker, without = tmp_path / 'a', tmp_path / 'b'
+    marker = (with_marker / 'share' / 'ament_index' / 'resource_index'
+              / 'packages' / 'fpm_guard')
+    marker.parent.mkdir(parents=True)
+    marker.write_text('')
+    (without / 'share' / 'fpm_guard').mkdir(parents=True)
+    monkeypatch.setenv('AMENT_PREFIX_PATH',
+                       f'{without}:{with_marker}::{tmp_path / "absent"}')
+    assert loading._ament_shares() == [with_marker / 'share' / 'fpm_guard']
+    monkeypatch.delenv('AMENT_PREFIX_PATH')
+    assert loading._ament_shares() == []

@@ -46,18 +46,35 @@ class GeometryError(ValueError):
     """An invalid mechanism geometry; the message names the field."""
 
 
+def _ament_shares(package='fpm_guard'):
+    """Return the share folders of ``package`` in the ament index, in order.
+
+    What ``ament_index_python.get_package_share_directory`` reads, without
+    importing it (no ROS in the core): each prefix of
+    ``AMENT_PREFIX_PATH`` whose ``share/ament_index/resource_index/
+    packages/<package>`` marker exists has the package's files in
+    ``share/<package>``.
+    """
+    out = []
+    for prefix in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep):
+        if prefix and (Path(prefix) / 'share' / 'ament_index'
+                       / 'resource_index' / 'packages' / package).is_file():
+            out.append(Path(prefix) / 'share' / package)
+    return out
+
+
 def geometry_dir():
-    """Return the folder holding the bundled geometry files."""
+    """Return the folder holding the bundled geometry files.
+
+    The source tree's (an editable install), the Python prefix's
+    ``share/fpm_guard`` (a pip install), then the ament index's (a colcon
+    workspace or a ROS install, through ``AMENT_PREFIX_PATH``).
+    """
     here = Path(__file__).resolve().parents[2] / 'config' / 'geometry'
     candidates = [here,
                   Path(sys.prefix) / 'share' / 'fpm_guard' / 'config'
                   / 'geometry']
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        candidates.append(Path(get_package_share_directory('fpm_guard'))
-                          / 'config' / 'geometry')
-    except Exception:  # noqa: BLE001 - ament index absent or no package
-        pass
+    candidates += [share / 'config' / 'geometry' for share in _ament_shares()]
     for c in candidates:
         if (c / DEMO_GEOMETRY).is_file():
             return c
