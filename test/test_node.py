@@ -634,6 +634,39 @@ def test_a_signal_inside_an_import_is_noted_not_raised(ros, tmp_path, sig,
     assert done.stderr == 'survived\n'
 
 
+#: A guard whose ``signal.signal`` signals the process right after the
+#: start-up puts back a handler that raises (``sys.argv[1]``'s): the
+#: moment between the imports and rclpy's handlers.
+_SIGNAL_AS_THE_HANDLERS_RETURN = """
+import os, signal, sys
+sig = getattr(signal, sys.argv[1])
+real = signal.signal
+def signal_and_fire(signum, handler):
+    old = real(signum, handler)
+    if signum == sig and handler is not signal.SIG_DFL and getattr(
+            handler, '__name__', '') in ('default_int_handler', '_interrupt'):
+        os.kill(os.getpid(), sig)
+    return old
+signal.signal = signal_and_fire
+del sys.argv[1:]
+from fpm_guard.ros.start import main
+sys.exit(main())
+"""
+
+
+@pytest.mark.parametrize('sig', ['SIGINT', 'SIGTERM'])
+def test_a_signal_as_the_raising_handlers_return_exits_cleanly(ros, tmp_path,
+                                                               sig):
+    from fpm_guard.ros.client import ros_environment
+    script = tmp_path / 'signal_as_the_handlers_return.py'
+    script.write_text(_SIGNAL_AS_THE_HANDLERS_RETURN)
+    done = subprocess.run([sys.executable, str(script), sig],
+                          env=ros_environment(), capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert 'Traceback' not in done.stderr
+
+
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_signal_right_after_start_up_exits_cleanly(ros, sig):
     proc = start_node()

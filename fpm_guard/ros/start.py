@@ -9,7 +9,9 @@ Here both end the start-up quietly with status 0, as they do later.
 While the imports run, a signal is only noted and acted on once they
 are done: an exception raised inside a C extension's initialisation
 (numpy's, rclpy's pybind11 module) comes out as an ``ImportError`` with
-a traceback, whatever it was, so none may be raised there.
+a traceback, whatever it was, so none may be raised there.  The imports
+take a few tenths of a second; an import that hung would hold every
+Ctrl-C until it ended (SIGQUIT or SIGKILL end it).
 """
 
 import os
@@ -48,11 +50,12 @@ def _load(noted):
 def main(args=None):
     """Start the node; returns the exit status (0 after SIGINT or SIGTERM)."""
     noted = []
-    run = _load(noted)
-    if noted:
-        return 0
-    # rclpy.init() installs its own handlers of both, which replace these.
     try:
+        run = _load(noted)
+        if noted:
+            return 0
+        # rclpy.init() installs its own handlers of both, which replace
+        # the raising ones that _load puts back.
         return run(args)
     except KeyboardInterrupt:
         return 0
