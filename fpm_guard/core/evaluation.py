@@ -144,10 +144,11 @@ def _reference(mech, position, orientation):
     """Return :meth:`Mechanism.evaluate` by its definition (no generated code).
 
     Where the generated evaluation hands a pose over: the position's copy
-    and checks (:func:`_floats`), then :func:`evaluate_reference`.
+    and checks (:func:`_floats`), then :meth:`Mechanism._evaluate_reference`
+    (:func:`evaluate_reference`, or a subclass's own).
     """
-    return evaluate_reference(mech, tuple(_floats(position, 3, 'position')),
-                              orientation)
+    return mech._evaluate_reference(tuple(_floats(position, 3, 'position')),
+                                    orientation)
 
 
 def _absolute(v):
