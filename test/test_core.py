@@ -523,8 +523,14 @@ def test_ament_index_lookup_reads_the_markers(tmp_path, monkeypatch):
     marker.parent.mkdir(parents=True)
     marker.write_text('')
     (without / 'share' / 'fpm_guard').mkdir(parents=True)
-    monkeypatch.setenv('AMENT_PREFIX_PATH',
-                       f'{without}:{with_marker}::{tmp_path / "absent"}')
-    assert loading._ament_shares() == [with_marker / 'share' / 'fpm_guard']
+    second = tmp_path / 'c'
+    (second / marker.relative_to(with_marker)).parent.mkdir(parents=True)
+    (second / marker.relative_to(with_marker)).write_text('')
+    monkeypatch.setenv('AMENT_PREFIX_PATH', f'{without}:{with_marker}::'
+                       f'{tmp_path / "absent"}:{second}')
+    # the first marked prefix, as get_package_share_directory
+    assert loading._ament_share() == with_marker / 'share' / 'fpm_guard'
+    monkeypatch.setenv('AMENT_PREFIX_PATH', f'{without}:')
+    assert loading._ament_share() is None
     monkeypatch.delenv('AMENT_PREFIX_PATH')
-    assert loading._ament_shares() == []
+    assert loading._ament_share() is None

@@ -46,21 +46,19 @@ class GeometryError(ValueError):
     """An invalid mechanism geometry; the message names the field."""
 
 
-def _ament_shares(package='fpm_guard'):
-    """Return the share folders of ``package`` in the ament index, in order.
+def _ament_share(package='fpm_guard'):
+    """Return the share folder of ``package`` in the ament index, or None.
 
-    What ``ament_index_python.get_package_share_directory`` reads, without
-    importing it (no ROS in the core): each prefix of
-    ``AMENT_PREFIX_PATH`` whose ``share/ament_index/resource_index/
-    packages/<package>`` marker exists has the package's files in
-    ``share/<package>``.
+    What ``ament_index_python.get_package_share_directory`` returns,
+    without importing it (no ROS in the core): ``share/<package>`` of the
+    first prefix of ``AMENT_PREFIX_PATH`` whose ``share/ament_index/
+    resource_index/packages/<package>`` marker exists.
     """
-    out = []
     for prefix in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep):
         if prefix and (Path(prefix) / 'share' / 'ament_index'
                        / 'resource_index' / 'packages' / package).is_file():
-            out.append(Path(prefix) / 'share' / package)
-    return out
+            return Path(prefix) / 'share' / package
+    return None
 
 
 def geometry_dir():
@@ -74,7 +72,9 @@ def geometry_dir():
     candidates = [here,
                   Path(sys.prefix) / 'share' / 'fpm_guard' / 'config'
                   / 'geometry']
-    candidates += [share / 'config' / 'geometry' for share in _ament_shares()]
+    share = _ament_share()
+    if share is not None:
+        candidates.append(share / 'config' / 'geometry')
     for c in candidates:
         if (c / DEMO_GEOMETRY).is_file():
             return c
