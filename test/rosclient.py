@@ -59,12 +59,11 @@ class SyncClient(GuardClient):
     """A :class:`GuardClient` that knows when the node has answered.
 
     The same arguments; it adds the clients of ``get_parameters``,
-    ``list_parameters``, ``set_parameters_atomically`` and ``~/reset``.
+    ``list_parameters``, ``set_parameters_atomically`` and ``~/reset``
+    (before the spin thread starts).
     """
 
-    def __init__(self, node_name='fpm_guard', **kwargs):
-        super().__init__(node_name=node_name, **kwargs)
-        base = f'{self.namespace}/{node_name}'
+    def _create_more(self, base):
         create = self.node.create_client
         self.atomic_client = create(SetParametersAtomically,
                                     f'{base}/set_parameters_atomically')

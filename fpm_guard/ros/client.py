@@ -139,7 +139,6 @@ class GuardClient:
                  pose_safe='pose_safe', depth=1000, context=None,
                  watch_status=True, namespace='', diagnostics='/diagnostics'):
         namespace = namespace.rstrip('/')
-        self.namespace = namespace
         self.node = Node('fpm_guard_client', namespace=namespace or '/',
                          context=context)
         base = f'{namespace}/{node_name}'
@@ -166,11 +165,19 @@ class GuardClient:
             SetParameters, f'{base}/set_parameters')
         #: Exceptions of the spin thread (it goes on spinning).
         self.spin_errors = []
+        self._create_more(base)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self._running = True
         self.thread.start()
+
+    def _create_more(self, base):
+        """Create a subclass's own entities of the node ``base``.
+
+        Called before the spin thread starts (entities created while it
+        spins race with its wait set); here nothing.
+        """
 
     def _spin(self):
         while self._running:
