@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test quick bench lint clean venv
+.PHONY: demo test quick bench lint colcon-test clean venv
 
 venv: $(STAMP)
 
@@ -39,7 +39,7 @@ quick: $(STAMP)
 	PYTHONDONTWRITEBYTECODE= $(PY) -m pytest -n 3 --dist loadgroup --ignore=test/test_node.py \
 	  --ignore=test/test_node_hostile.py --ignore=test/test_node_attack.py \
 	  --ignore=test/test_node_outputs.py --ignore=test/test_launch.py \
-	  --ignore=test/test_colcon.py
+	  --ignore=test/test_colcon.py --ignore=test/test_demo.py
 
 bench: $(STAMP)
 	$(PY) bench/core.py
@@ -48,6 +48,12 @@ bench: $(STAMP)
 # every file (no cache).
 lint: $(STAMP)
 	FPM_GUARD_LINT_CACHE=0 $(PY) -m pytest -q test/test_lint.py
+
+# The whole suite under `colcon test` in a temporary workspace built from
+# this tree (one pytest process, about 4 minutes here); fails when a test
+# fails, which `colcon test` itself does not (test/colcon_suite.py).
+colcon-test: $(STAMP)
+	$(PY) test/colcon_suite.py
 
 clean:
 	rm -rf $(VENV) build install log .pytest_cache
