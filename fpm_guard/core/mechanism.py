@@ -383,20 +383,9 @@ class Mechanism:
         return _ev.evaluate_reference(self, t, orientation)
 
     def evaluate_batch(self, positions, orientations):
-        """Evaluate many poses.
+        """Evaluate many poses: ``det_j``, ``det_normalized``, ... arrays.
 
-        Parameters
-        ----------
-        positions : array-like, shape (n, 3)
-        orientations : array-like, shape (n, 4)
-
-        Returns
-        -------
-        dict of ndarray
-            ``det_j``, ``det_normalized``, ``distance``, ``polynomial`` (n,),
-            ``gradient`` (n, 6), ``rodrigues`` (n, 3), ``leg_lengths``
-            (n, 6) and ``valid`` (n,): False at the representation
-            singularity, where the other fields are NaN.
+        :func:`fpm_guard.core.evaluation.evaluate_batch`, with this mechanism.
         """
         return _ev.evaluate_batch(self, positions, orientations)
 
@@ -414,81 +403,28 @@ class Mechanism:
     def segment(self, start, end, samples=65):
         """Exact check of the straight segment between two poses.
 
-        The segment is linear in the position and in the Rodrigues
-        parameters (measured from home); the answer is the guard's
-        (:meth:`check_step`), every crossing and touch listed.
-
-        Parameters
-        ----------
-        start, end : tuple of (array-like (3,), array-like (4,))
-            ``(position, orientation)`` of each end.
-        samples : int
-            Points at which ``|det J_n| = |N(s)| / ((1 + x.x)^3 prod d_i
-            L^3)`` is sampled for ``min_abs_det_normalized`` (the crossings
-            themselves are exact; the crossings are added to the samples).
-
-        Returns
-        -------
-        SegmentCheck
-
-        Raises
-        ------
-        ValueError
-            An end that :meth:`evaluate` refuses.
+        :func:`fpm_guard.core.steps.segment`, with this mechanism.
         """
         return _steps.segment(self, start, end, samples)
 
     def check_step(self, start, end, first_only=True, certificate=None):
         """Prove the straight step between two evaluated poses safe, or not.
 
-        The guard's check, the same for the node, ``segment`` and
-        ``trajectory``: the cheap box certificate (:meth:`step_certified`)
-        first, then the exact sign test of ``N(s)`` with rounding bounds
-        (:meth:`crossings`).
-
-        Parameters
-        ----------
-        start, end : PoseEvaluation
-        first_only : bool
-            Stop at the first unsafe place (the guard) or list them all.
-        certificate : StepCertificate, optional
-            The caller's (with its cache of box bounds); default: a
-            one-off one.
-
-        Returns
-        -------
-        fpm_guard.core.segment.SignCheck
-            ``status == 'clear'`` exactly when ``det J`` provably keeps one
-            strict sign along the whole segment.
+        :func:`fpm_guard.core.steps.check_step`, with this mechanism.
         """
         return _steps.check_step(self, start, end, first_only, certificate)
 
     def crossings(self, ta, xa, tb, xb, first_only=False):
         """Exact sign test of ``N`` along the segment ``(ta, xa) -> (tb, xb)``.
 
-        The coefficients of ``N(s)`` come from substituting the segment
-        into the polynomial (:meth:`SingularityPolynomial.along`), with
-        bounds on their rounding; :func:`fpm_guard.core.segment.
-        sign_on_unit_interval` decides the sign.
-
-        Parameters
-        ----------
-        ta, xa, tb, xb : sequences of 3 floats
-            Positions and Rodrigues parameters (from home) of the ends.
-
-        Returns
-        -------
-        (ndarray (10,), SignCheck)
-            Bernstein coefficients of ``N(s)`` on [0, 1] and the decision.
+        :func:`fpm_guard.core.steps.crossings`, with this mechanism.
         """
         return _steps.crossings(self, ta, xa, tb, xb, first_only)
 
     def step_certified(self, ta, xa, tb, xb, anchor):
         """Prove cheaply that ``N`` has no zero on a short segment.
 
-        A one-off :class:`fpm_guard.core.certificate.StepCertificate` (no
-        cache); a stream of steps should keep one of its own (the guard
-        does).  True only when no zero is possible.
+        :func:`fpm_guard.core.steps.step_certified`, with this mechanism.
         """
         return _steps.step_certified(self, ta, xa, tb, xb, anchor)
 
