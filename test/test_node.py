@@ -616,6 +616,19 @@ sys.exit(main())
 """
 
 
+def _run_start(tmp_path, source, *args):
+    """Run ``source`` (a script that ends in the guard's start) with ``args``.
+
+    Returns the CompletedProcess (text output).
+    """
+    from fpm_guard.ros.client import ros_environment
+    script = tmp_path / 'start_script.py'
+    script.write_text(source)
+    return subprocess.run([sys.executable, str(script), *args],
+                          env=ros_environment(), capture_output=True,
+                          text=True, timeout=60)
+
+
 @pytest.mark.parametrize('sig', ['SIGINT', 'SIGTERM'])
 @pytest.mark.parametrize('name', ['numpy', 'rclpy._rclpy_pybind11'])
 def test_a_signal_inside_an_import_is_noted_not_raised(ros, tmp_path, sig,
@@ -624,12 +637,7 @@ def test_a_signal_inside_an_import_is_noted_not_raised(ros, tmp_path, sig,
     # lands wherever the maps say: the handler of the start-up must not
     # raise, as an extension's init would report any exception as a
     # failed import (seen: 'numpy._core.multiarray failed to import')
-    from fpm_guard.ros.client import ros_environment
-    script = tmp_path / 'signal_inside_an_import.py'
-    script.write_text(_SIGNAL_INSIDE_AN_IMPORT)
-    done = subprocess.run([sys.executable, str(script), sig, name],
-                          env=ros_environment(), capture_output=True,
-                          text=True, timeout=60)
+    done = _run_start(tmp_path, _SIGNAL_INSIDE_AN_IMPORT, sig, name)
     assert done.returncode == 0, done.stderr
     assert done.stderr == 'survived\n'
 
@@ -657,12 +665,7 @@ sys.exit(main())
 @pytest.mark.parametrize('sig', ['SIGINT', 'SIGTERM'])
 def test_a_signal_as_the_raising_handlers_return_exits_cleanly(ros, tmp_path,
                                                                sig):
-    from fpm_guard.ros.client import ros_environment
-    script = tmp_path / 'signal_as_the_handlers_return.py'
-    script.write_text(_SIGNAL_AS_THE_HANDLERS_RETURN)
-    done = subprocess.run([sys.executable, str(script), sig],
-                          env=ros_environment(), capture_output=True,
-                          text=True, timeout=60)
+    done = _run_start(tmp_path, _SIGNAL_AS_THE_HANDLERS_RETURN, sig)
     assert done.returncode == 0, done.stderr
     assert 'Traceback' not in done.stderr
 
